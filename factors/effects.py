@@ -1,0 +1,172 @@
+"""The physical effects of CONVENTIONS §5: one parameter block each, defined once here.
+
+An effect reads its parameter vector out of a :class:`~factors.calibration.Calibration`
+(``get``) and writes one into it (``set``). Corrections are relative to the nominal
+calibration of the data set where §5 says so (extrinsics), absolute otherwise. The simulator
+hides effects with ``set``; the estimators and the diagnosis turn the same block into a
+variable. Every consumer finds an effect by name through :func:`get_effect`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from .calibration import RADTAN, Calibration
+
+# index layouts of §5
+_UPPER_TRI = [(0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)]  # d1..d6 of D_w / D_a
+
+
+def upper_triangular_from_vector(d: np.ndarray) -> np.ndarray:
+    """``[[d1, d2, d4], [0, d3, d5], [0, 0, d6]]`` (CONVENTIONS §5, gyro/accel_intrinsics)."""
+    M = np.zeros((3, 3))
+    for value, (i, j) in zip(np.asarray(d, dtype=float), _UPPER_TRI):
+        M[i, j] = value
+    return M
+
+
+def upper_triangular_to_vector(M: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`upper_triangular_from_vector`."""
+    return np.array([M[i, j] for i, j in _UPPER_TRI])
+
+
+class UnknownEffect(ValueError):
+    """An effect name that is not in CONVENTIONS §5."""
+
+
+@dataclass(frozen=True)
+class Effect:
+    """One physical effect: its parameter block and how it sits in the calibration."""
+
+    name: str
+    params: tuple[str, ...]
+    units: str
+    sensor: str  # "camera" or "imu"
+    meaning: str
+    get: Callable[[Calibration, Calibration], np.ndarray]  # (calib, nominal) -> value
+    set: Callable[[Calibration, Calibration, np.ndarray], None]  # in place
+
+    @property
+    def dim(self) -> int:
+        return len(self.params)
+
+    def value(self, calib: Calibration, nominal: Calibration) -> np.ndarray:
+        """This effect's parameter vector in ``calib`` (relative to ``nominal`` where §5 says so)."""
+        return np.asarray(self.get(calib, nominal), dtype=float).reshape(self.dim)
+
+    def nominal_value(self, nominal: Calibration) -> np.ndarray:
+        """The value that means "effect absent": the nominal calibration's own."""
+        return self.value(nominal, nominal)
+
+    def applied(self, calib: Calibration, nominal: Calibration, value) -> Calibration:
+        """A copy of ``calib`` with this effect's parameters set to ``value``."""
+        value = np.asarray(value, dtype=float).reshape(-1)
+        if value.size != self.dim:
+            raise ValueError(
+                f"effect {self.name} takes {self.dim} value(s) ({', '.join(self.params)}), got {value.size}"
+            )
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"effect {self.name}: values must be finite, got {value.tolist()}")
+        out = calib.copy()
+        self.set(out, nominal, value)
+        return out
+
+
+def _set_attr(name):
+    def setter(c, n, v):
+        setattr(c, name, float(v[0]))
+
+    return setter
+
+
+def _set_cam(*names, radtan_only=False, effect=""):
+    def setter(c, n, v):
+        if radtan_only and c.camera.distortion_model != RADTAN:
+            raise ValueError(f"effect {effect} is defined for the radial-tangential model only, "
+                             f"the camera is {c.camera.distortion_model}")
+        for name, x in zip(names, v):
+            if name.startswith("dist"):
+                c.camera.dist[int(name[4:])] = x
+            else:
+                setattr(c.camera, name, float(x))
+
+    return setter
+
+
+def _set_rotation(c, n, v):
+    c.R_IC = n.R_IC @ gtsam.Rot3.Expmap(np.asarray(v, dtype=float)).matrix()
+
+
+def _get_rotation(c, n):
+    return gtsam.Rot3.Logmap(gtsam.Rot3(n.R_IC.T @ c.R_IC))
+
+
+def _set_matrix_upper(attr):
+    def setter(c, n, v):
+        setattr(c, attr, upper_triangular_from_vector(v))
+
+    return setter
+
+
+def _set_tg(c, n, v):
+    c.T_g = np.asarray(v, dtype=float).reshape(3, 3, order="F")
+
+
+EFFECTS: dict[str, Effect] = {
+    e.name: e
+    for e in [
+        Effect("time_offset", ("t_d",), "s", "camera", "camera-IMU time offset: t_imu = t_cam + t_d",
+               lambda c, n: [c.t_d], _set_attr("t_d")),
+        Effect("rolling_shutter", ("t_r",), "s", "camera",
+               "full-frame readout time: row v is exposed at t + t_d + (v/H) t_r",
+               lambda c, n: [c.t_r], _set_attr("t_r")),
+        Effect("extrinsic_rotation", ("dtheta_x", "dtheta_y", "dtheta_z"), "rad", "camera",
+               "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation),
+        Effect("extrinsic_translation", ("dp_x", "dp_y", "dp_z"), "m", "camera",
+               "p_I_C = p_I_C,nominal + δp",
+               lambda c, n: c.p_I_C - n.p_I_C,
+               lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v)),
+        Effect("focal_length", ("f_u", "f_v"), "px", "camera", "focal lengths (absolute)",
+               lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv")),
+        Effect("principal_point", ("c_u", "c_v"), "px", "camera", "principal point (absolute)",
+               lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv")),
+        Effect("radial_distortion", ("k1", "k2"), "", "camera",
+               "radial distortion k1, k2 of the radial-tangential model (absolute)",
+               lambda c, n: c.camera.dist[:2],
+               _set_cam("dist0", "dist1", radtan_only=True, effect="radial_distortion")),
+        Effect("tangential_distortion", ("p1", "p2"), "", "camera",
+               "tangential distortion p1, p2 of the radial-tangential model (absolute)",
+               lambda c, n: c.camera.dist[2:4],
+               _set_cam("dist2", "dist3", radtan_only=True, effect="tangential_distortion")),
+        Effect("gyro_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
+               "gyroscope scale and misalignment D_w (upper triangular), ω = D_w (ω_m − T_g a − b_g)",
+               lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w")),
+        Effect("accel_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
+               "accelerometer scale and misalignment D_a (upper triangular), a = R_aI^T D_a (a_m − b_a)",
+               lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a")),
+        Effect("gyro_g_sensitivity", tuple(f"t{i}" for i in range(1, 10)), "rad/s per m/s²", "imu",
+               "gravity sensitivity of the gyroscope T_g (column-major)",
+               lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg),
+    ]
+}
+
+EFFECT_NAMES: tuple[str, ...] = tuple(EFFECTS)
+
+
+def get_effect(name: str) -> Effect:
+    """The effect called ``name``; :class:`UnknownEffect` naming the known ones otherwise."""
+    try:
+        return EFFECTS[name]
+    except KeyError:
+        raise UnknownEffect(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
+
+
+def apply_effects(nominal: Calibration, values: dict[str, np.ndarray]) -> Calibration:
+    """The nominal calibration with every effect in ``values`` set (the simulator's truth)."""
+    calib = nominal.copy()
+    for name, value in values.items():
+        calib = get_effect(name).applied(calib, nominal, value)
+    return calib

@@ -1,0 +1,39 @@
+"""The ``rvio2`` command line (CONVENTIONS §6). Thin: parse, call the library, report.
+
+Every failure on bad input is one line on stderr, ``rvio2 CMD: error: FILE[:LINE]: PROBLEM``,
+and a non-zero exit code (2); nothing partial is left in the output folder.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import DataError
+from . import simulate_cmd
+
+COMMANDS = {"simulate": simulate_cmd}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rvio2", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, module in COMMANDS.items():
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(COMMANDS[args.command].run(args) or 0)
+    except DataError as err:
+        print(f"rvio2 {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as err:  # bad arguments (effect names, values, paths)
+        print(f"rvio2 {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

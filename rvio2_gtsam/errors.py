@@ -1,0 +1,21 @@
+"""The one exception type for bad input: it names the file, the line and the problem."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class DataError(Exception):
+    """Bad input data. ``str(err)`` is one line: ``FILE[:LINE]: PROBLEM``.
+
+    ``line`` is 1-based and counts every physical line of the file, header included, so
+    that ``sed -n LINEp FILE`` shows the offending line.
+    """
+
+    def __init__(self, path: str | Path | None, problem: str, line: int | None = None):
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.problem = problem
+        where = self.path if self.path is not None else "<input>"
+        if line is not None:
+            where = f"{where}:{line}"
+        super().__init__(f"{where}: {problem}")

@@ -1,0 +1,182 @@
+"""``rvio2 simulate``: a data set in the layout of CONVENTIONS §4 whose truth is known, with any
+effect of §5 hidden in it (the sensor.yaml files keep the nominal calibration; ``truth.json``
+holds every true value)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from factors.calibration import RADTAN, Calibration
+from factors.effects import EFFECTS, apply_effects, get_effect
+
+from .. import __version__
+from ..calibration import camera_sensor_from_calibration
+from ..types import Dataset, GroundTruth, ImageStamps, Tracks
+from . import defaults
+from .camera import CameraSimulator
+from .imu import simulate_imu
+from .scene import room_landmarks
+from .tracks import KltLikeTracker
+from .trajectory import Trajectory, load_trajectory
+
+
+@dataclass
+class SimConfig:
+    """What to simulate; defaults are EuRoC-like (sim.defaults)."""
+
+    trajectory: str = "handheld"
+    duration: float | None = 60.0
+    seed: int = 0
+    effects: dict[str, list[float]] = field(default_factory=dict)
+    features: int = defaults.FEATURES
+    pixel_noise: float = defaults.PIXEL_NOISE_PX
+    mean_track_length: float = defaults.MEAN_TRACK_LENGTH
+    distortion_model: str = RADTAN
+    imu_rate_hz: float = defaults.IMU_RATE_HZ
+    camera_rate_hz: float = defaults.CAMERA_RATE_HZ
+    progress: bool = False
+
+
+@dataclass
+class Simulation:
+    """The simulated data set plus its truth."""
+
+    dataset: Dataset
+    nominal: Calibration
+    truth: Calibration
+    trajectory: Trajectory
+    landmarks: np.ndarray
+    landmark_of_feature: dict[int, int]
+    config: SimConfig
+    t0_ns: int
+
+
+def _validated_effects(effects: dict, nominal: Calibration) -> dict[str, np.ndarray]:
+    out = {}
+    for name, value in effects.items():
+        effect = get_effect(name)  # UnknownEffect on a bad name
+        effect.applied(nominal, nominal, value)  # ValueError on a bad size or model
+        out[name] = np.asarray(value, dtype=float)
+    return out
+
+
+def simulate(config: SimConfig) -> Simulation:
+    """Run the simulator (deterministic given ``config.seed``)."""
+    rng = np.random.default_rng(config.seed)
+    nominal = defaults.nominal_calibration(config.distortion_model)
+    hidden = _validated_effects(config.effects, nominal)
+    truth = apply_effects(nominal, hidden)
+    traj = load_trajectory(config.trajectory, config.duration, nominal.R_IC)
+    t0 = defaults.T0_NS
+
+    imu_sensor = defaults.euroc_imu_sensor()
+    imu_sensor.rate_hz = config.imu_rate_hz
+    step_ns = int(round(1e9 / config.imu_rate_hz))
+    imu_t_ns = t0 + step_ns * np.arange(int(traj.duration * 1e9) // step_ns + 1, dtype=np.int64)
+    b_g0 = rng.normal(0.0, defaults.INITIAL_GYRO_BIAS_SIGMA, 3)
+    b_a0 = rng.normal(0.0, defaults.INITIAL_ACCEL_BIAS_SIGMA, 3)
+    imu, b_g, b_a = simulate_imu(traj, truth, imu_sensor, imu_t_ns, t0, b_g0, b_a0, rng)
+
+    # images: exposure (IMU time t_cam + t_d + row time) must stay inside the trajectory
+    cam_step_ns = int(round(1e9 / config.camera_rate_hz))
+    first = max(0.05, 0.05 - truth.t_d)
+    last = traj.duration - 0.05 - max(truth.t_d, 0.0) - max(truth.t_r, 0.0)
+    cam_rel_ns = int(first * 1e9) + cam_step_ns * np.arange(int((last - first) * 1e9) // cam_step_ns + 1, dtype=np.int64)
+    cam_t_ns = t0 + cam_rel_ns
+
+    landmarks = room_landmarks(traj.position(np.linspace(0, traj.duration, 200)), rng)
+    camera = CameraSimulator(traj, truth, landmarks)
+    tracker = KltLikeTracker(truth.camera.width, truth.camera.height, config.features,
+                             config.mean_track_length, rng)
+    rows_t, rows_f, rows_uv, landmark_of_feature = [], [], [], {}
+    for t_ns, t_rel_ns in tqdm(list(zip(cam_t_ns, cam_rel_ns)), desc="simulate", unit="img",
+                               disable=not config.progress):
+        idx, uv = camera.observe(t_rel_ns * 1e-9)
+        fid, lm = tracker.step(idx, uv)
+        where = {int(l): i for i, l in enumerate(idx)}
+        uv_seen = uv[[where[int(l)] for l in lm]] if len(lm) else np.zeros((0, 2))
+        uv_seen = uv_seen + config.pixel_noise * rng.standard_normal(uv_seen.shape)
+        rows_t.append(np.full(len(fid), t_ns, dtype=np.int64))
+        rows_f.append(fid)
+        rows_uv.append(uv_seen)
+        landmark_of_feature.update(zip(fid.tolist(), lm.tolist()))
+
+    t_rel = (imu_t_ns - t0) * 1e-9
+    gt = GroundTruth(t_ns=imu_t_ns.copy(), p=traj.position(t_rel),
+                     q_wxyz=traj.rotation(t_rel).as_quat(scalar_first=True),
+                     v=traj.velocity(t_rel), b_w=b_g, b_a=b_a)
+    dataset = Dataset(
+        root=Path("."), imu=imu, imu_sensor=imu_sensor,
+        camera_sensor=camera_sensor_from_calibration(nominal, config.camera_rate_hz, config.pixel_noise),
+        images=ImageStamps(t_ns=cam_t_ns, filenames=[f"{t}.png" for t in cam_t_ns]),
+        tracks=Tracks(t_ns=np.concatenate(rows_t), feature_id=np.concatenate(rows_f),
+                      uv=np.concatenate(rows_uv)),
+        groundtruth=gt,
+    )
+    return Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0)
+
+
+def _calibration_json(c: Calibration) -> dict:
+    cam = c.camera
+    return {
+        "R_IC": c.R_IC.tolist(), "p_I_C": c.p_I_C.tolist(), "t_d": c.t_d, "t_r": c.t_r,
+        "resolution": [cam.width, cam.height], "intrinsics": [cam.fu, cam.fv, cam.cu, cam.cv],
+        "distortion_model": cam.distortion_model, "distortion_coefficients": cam.dist.tolist(),
+        "D_w": c.D_w.tolist(), "D_a": c.D_a.tolist(), "T_g": c.T_g.tolist(), "R_aI": c.R_aI.tolist(),
+        "gravity": c.gravity.tolist(),
+    }
+
+
+def truth_json(sim: Simulation) -> dict:
+    """Every true value of a simulation: each effect of §5 (hidden or not), the calibration, noise."""
+    ds, cfg = sim.dataset, sim.config
+    effects = {}
+    for name, e in EFFECTS.items():
+        value = e.value(sim.truth, sim.nominal)
+        effects[name] = {"params": list(e.params), "units": e.units, "value": value.tolist(),
+                         "nominal": e.nominal_value(sim.nominal).tolist(), "hidden": name in cfg.effects}
+    s = ds.imu_sensor
+    return {
+        "generator": f"rvio2-gtsam {__version__} simulate",
+        "trajectory": cfg.trajectory, "duration_s": sim.trajectory.duration, "seed": cfg.seed,
+        "t0_ns": sim.t0_ns,
+        "hidden_effects": {k: np.atleast_1d(v).astype(float).tolist() for k, v in cfg.effects.items()},
+        "effects": effects,
+        "calibration": _calibration_json(sim.truth),
+        "nominal_calibration": _calibration_json(sim.nominal),
+        "imu_noise": {"rate_hz": s.rate_hz, "gyroscope_noise_density": s.gyroscope_noise_density,
+                      "gyroscope_random_walk": s.gyroscope_random_walk,
+                      "accelerometer_noise_density": s.accelerometer_noise_density,
+                      "accelerometer_random_walk": s.accelerometer_random_walk},
+        "pixel_noise": cfg.pixel_noise,
+        "counts": {"imu_samples": len(ds.imu), "images": len(ds.images), "observations": len(ds.tracks),
+                   "features": int(len(np.unique(ds.tracks.feature_id))), "landmarks": len(sim.landmarks)},
+        "landmarks_G": sim.landmarks.tolist(),
+        "landmark_of_feature": {str(k): v for k, v in sim.landmark_of_feature.items()},
+    }
+
+
+def write_simulation(sim: Simulation, out_dir: Path) -> None:
+    """Write the data set (§4 layout, nominal sensor.yaml) and truth.json, atomically."""
+    from ..io.euroc import write_dataset
+    from ..outputs import atomic_output_dir
+
+    with atomic_output_dir(out_dir) as tmp:
+        write_dataset(tmp, sim.dataset, omit=("timeshift_cam_imu", "readout_time"))  # nominal: absent
+        (tmp / "truth.json").write_text(json.dumps(truth_json(sim), indent=1))
+
+
+def calibration_from_truth(truth: dict, key: str = "calibration") -> Calibration:
+    """The true (or, with ``key="nominal_calibration"``, nominal) calibration of a truth.json."""
+    from factors.calibration import CameraIntrinsics
+
+    c = truth[key]
+    cam = CameraIntrinsics(*c["resolution"], *c["intrinsics"], distortion_model=c["distortion_model"],
+                           dist=np.array(c["distortion_coefficients"]))
+    return Calibration(camera=cam, R_IC=np.array(c["R_IC"]), p_I_C=np.array(c["p_I_C"]), t_d=c["t_d"],
+                       t_r=c["t_r"], D_w=np.array(c["D_w"]), D_a=np.array(c["D_a"]), T_g=np.array(c["T_g"]),
+                       R_aI=np.array(c["R_aI"]), gravity=np.array(c["gravity"]))

@@ -1,0 +1,105 @@
+"""Plain typed containers for sensor data (CONVENTIONS §4). Times are int64 nanoseconds."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class ImuSamples:
+    """imu0/data.csv: ``t_ns`` (N,) int64 on the IMU clock, ``gyro`` (N,3) rad/s, ``accel`` (N,3) m/s²."""
+
+    t_ns: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class ImuSensor:
+    """imu0/sensor.yaml: the noise model (continuous-time densities, §3) and ``T_BS`` (4×4)."""
+
+    T_BS: np.ndarray = field(default_factory=lambda: np.eye(4))
+    rate_hz: float = 200.0
+    gyroscope_noise_density: float = 1.6968e-04  # rad/s/√Hz
+    gyroscope_random_walk: float = 1.9393e-05  # rad/s²/√Hz
+    accelerometer_noise_density: float = 2.0e-3  # m/s²/√Hz
+    accelerometer_random_walk: float = 3.0e-3  # m/s³/√Hz
+
+
+@dataclass
+class CameraSensor:
+    """cam0/sensor.yaml: ``T_BS`` = T_IC (camera pose in the IMU frame), pinhole intrinsics
+    ``[fu, fv, cu, cv]``, distortion, and the optional ``timeshift_cam_imu`` (t_d, s),
+    ``readout_time`` (t_r, s) and ``pixel_noise`` (px)."""
+
+    T_BS: np.ndarray
+    rate_hz: float
+    resolution: tuple[int, int]  # (W, H)
+    intrinsics: np.ndarray  # [fu, fv, cu, cv]
+    distortion_model: str  # "radial-tangential" | "equidistant"
+    distortion_coefficients: np.ndarray  # radtan: k1 k2 p1 p2 ; equidistant: k1..k4
+    camera_model: str = "pinhole"
+    timeshift_cam_imu: float = 0.0
+    readout_time: float = 0.0
+    pixel_noise: float = 1.0
+
+
+@dataclass
+class ImageStamps:
+    """cam0/data.csv: ``t_ns`` (K,) int64 on the camera clock and the image file names."""
+
+    t_ns: np.ndarray
+    filenames: list[str]
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class Tracks:
+    """cam0/tracks.csv: one row per observation; ``t_ns`` (M,) camera clock, ``feature_id``
+    (M,) int64, ``uv`` (M,2) raw (distorted) pixels. Rows grouped by time, increasing."""
+
+    t_ns: np.ndarray
+    feature_id: np.ndarray
+    uv: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class GroundTruth:
+    """state_groundtruth_estimate0/data.csv (or a TUM file): the pose of I in G on the IMU clock.
+
+    ``p`` (N,3) = p_G_I, ``q_wxyz`` (N,4) Hamilton quaternion of R_GI; ``v`` (N,3) velocity in G,
+    ``b_w``/``b_a`` (N,3) biases in I; the last three are ``None`` when the source lacks them.
+    """
+
+    t_ns: np.ndarray
+    p: np.ndarray
+    q_wxyz: np.ndarray
+    v: np.ndarray | None = None
+    b_w: np.ndarray | None = None
+    b_a: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class Dataset:
+    """A data set folder in the layout of CONVENTIONS §4; camera parts are ``None`` when absent."""
+
+    root: Path
+    imu: ImuSamples
+    imu_sensor: ImuSensor
+    camera_sensor: CameraSensor | None = None
+    images: ImageStamps | None = None
+    tracks: Tracks | None = None
+    groundtruth: GroundTruth | None = None
