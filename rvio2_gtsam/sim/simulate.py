@@ -94,7 +94,7 @@ def simulate(config: SimConfig) -> Simulation:
                              config.mean_track_length, rng)
     rows_t, rows_f, rows_uv, landmark_of_feature = [], [], [], {}
     for t_ns, t_rel_ns in tqdm(list(zip(cam_t_ns, cam_rel_ns)), desc="simulate", unit="img",
-                               disable=not config.progress):
+                               disable=None if config.progress else True):  # None: only on a terminal
         idx, uv = camera.observe(t_rel_ns * 1e-9)
         fid, lm = tracker.step(idx, uv)
         where = {int(l): i for i, l in enumerate(idx)}

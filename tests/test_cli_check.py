@@ -1,0 +1,100 @@
+"""Bad input through the command line: ``rvio2 check`` exits 2 with one line ``FILE:LINE: problem``."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+
+
+def rvio2(*args):
+    return subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    out = tmp_path_factory.mktemp("clean")
+    write_simulation(simulate(SimConfig(duration=4.0)), out)
+    return out
+
+
+@pytest.fixture
+def dataset(clean, tmp_path):
+    out = tmp_path / "ds"
+    shutil.copytree(clean, out)
+    return out
+
+
+def _edit_line(path, line_no, edit):
+    lines = path.read_text().splitlines(keepends=True)
+    lines[line_no - 1] = edit(lines[line_no - 1])
+    path.write_text("".join(lines))
+
+
+def _set_stamp(row, stamp):
+    return ",".join([str(stamp)] + row.split(",")[1:])
+
+
+def test_clean_data_set_checks(clean):
+    r = rvio2("check", clean)
+    assert r.returncode == 0, r.stderr
+    assert "imu0 801 samples" in r.stdout and "tracks" in r.stdout
+
+
+def _expect(r, path, line, words):
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    where = f"{path}:{line}:" if line else f"{path}"
+    assert where in lines[0] and words in lines[0], lines[0]
+
+
+def test_non_monotonic_imu_stamps(dataset):
+    imu = dataset / "mav0/imu0/data.csv"
+    prev = int(imu.read_text().splitlines()[9].split(",")[0])
+    _edit_line(imu, 11, lambda row: _set_stamp(row, prev - 1))
+    _expect(rvio2("check", dataset), imu, 11, "")
+
+
+def test_duplicated_imu_stamp(dataset):
+    imu = dataset / "mav0/imu0/data.csv"
+    prev = int(imu.read_text().splitlines()[9].split(",")[0])
+    _edit_line(imu, 11, lambda row: _set_stamp(row, prev))
+    _expect(rvio2("check", dataset), imu, 11, "")
+
+
+def test_nan_imu_sample(dataset):
+    imu = dataset / "mav0/imu0/data.csv"
+    _edit_line(imu, 20, lambda row: ",".join(row.split(",")[:3] + ["nan"] + row.split(",")[4:]))
+    _expect(rvio2("check", dataset), imu, 20, "")
+
+
+def test_imu_gap(dataset):
+    imu = dataset / "mav0/imu0/data.csv"
+    lines = imu.read_text().splitlines(keepends=True)
+    imu.write_text("".join(lines[:100] + lines[110:]))  # 50 ms without samples
+    _expect(rvio2("check", dataset), imu, 101, "gap")
+
+
+def test_track_with_unknown_image_stamp(dataset):
+    tracks = dataset / "mav0/cam0/tracks.csv"
+    lines = tracks.read_text().splitlines()
+    last = int(lines[-1].split(",")[0])
+    _edit_line(tracks, len(lines), lambda row: _set_stamp(row, last + 1))  # still in order, but no such image
+    _expect(rvio2("check", dataset), tracks, len(lines), "")
+
+
+def test_missing_file(dataset):
+    (dataset / "mav0/cam0/data.csv").unlink()
+    _expect(rvio2("check", dataset), dataset / "mav0/cam0/data.csv", None, "")
+
+
+def test_malformed_yaml(dataset):
+    cam = dataset / "mav0/cam0/sensor.yaml"
+    _edit_line(cam, 4, lambda row: "  cols: [4\n")
+    r = rvio2("check", dataset)
+    assert r.returncode == 2 and str(cam) in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
