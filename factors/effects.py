@@ -48,6 +48,7 @@ class Effect:
     meaning: str
     get: Callable[[Calibration, Calibration], np.ndarray]  # (calib, nominal) -> value
     set: Callable[[Calibration, Calibration, np.ndarray], None]  # in place
+    prior_sigma: float = 1.0  # σ of the estimator's prior on each parameter, around the nominal
 
     @property
     def dim(self) -> int:
@@ -119,37 +120,37 @@ EFFECTS: dict[str, Effect] = {
     e.name: e
     for e in [
         Effect("time_offset", ("t_d",), "s", "camera", "camera-IMU time offset: t_imu = t_cam + t_d",
-               lambda c, n: [c.t_d], _set_attr("t_d")),
+               lambda c, n: [c.t_d], _set_attr("t_d"), prior_sigma=0.02),
         Effect("rolling_shutter", ("t_r",), "s", "camera",
                "full-frame readout time: row v is exposed at t + t_d + (v/H) t_r",
-               lambda c, n: [c.t_r], _set_attr("t_r")),
+               lambda c, n: [c.t_r], _set_attr("t_r"), prior_sigma=0.03),
         Effect("extrinsic_rotation", ("dtheta_x", "dtheta_y", "dtheta_z"), "rad", "camera",
-               "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation),
+               "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation, prior_sigma=0.05),
         Effect("extrinsic_translation", ("dp_x", "dp_y", "dp_z"), "m", "camera",
                "p_I_C = p_I_C,nominal + δp",
                lambda c, n: c.p_I_C - n.p_I_C,
-               lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v)),
+               lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v), prior_sigma=0.1),
         Effect("focal_length", ("f_u", "f_v"), "px", "camera", "focal lengths (absolute)",
-               lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv")),
+               lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv"), prior_sigma=10.0),
         Effect("principal_point", ("c_u", "c_v"), "px", "camera", "principal point (absolute)",
-               lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv")),
+               lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv"), prior_sigma=10.0),
         Effect("radial_distortion", ("k1", "k2"), "", "camera",
                "radial distortion k1, k2 of the radial-tangential model (absolute)",
                lambda c, n: c.camera.dist[:2],
-               _set_cam("dist0", "dist1", radtan_only=True, effect="radial_distortion")),
+               _set_cam("dist0", "dist1", radtan_only=True, effect="radial_distortion"), prior_sigma=0.05),
         Effect("tangential_distortion", ("p1", "p2"), "", "camera",
                "tangential distortion p1, p2 of the radial-tangential model (absolute)",
                lambda c, n: c.camera.dist[2:4],
-               _set_cam("dist2", "dist3", radtan_only=True, effect="tangential_distortion")),
+               _set_cam("dist2", "dist3", radtan_only=True, effect="tangential_distortion"), prior_sigma=0.005),
         Effect("gyro_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "gyroscope scale and misalignment D_w (upper triangular), ω = D_w (ω_m − T_g a − b_g)",
-               lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w")),
+               lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w"), prior_sigma=0.02),
         Effect("accel_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "accelerometer scale and misalignment D_a (upper triangular), a = R_aI^T D_a (a_m − b_a)",
-               lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a")),
+               lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a"), prior_sigma=0.02),
         Effect("gyro_g_sensitivity", tuple(f"t{i}" for i in range(1, 10)), "rad/s per m/s²", "imu",
                "gravity sensitivity of the gyroscope T_g (column-major)",
-               lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg),
+               lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg, prior_sigma=0.005),
     ]
 }
 

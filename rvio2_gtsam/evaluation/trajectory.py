@@ -149,3 +149,19 @@ def from_evo(traj: PoseTrajectory3D, t0_ns: int | None = None) -> GroundTruth:
         p=np.asarray(traj.positions_xyz, dtype=float).copy(),
         q_wxyz=np.asarray(traj.orientations_quat_wxyz, dtype=float).copy(),
     )
+
+
+def interpolate(traj, t_ns) -> GroundTruth:
+    """``traj`` at the stamps ``t_ns`` (inside its span): slerp on rotations, linear on positions.
+    Used to compare an estimate at image times with ground truth sampled at IMU times."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    base = int(traj.t_ns[0])
+    t = (np.asarray(traj.t_ns) - base) * 1e-9
+    tq = (t_ns - base) * 1e-9
+    inside = (tq >= t[0]) & (tq <= t[-1])
+    tq = tq[inside]
+    R = Slerp(t, Rotation.from_quat(np.asarray(traj.q_wxyz)[:, [1, 2, 3, 0]]))(tq)
+    p = np.column_stack([np.interp(tq, t, traj.p[:, i]) for i in range(3)])
+    return GroundTruth(t_ns=t_ns[inside], p=p, q_wxyz=R.as_quat()[:, [3, 0, 1, 2]])

@@ -1,0 +1,300 @@
+"""The robocentric IMU term (R-VIO eq. 5–15, R-VIO2 §III-B eq. 11–21), pure numpy.
+
+Conventions (docs/conventions.md): right perturbations ``R = R̂ Exp(δθ)``, additive otherwise.
+
+Preintegration in ``R_k`` (= ``I`` at IMU time ``t_k + t_d``) over ``[t_k + t_d, t_{k+1} + t_d]``,
+zero-order hold on the samples (each value holds until the next sample; the first sub-interval
+starts at the interval start with the last sample at or before it, the last one is cut at the
+interval end), Euler steps exactly as GTSAM's ``ManifoldPreintegration`` (``NavState::update``):
+``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``, with the corrected
+signals of CONVENTIONS §3 (self-calibration paper eqs. 14–15):
+``a = R_aIᵀ D_a (a_m − b_a)``, ``ω = D_w (ω_m − b_g − T_g a)``.
+
+The Jacobians of ``(δθ, δp, δv)`` w.r.t. every parameter block (biases, IMU intrinsics and the
+time offset ``t_d``) are the exact derivatives of this discrete scheme, propagated alongside it;
+``t_d`` moves both interval ends, so only the first and last sub-interval lengths depend on it
+(``∂h_first/∂t_d = −1``, ``∂h_last/∂t_d = +1``, or 0 when one sub-interval spans the interval).
+The residual (docs/conventions.md, "IMU term") corrects the preintegration to first order in
+every block, as GTSAM does for the biases (Forster et al.), and is whitened by the caller with
+:func:`whiten` (R-VIO2 eq. 20–21).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from . import so3
+from .calibration import Calibration
+from .effects import get_effect, upper_triangular_from_vector
+
+IMU_EFFECTS: tuple[str, ...] = ("time_offset", "gyro_intrinsics", "accel_intrinsics", "gyro_g_sensitivity")
+BIAS_BLOCKS: tuple[str, ...] = ("b_g", "b_a")
+RESIDUAL_KEYS: tuple[str, ...] = ("g", "v0", "b_g0", "b_a0", "R_rel", "p_rel", "v1", "b_g1", "b_a1")
+
+_I3 = np.eye(3)
+# unit perturbations of the §5 layouts: D (upper triangular, d1..d6) and T_g (column-major t1..t9)
+_UPPER_BASIS = np.stack([upper_triangular_from_vector(np.eye(6)[k]) for k in range(6)])
+_TG_BASIS = np.stack([np.eye(9)[k].reshape(3, 3, order="F") for k in range(9)])
+
+
+@dataclass
+class ImuNoise:
+    """Continuous-time IMU noise densities (CONVENTIONS §3; Kalibr / EuRoC sensor.yaml)."""
+
+    gyro_noise_density: float  # σ_g  [rad/s/√Hz]
+    gyro_random_walk: float  # σ_wg [rad/s²/√Hz]
+    accel_noise_density: float  # σ_a  [m/s²/√Hz]
+    accel_random_walk: float  # σ_wa [m/s³/√Hz]
+
+
+@dataclass
+class ImuPreintegration:
+    """One interval's preintegrated motion, its linearization point, Jacobians and covariance.
+
+    ``jacobians[name]`` is (9, dim): rows ``[δθ (right tangent of dR), δp, δv]`` w.r.t. block
+    ``name`` ("b_g", "b_a", or an effect of :data:`IMU_EFFECTS`). ``cov`` is the 15×15 covariance
+    of ``[δθ, δp, δv, δb_g, δb_a]`` (R-VIO2 eq. 18–19)."""
+
+    dt: float  # t_{k+1} − t_k [s] (camera clock, = the IMU interval's length)
+    dR: np.ndarray
+    dp: np.ndarray
+    dv: np.ndarray
+    b_g: np.ndarray  # linearization point of the biases
+    b_a: np.ndarray
+    effect_values: dict[str, np.ndarray]  # linearization point of each enabled effect (factors.effects)
+    jacobians: dict[str, np.ndarray]
+    cov: np.ndarray
+    h: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the ZOH sub-interval lengths [s]
+
+    @property
+    def effects(self) -> tuple[str, ...]:
+        """The effects this preintegration carries Jacobians for."""
+        return tuple(self.effect_values)
+
+
+def _zoh_steps(t_ns: np.ndarray, t0_cam_ns: int, t1_cam_ns: int, t_d: float):
+    """Sample index, length and ``∂h/∂t_d`` of each ZOH sub-interval of ``[t0 + t_d, t1 + t_d]`` (R-VIO2 eq. 11)."""
+    t0_cam_ns, t1_cam_ns = int(t0_cam_ns), int(t1_cam_ns)
+    name = f"[{t0_cam_ns}, {t1_cam_ns}] ns (camera clock) + t_d = {t_d:.9g} s"
+    if t1_cam_ns <= t0_cam_ns:
+        raise ValueError(f"IMU interval {name}: the end is not after the start")
+    if t_ns.size == 0 or np.any(np.diff(t_ns) < 0):
+        raise ValueError(f"IMU interval {name}: IMU stamps must be non-empty and non-decreasing")
+    tau = (t_ns - t0_cam_ns) * 1e-9  # int64 difference first: exact, then seconds
+    s0, s1 = float(t_d), (t1_cam_ns - t0_cam_ns) * 1e-9 + float(t_d)
+    if tau[0] > s0 or tau[-1] < s1:
+        raise ValueError(
+            f"IMU samples [{int(t_ns[0])}, {int(t_ns[-1])}] ns do not cover the IMU interval {name} "
+            f"= [{t0_cam_ns + s0 * 1e9:.0f}, {t0_cam_ns + s1 * 1e9:.0f}] ns (IMU clock)")
+    i0 = int(np.searchsorted(tau, s0, side="right")) - 1  # last sample at or before the start
+    i1 = int(np.searchsorted(tau, s1, side="left"))  # first sample at or after the end
+    idx = np.arange(i0, i1)
+    h = np.diff(np.concatenate([[s0], tau[i0 + 1:i1], [s1]]))
+    dh = np.zeros(idx.size)
+    if idx.size > 1:
+        dh[0], dh[-1] = -1.0, 1.0
+    keep = h > 0  # duplicate stamps: the later sample holds
+    return idx[keep], h[keep], dh[keep]
+
+
+def _corrected(calib: Calibration, gyro, accel, b_g, b_a):
+    """``a = R_aIᵀ D_a (a_m − b_a)``, ``ω = D_w (ω_m − b_g − T_g a)`` and their raw parts (self-calibration paper eqs. 14–15)."""
+    a_raw = accel - b_a
+    a = a_raw @ (calib.R_aI.T @ calib.D_a).T
+    w_raw = gyro - b_g - a @ calib.T_g.T
+    return w_raw @ calib.D_w.T, a, w_raw, a_raw
+
+
+def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects):
+    """``∂[ω; a]/∂θ`` per sample (n, 6, P) for the blocks b_g, b_a, *effects, and the 6×6 bias part."""
+    M_a = calib.R_aI.T @ calib.D_a  # a = M_a (a_m − b_a)
+    K = calib.D_w @ calib.T_g  # ω depends on a through −K
+    U_bias = np.zeros((6, 6))
+    U_bias[0:3, 0:3] = -calib.D_w
+    U_bias[0:3, 3:6] = K @ M_a
+    U_bias[3:6, 3:6] = -M_a
+    n = a.shape[0]
+    blocks = [np.broadcast_to(U_bias, (n, 6, 6))]
+    for name in effects:
+        if name == "time_offset":
+            blocks.append(np.zeros((n, 6, 1)))
+        elif name == "gyro_intrinsics":  # ∂ω/∂d_k = E_k w_raw
+            dw = np.einsum("kij,nj->nik", _UPPER_BASIS, w_raw)
+            blocks.append(np.concatenate([dw, np.zeros((n, 3, 6))], axis=1))
+        elif name == "accel_intrinsics":  # ∂a/∂d_k = R_aIᵀ E_k a_raw, ∂ω = −K ∂a
+            da = np.einsum("ij,kjl,nl->nik", calib.R_aI.T, _UPPER_BASIS, a_raw)
+            blocks.append(np.concatenate([-np.einsum("ij,njk->nik", K, da), da], axis=1))
+        elif name == "gyro_g_sensitivity":  # ∂ω/∂t_k = −D_w E_k a
+            dw = -np.einsum("ij,kjl,nl->nik", calib.D_w, _TG_BASIS, a)
+            blocks.append(np.concatenate([dw, np.zeros((n, 3, 9))], axis=1))
+    return np.concatenate(blocks, axis=2), U_bias
+
+
+def _check_effects(effects) -> tuple[str, ...]:
+    """The enabled effects, deduplicated, in order; ValueError for one this term does not take."""
+    out = []
+    for name in ((effects,) if isinstance(effects, str) else effects):
+        get_effect(name)  # UnknownEffect (a ValueError) for a name outside CONVENTIONS §5
+        if name not in IMU_EFFECTS:
+            raise ValueError(f"effect {name!r} does not enter the IMU term (it takes: {', '.join(IMU_EFFECTS)})")
+        if name not in out:
+            out.append(name)
+    return tuple(out)
+
+
+def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calibration,
+                 nominal: Calibration, b_g, b_a, noise: ImuNoise, effects=()) -> ImuPreintegration:
+    """Preintegrate the IMU over image interval k in ``R_k``, with exact Jacobians and covariance (R-VIO eq. 11–15, R-VIO2 eq. 11–19)."""
+    effects = _check_effects(effects)
+    t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    idx, hs, dhs = _zoh_steps(t_ns, t0_cam_ns, t1_cam_ns, calib.t_d)
+    b_g = np.asarray(b_g, dtype=float).reshape(3)
+    b_a = np.asarray(b_a, dtype=float).reshape(3)
+    gyro = np.asarray(gyro, dtype=float).reshape(-1, 3)[idx]
+    accel = np.asarray(accel, dtype=float).reshape(-1, 3)[idx]
+    W, A, w_raw, a_raw = _corrected(calib, gyro, accel, b_g, b_a)
+    U, U_bias = _signal_jacobians(calib, w_raw, a_raw, A, effects)
+    dims = [3, 3] + [get_effect(e).dim for e in effects]
+    offsets = np.concatenate([[0], np.cumsum(dims)])
+    i_td = offsets[2 + effects.index("time_offset")] if "time_offset" in effects else None
+
+    N, P = hs.size, offsets[-1]
+    h1, h2 = hs[:, None, None], 0.5 * hs[:, None, None] ** 2
+    phis = W * hs[:, None]
+    E, Jr = so3.exp(phis), so3.right_jacobian(phis)
+    # the nominal Euler recursion; ΔR first (sequential), then Δv, Δp by cumulative sums
+    Rs = np.empty((N + 1, 3, 3))
+    Rs[0] = _I3
+    for n in range(N):
+        Rs[n + 1] = Rs[n] @ E[n]
+    Rn = Rs[:-1]  # ΔR at the start of each sub-step
+    Ra = np.einsum("nij,nj->ni", Rn, A)
+    vs = np.concatenate([np.zeros((1, 3)), np.cumsum(hs[:, None] * Ra, axis=0)])
+    p = np.sum(hs[:, None] * vs[:-1] + 0.5 * hs[:, None] ** 2 * Ra, axis=0)
+
+    # linearized Euler step in (δθ, δp, δv) and its input matrix (R-VIO eq. 13, discrete and exact)
+    RS = Rn @ so3.skew(A)  # ΔR ⌊a×⌋
+    F = np.zeros((N, 15, 15))
+    F[:, 0:3, 0:3] = np.swapaxes(E, 1, 2)
+    F[:, 3:6, 0:3] = -h2 * RS
+    F[:, 6:9, 0:3] = -h1 * RS
+    F[:, 3:6, 6:9] = h1 * _I3
+    F[:, range(3, 15), range(3, 15)] = 1.0
+    B = np.zeros((N, 9, 6))  # ∂(δθ, δp, δv)/∂(ω, a)
+    B[:, 0:3, 0:3] = h1 * Jr
+    B[:, 3:6, 3:6] = h2 * Rn
+    B[:, 6:9, 3:6] = h1 * Rn
+    Cin = B @ U  # (N, 9, P): what each sub-step adds to the parameter Jacobians
+    if i_td is not None:  # ∂(step)/∂h · ∂h/∂t_d at the old state (first and last sub-step only)
+        Cin[:, :, i_td] += dhs[:, None] * np.concatenate([W, vs[:-1] + hs[:, None] * Ra, Ra], axis=1)
+
+    # covariance (R-VIO2 eq. 18): white noise σ²/h per sub-step through the corrected signal,
+    # [δω; δa] = U_bias [n_g; n_a]; bias errors drive the state through B U_bias; random walk σ_w² h
+    F[:, 0:9, 9:15] = B @ U_bias
+    Qc = np.diag([noise.gyro_noise_density ** 2] * 3 + [noise.accel_noise_density ** 2] * 3)
+    Q = np.zeros((N, 15, 15))
+    Q[:, :9, :9] = B @ (U_bias @ Qc @ U_bias.T) @ np.swapaxes(B, 1, 2) / h1
+    q_bias = np.array([noise.gyro_random_walk ** 2] * 3 + [noise.accel_random_walk ** 2] * 3)
+    Q[:, range(9, 15), range(9, 15)] = q_bias * hs[:, None]
+
+    J = np.zeros((9, P))
+    cov = np.zeros((15, 15))
+    for n in range(N):
+        J = F[n, :9, :9] @ J + Cin[n]
+        cov = F[n] @ cov @ F[n].T + Q[n]
+    R, v = Rs[-1], vs[-1]
+    jac = {name: J[:, offsets[i]:offsets[i + 1]].copy() for i, name in enumerate(BIAS_BLOCKS + effects)}
+    values = {name: get_effect(name).value(calib, nominal) for name in effects}
+    return ImuPreintegration(dt=(int(t1_cam_ns) - int(t0_cam_ns)) * 1e-9, dR=R, dp=p, dv=v,
+                             b_g=b_g, b_a=b_a, effect_values=values, jacobians=jac,
+                             cov=0.5 * (cov + cov.T), h=hs)
+
+
+def _as_matrix(R) -> np.ndarray:
+    return np.asarray(R.matrix() if hasattr(R, "matrix") else R, dtype=float)
+
+
+def _deltas(pre: ImuPreintegration, b_g0, b_a0, effect_values) -> dict[str, np.ndarray]:
+    """``δθ_b`` = value − linearization value for every block of ``pre``."""
+    effect_values = dict(effect_values or {})
+    extra = set(effect_values) - set(pre.effect_values)
+    if extra:
+        raise ValueError(f"effect(s) {sorted(extra)} were not enabled when preintegrating "
+                         f"(enabled: {list(pre.effect_values)})")
+    out = {"b_g": np.asarray(b_g0, dtype=float).reshape(3) - pre.b_g,
+           "b_a": np.asarray(b_a0, dtype=float).reshape(3) - pre.b_a}
+    for name, lin in pre.effect_values.items():
+        out[name] = np.asarray(effect_values.get(name, lin), dtype=float).reshape(lin.shape) - lin
+    return out
+
+
+def corrected_delta(pre: ImuPreintegration, b_g0, b_a0, effect_values=None):
+    """First-order corrected ``(ΔR, Δp, Δv, φ)``: ``ΔR = dR Exp(Σ J_R δθ_b)``, ``Δp = dp + Σ J_p δθ_b`` (Forster et al. eq. 44)."""
+    deltas = _deltas(pre, b_g0, b_a0, effect_values)
+    c = sum(pre.jacobians[b] @ d for b, d in deltas.items())
+    return pre.dR @ so3.exp(c[0:3]), pre.dp + c[3:6], pre.dv + c[6:9], c[0:3]
+
+
+def imu_residual(pre: ImuPreintegration, g_Rk, v_Ik, b_g0, b_a0, R_rel, p_rel, v_Ik1, b_g1, b_a1,
+                 effect_values: Mapping[str, np.ndarray] | None = None, jacobians: bool = True):
+    """Unwhitened 15-residual of docs/conventions.md and its Jacobians (R-VIO2 eq. 16–17, in right perturbations)."""
+    g = np.asarray(g_Rk, dtype=float).reshape(3)
+    v0 = np.asarray(v_Ik, dtype=float).reshape(3)
+    v1 = np.asarray(v_Ik1, dtype=float).reshape(3)
+    R_rel = _as_matrix(R_rel)
+    dR, dp, dv, phi = corrected_delta(pre, b_g0, b_a0, effect_values)
+    T = pre.dt
+    r_R = so3.log(dR.T @ R_rel)
+    Rv1 = R_rel @ v1
+    r = np.concatenate([
+        r_R,
+        np.asarray(p_rel, dtype=float).reshape(3) - (v0 * T + 0.5 * T * T * g + dp),
+        Rv1 - (v0 + g * T + dv),
+        np.asarray(b_g1, dtype=float).reshape(3) - np.asarray(b_g0, dtype=float).reshape(3),
+        np.asarray(b_a1, dtype=float).reshape(3) - np.asarray(b_a0, dtype=float).reshape(3),
+    ])
+    if not jacobians:
+        return r, {}
+    Jri = so3.right_jacobian_inverse(r_R)
+    C = np.zeros((15, 9))  # ∂r/∂(correction c = Σ J_b δθ_b)
+    C[0:3, 0:3] = -Jri @ so3.exp(r_R).T @ so3.right_jacobian(phi)
+    C[3:6, 3:6] = -_I3
+    C[6:9, 6:9] = -_I3
+    Jd = {}
+    Z = np.zeros((15, 3))
+    Jd["g"] = Z.copy()
+    Jd["g"][3:6] = -0.5 * T * T * _I3
+    Jd["g"][6:9] = -T * _I3
+    Jd["v0"] = Z.copy()
+    Jd["v0"][3:6] = -T * _I3
+    Jd["v0"][6:9] = -_I3
+    Jd["b_g0"] = C @ pre.jacobians["b_g"]
+    Jd["b_g0"][9:12] -= _I3
+    Jd["b_a0"] = C @ pre.jacobians["b_a"]
+    Jd["b_a0"][12:15] -= _I3
+    Jd["R_rel"] = Z.copy()
+    Jd["R_rel"][0:3] = Jri
+    Jd["R_rel"][6:9] = -R_rel @ so3.skew(v1)
+    Jd["p_rel"] = Z.copy()
+    Jd["p_rel"][3:6] = _I3
+    Jd["v1"] = Z.copy()
+    Jd["v1"][6:9] = R_rel
+    Jd["b_g1"] = Z.copy()
+    Jd["b_g1"][9:12] = _I3
+    Jd["b_a1"] = Z.copy()
+    Jd["b_a1"][12:15] = _I3
+    for name in pre.effect_values:
+        Jd[name] = C @ pre.jacobians[name]
+    return r, Jd
+
+
+def whiten(r, J: Mapping[str, np.ndarray], cov):
+    """``L⁻¹ r`` and ``L⁻¹ J`` with ``cov = L Lᵀ``: the square-root cost term (R-VIO2 eq. 20–21)."""
+    L = np.linalg.cholesky(np.asarray(cov, dtype=float))
+    keys = list(J)
+    stacked = np.column_stack([np.asarray(r, dtype=float).reshape(-1, 1)] + [J[k] for k in keys])
+    out = np.linalg.solve(L, stacked)
+    cols = np.cumsum([1] + [J[k].shape[1] for k in keys])
+    return out[:, 0], {k: out[:, cols[i]:cols[i + 1]] for i, k in enumerate(keys)}

@@ -1,0 +1,53 @@
+"""``rvio2 run DATASET [--estimator smoother|filter|ekf] [--with NAME]... [--calib KALIBR_CAMCHAIN]
+--out DIR`` (CONVENTIONS §6): ``trajectory.tum``, ``summary.json`` and ``covariance.csv``
+(per image: the 3×3 covariances of orientation and position, the error conventions of
+rvio2_gtsam.evaluation)."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from factors.effects import EFFECT_NAMES, get_effect
+
+from ..estimator.model import model_for
+from ..estimator.run import ESTIMATORS, run_estimator, write_run
+from ..io import read_dataset, read_kalibr
+
+
+def add_dataset_arguments(p) -> None:
+    p.add_argument("dataset", type=Path)
+    p.add_argument("--with", dest="effects", action="append", default=[], metavar="NAME",
+                   help=f"add an effect to the model: {', '.join(EFFECT_NAMES)}")
+    p.add_argument("--calib", type=Path, help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
+    p.add_argument("--imu-calib", type=Path, help="Kalibr imu.yaml replacing imu0/sensor.yaml")
+    p.add_argument("--window", type=int, default=15, help="image steps in the window (default 15)")
+    p.add_argument("--init", choices=["rest", "groundtruth"], default="rest")
+    p.add_argument("--out", required=True, type=Path)
+
+
+def load(args):
+    """The data set (with a Kalibr calibration if given) and its model holding ``--with`` effects."""
+    for name in args.effects:
+        get_effect(name)  # UnknownEffect before any work
+    ds = read_dataset(args.dataset)
+    if args.calib is not None:
+        cam, imu = read_kalibr(args.calib, args.imu_calib, rate_hz=ds.camera_sensor.rate_hz if ds.camera_sensor else 0.0)
+        ds.camera_sensor = cam
+        ds.imu_sensor = imu or ds.imu_sensor
+    return ds, model_for(ds, args.effects)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="run an estimator on a data set", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--estimator", choices=ESTIMATORS, default="smoother")
+    add_dataset_arguments(p)
+
+
+def run(args) -> int:
+    ds, model = load(args)
+    result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True)
+    summary = write_run(args.out, result, ds)
+    print(json.dumps({k: summary[k] for k in ("estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step")}))
+    return 0

@@ -1,0 +1,1 @@
+"""What both estimators share: the model (effects held), initialization, the measurement schedule."""

@@ -1,0 +1,73 @@
+"""The model an estimator fits: the nominal calibration of the data set, the IMU and pixel
+noise, and exactly the effects of CONVENTIONS §5 it holds as variables (``with_effect``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from factors.calibration import Calibration
+from factors.effects import EFFECT_NAMES, get_effect
+from factors.imu_term import ImuNoise
+
+from ..calibration import calibration_from_sensors
+from ..types import Dataset
+
+PAPER_CONFIGURATION = ("time_offset", "extrinsic_rotation", "extrinsic_translation")  # R-VIO2's online calibration
+
+
+@dataclass(frozen=True)
+class Model:
+    """Nominal calibration + noise + the effects estimated online (none by default)."""
+
+    nominal: Calibration
+    imu_noise: ImuNoise
+    pixel_noise: float = 1.0
+    effects: tuple[str, ...] = ()
+    initial_values: dict = field(default_factory=dict)  # effect -> starting value (default: nominal)
+
+    def with_effect(self, name: str, initial=None) -> "Model":
+        """This model with effect ``name`` added as a variable (``UnknownEffect`` on a bad name)."""
+        effect = get_effect(name)
+        if name in self.effects:
+            return self
+        values = dict(self.initial_values)
+        if initial is not None:
+            effect.applied(self.nominal, self.nominal, initial)  # validates size
+            values[name] = np.asarray(initial, dtype=float)
+        ordered = tuple(n for n in EFFECT_NAMES if n in self.effects or n == name)
+        return replace(self, effects=ordered, initial_values=values)
+
+    def initial_effect_value(self, name: str) -> np.ndarray:
+        """The starting value of an effect's parameters (its nominal value unless given)."""
+        effect = get_effect(name)
+        if name in self.initial_values:
+            return np.asarray(self.initial_values[name], dtype=float)
+        return effect.nominal_value(self.nominal)
+
+    def calibration(self, values: dict[str, np.ndarray]) -> Calibration:
+        """The nominal calibration with the estimated effect ``values`` set."""
+        calib = self.nominal
+        for name, value in values.items():
+            calib = get_effect(name).applied(calib, self.nominal, value)
+        return calib
+
+    def effects_of(self, kind: tuple[str, ...]) -> tuple[str, ...]:
+        """The held effects that belong to a term (e.g. ``IMU_EFFECTS``)."""
+        return tuple(e for e in self.effects if e in kind)
+
+
+def model_for(dataset: Dataset, effects=(), initial_values=None) -> Model:
+    """The nominal model of a data set (its sensor.yaml files), holding ``effects``."""
+    if dataset.camera_sensor is None:
+        raise ValueError(f"{dataset.root}: no cam0 in this data set")
+    s = dataset.imu_sensor
+    model = Model(
+        nominal=calibration_from_sensors(dataset.camera_sensor, s),
+        imu_noise=ImuNoise(s.gyroscope_noise_density, s.gyroscope_random_walk,
+                           s.accelerometer_noise_density, s.accelerometer_random_walk),
+        pixel_noise=float(dataset.camera_sensor.pixel_noise),
+    )
+    for name in effects:
+        model = model.with_effect(name, (initial_values or {}).get(name))
+    return model

@@ -1,0 +1,77 @@
+"""Run an estimator on a data set and summarize it against ground truth (CONVENTIONS §6)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..evaluation.metrics import ate
+from ..evaluation.trajectory import interpolate
+from ..types import Dataset
+from .model import Model
+from .result import EstimatorResult
+
+ESTIMATORS = ("smoother", "filter", "ekf")
+
+
+def run_estimator(name: str, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
+                  progress: bool = False, **options) -> EstimatorResult:
+    """Run ``smoother`` (the GTSAM oracle), ``filter`` (square-root R-VIO2) or ``ekf`` (R-VIO)."""
+    if name == "smoother":
+        from ..smoother.oracle import OracleSmoother
+
+        return OracleSmoother(dataset, model, window, init, **options).run(progress=progress)
+    if name in ("filter", "ekf"):
+        try:
+            from ..filter import run_filter
+        except ImportError:
+            raise ValueError(f"estimator {name!r} is not available yet (issue 4); use --estimator smoother") from None
+        return run_filter(name, dataset, model, window=window, init=init, progress=progress, **options)
+    raise ValueError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
+
+
+def ate_against_groundtruth(result: EstimatorResult, dataset: Dataset):
+    """ATE after position-and-yaw alignment, or None without ground truth."""
+    if dataset.groundtruth is None:
+        return None
+    truth = interpolate(dataset.groundtruth, result.t_ns)
+    if len(truth) < 3:
+        return None
+    return ate(result.trajectory(), truth, alignment="posyaw", max_diff_ns=0)
+
+
+def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
+    """``summary.json`` of CONVENTIONS §6, plus ``dof``, ``chi2_by_term``, ``skipped``, ``steps``."""
+    a = ate_against_groundtruth(result, dataset)
+    finite = lambda x: None if x is None or not np.isfinite(x) else float(x)  # noqa: E731
+    return {
+        "estimator": result.estimator,
+        "model": list(result.model_effects),
+        "chi2_per_dof": finite(result.chi2_per_dof),
+        "ate_m": None if a is None else float(a.rmse_m),
+        "ate_deg": None if a is None else float(a.rmse_deg),
+        "ms_per_step": finite(result.ms_per_step),
+        "effects": {n: {"value": result.effects[n][-1].tolist(), "sigma": result.effect_sigmas[n][-1].tolist()}
+                    for n in result.model_effects},
+        "dof": int(result.dof),
+        "chi2_by_term": {k: {"chi2": float(c), "dim": int(d)} for k, (c, d) in result.chi2_by_term.items()},
+        "skipped": result.skipped,
+        "steps": int(len(result.t_ns)),
+    }
+
+
+def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset) -> dict:
+    """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``), written atomically."""
+    from ..io.tum import write_tum
+    from ..outputs import atomic_output_dir
+
+    summary = summary_json(result, dataset)
+    with atomic_output_dir(out_dir) as tmp:
+        write_tum(tmp / "trajectory.tum", result.trajectory())
+        cov = np.concatenate([result.cov_theta.reshape(-1, 9), result.cov_p.reshape(-1, 9)], axis=1)
+        header = "#timestamp [ns], cov_theta (3x3 row-major, rad^2), cov_p (3x3 row-major, m^2)"
+        rows = [f"{t}," + ",".join(repr(float(x)) for x in c) for t, c in zip(result.t_ns, cov)]
+        (tmp / "covariance.csv").write_text(header + "\n" + "\n".join(rows) + "\n")
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,490 @@
+"""factors.imu_term against GTSAM's preintegration, numerical derivatives, Monte Carlo and an
+analytic trajectory (R-VIO eq. 5–15, R-VIO2 eq. 11–21, docs/conventions.md "IMU term").
+
+About GTSAM (4.3.0 from PyPI): ``gtsam.PreintegratedImuMeasurements`` is built on
+``TangentPreintegration`` (it integrates θ ← θ + dexp⁻¹(θ) ω h in the tangent space), which is
+*not* the scheme of docs/conventions.md. ``gtsam.PreintegratedImuMeasurementsManifold``
+(``ManifoldPreintegration``, ``NavState::update``) integrates exactly
+``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``; that is the class
+we compare to at 1e-9. The default class is checked separately at the (measured) size of the
+difference between the two schemes.
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from factors import so3
+from factors.calibration import Calibration, CameraIntrinsics
+from factors.effects import get_effect, upper_triangular_from_vector
+from factors.imu_term import (IMU_EFFECTS, ImuNoise, ImuPreintegration, corrected_delta,
+                              imu_residual, preintegrate, whiten)
+from factors.imu_term import _zoh_steps
+
+CAM = CameraIntrinsics(752, 480, 458.654, 457.296, 367.215, 248.375)
+EUROC_NOISE = ImuNoise(1.6968e-4, 1.9393e-5, 2.0e-3, 3.0e-3)
+PERIOD_NS = 5_000_000  # 200 Hz
+T_START = 1_403_636_579_758_555_392  # an EuRoC-sized stamp: int64 arithmetic matters
+N_STATES = 60
+FLOOR = 1e-6  # relative-error floor: blocks whose entries are all < 1e-6 are compared absolutely
+
+
+def rel_err(J_a, J_n, floor=FLOOR):
+    """max |J_a − J_n| / max(max |J_n|, floor)."""
+    return float(np.max(np.abs(J_a - J_n)) / max(np.max(np.abs(J_n)), floor))
+
+
+def random_calibration(rng, td_max=0.004) -> tuple[Calibration, Calibration]:
+    """A nominal calibration and a perturbed one (every IMU effect non-trivial)."""
+    nominal = Calibration(CAM)
+    c = nominal.copy()
+    c.t_d = float(rng.uniform(-td_max, td_max))
+    c.D_w = upper_triangular_from_vector([1, 0, 1, 0, 0, 1] + rng.normal(0, 0.02, 6))
+    c.D_a = upper_triangular_from_vector([1, 0, 1, 0, 0, 1] + rng.normal(0, 0.02, 6))
+    c.T_g = rng.normal(0, 2e-3, (3, 3))
+    c.R_aI = so3.exp(rng.normal(0, 0.01, 3))
+    return c, nominal
+
+
+def random_imu(rng, n=60, gyro_scale=1.0):
+    """n samples at 200 Hz with slightly jittered stamps: rates ~1 rad/s, specific force ~10 m/s²."""
+    t = T_START + np.arange(n, dtype=np.int64) * PERIOD_NS + rng.integers(-20_000, 20_000, n)
+    gyro = rng.normal(0, gyro_scale, (n, 3))
+    accel = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 2.0, (n, 3))
+    return t, gyro, accel
+
+
+def random_interval(rng, t, n_samples=(10, 20)):
+    """A camera-clock interval of 10–20 sample periods, not aligned to the samples."""
+    t0 = int(t[8]) + int(rng.integers(0, PERIOD_NS))
+    return t0, t0 + int(rng.integers(*n_samples)) * PERIOD_NS + int(rng.integers(0, PERIOD_NS))
+
+
+def clear_of_samples(t, t0, t1, t_d, margin_ns=5_000):
+    """Both interval ends at least margin_ns from every sample (on the IMU clock)."""
+    ends = np.array([t0, t1], dtype=np.int64) + int(round(t_d * 1e9))
+    return np.min(np.abs(t[None, :] - ends[:, None])) > margin_ns
+
+
+def random_case(seed, effects=IMU_EFFECTS, noise=EUROC_NOISE):
+    """(inputs, preintegration) for one random state."""
+    rng = np.random.default_rng(seed)
+    calib, nominal = random_calibration(rng)
+    t, gyro, accel = random_imu(rng)
+    while True:
+        t0, t1 = random_interval(rng, t)
+        if clear_of_samples(t, t0, t1, calib.t_d):
+            break
+    b_g, b_a = rng.normal(0, 0.02, 3), rng.normal(0, 0.2, 3)
+    args = dict(t_ns=t, gyro=gyro, accel=accel, t0_cam_ns=t0, t1_cam_ns=t1, calib=calib,
+                nominal=nominal, b_g=b_g, b_a=b_a, noise=noise, effects=effects)
+    return args, preintegrate(**args), rng
+
+
+def flat(pre: ImuPreintegration, dR0) -> np.ndarray:
+    """(Log(dR0ᵀ dR), dp, dv): the right-tangent coordinates of a preintegration around dR0."""
+    return np.concatenate([so3.log(dR0.T @ pre.dR), pre.dp, pre.dv])
+
+
+def perturbed_args(args, block, value):
+    """args with parameter block ``block`` set to ``value``."""
+    out = dict(args)
+    if block in ("b_g", "b_a"):
+        out[block] = value
+    else:
+        out["calib"] = get_effect(block).applied(args["calib"], args["nominal"], value)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# GTSAM's own preintegration
+
+
+def gtsam_params(n_gravity, noise):
+    """ImuFactor parameters with gravity ``n_gravity`` (= g_Rk), white noise only, no integration noise."""
+    p = gtsam.PreintegrationParams(np.asarray(n_gravity, float))
+    p.setGyroscopeCovariance(noise.gyro_noise_density ** 2 * np.eye(3))
+    p.setAccelerometerCovariance(noise.accel_noise_density ** 2 * np.eye(3))
+    p.setIntegrationCovariance(np.zeros((3, 3)))
+    return p
+
+
+def feed(pim, args):
+    """The (sample, h) sequence of our ZOH scheme, into a GTSAM preintegrator."""
+    idx, hs, _ = _zoh_steps(np.asarray(args["t_ns"], np.int64), args["t0_cam_ns"], args["t1_cam_ns"],
+                            args["calib"].t_d)
+    for i, h in zip(idx, hs):
+        pim.integrateMeasurement(args["accel"][i], args["gyro"][i], float(h))
+    return pim
+
+
+def nominal_case(seed, noise=EUROC_NOISE):
+    """A random case with nominal IMU intrinsics (GTSAM has none) but t_d ≠ 0."""
+    rng = np.random.default_rng(seed)
+    calib, nominal = Calibration(CAM), Calibration(CAM)
+    calib.t_d = float(rng.uniform(-0.004, 0.004))
+    t, gyro, accel = random_imu(rng)
+    t0, t1 = random_interval(rng, t)
+    b_g, b_a = rng.normal(0, 0.02, 3), rng.normal(0, 0.2, 3)
+    args = dict(t_ns=t, gyro=gyro, accel=accel, t0_cam_ns=t0, t1_cam_ns=t1, calib=calib,
+                nominal=nominal, b_g=b_g, b_a=b_a, noise=noise)
+    return args, preintegrate(**args), rng
+
+
+def nav_to_ours(pre):
+    """GTSAM's NavState tangent is (δθ, ΔRᵀ δp, ΔRᵀ δv); ours is (δθ, δp, δv) in R_k: cov_g = T cov Tᵀ."""
+    T = np.eye(9)
+    T[3:6, 3:6] = pre.dR.T
+    T[6:9, 6:9] = pre.dR.T
+    return T
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_deltas_and_prediction_match_gtsam_manifold(seed):
+    args, pre, rng = nominal_case(seed)
+    g_Rk = so3.exp(rng.normal(0, 1, 3)) @ np.array([0, 0, -9.81])
+    v0 = rng.normal(0, 1, 3)
+    bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
+    pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params(g_Rk, EUROC_NOISE), bias), args)
+    assert abs(pim.deltaTij() - pre.dt) < 1e-12
+    assert np.abs(pim.deltaRij().matrix() - pre.dR).max() <= 1e-9
+    assert np.abs(pim.deltaPij() - pre.dp).max() <= 1e-9
+    assert np.abs(pim.deltaVij() - pre.dv).max() <= 1e-9
+    # prediction at the linearization bias and, first-order corrected, at another one
+    for dbg, dba in [(np.zeros(3), np.zeros(3)), (rng.normal(0, 2e-3, 3), rng.normal(0, 2e-2, 3))]:
+        b_g, b_a = args["b_g"] + dbg, args["b_a"] + dba
+        st = pim.predict(gtsam.NavState(gtsam.Rot3(), np.zeros(3), v0), gtsam.imuBias.ConstantBias(b_a, b_g))
+        dR, dp, dv, _ = corrected_delta(pre, b_g, b_a)
+        T = pre.dt
+        R_rel, p_rel, Rv1 = dR, v0 * T + 0.5 * g_Rk * T * T + dp, v0 + g_Rk * T + dv
+        assert np.abs(st.attitude().matrix() - R_rel).max() <= 1e-9
+        assert np.abs(st.position() - p_rel).max() <= 1e-9
+        assert np.abs(st.velocity() - Rv1).max() <= 1e-9
+        # ... and our residual vanishes at GTSAM's prediction
+        r, _ = imu_residual(pre, g_Rk, v0, b_g, b_a, st.attitude().matrix(), st.position(),
+                            st.attitude().matrix().T @ st.velocity(), b_g, b_a, jacobians=False)
+        assert np.abs(r).max() <= 1e-9
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_covariance_matches_gtsam_manifold(seed):
+    # Same scheme on both sides (ManifoldPreintegration: first-order propagation Σ ← A Σ Aᵀ +
+    # B (σ²/h) Bᵀ of the same Euler step, with exact A, B), so the only differences are the
+    # coordinates of the position/velocity errors (GTSAM: in the body frame at j, rotate by ΔRᵀ)
+    # and rounding: measured ≤ 3e-15 relative (max |ΔΣ| / max |Σ|, 20 cases); we allow 1e-10.
+    # ImuFactor's preintegration has no bias random walk: set it to zero for this comparison.
+    noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
+    args, pre, _ = nominal_case(seed, noise)
+    bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
+    pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params([0, 0, -9.81], noise), bias), args)
+    T = nav_to_ours(pre)
+    G = pim.preintMeasCov()
+    assert rel_err(T @ pre.cov[:9, :9] @ T.T, G, floor=0.0) <= 1e-10
+    # bias blocks: random walk σ_w² Δt, uncorrelated with the rest (no random walk here)
+    assert np.all(pre.cov[9:, :] == 0.0)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
+    # With bias random walks, the bias drift inside the interval (the residual corrects with the
+    # start bias only) adds to the (δθ, δp, δv) block (R-VIO2 eq. 18 propagates the 15-state).
+    # GTSAM's CombinedManifold preintegration does the same: its 9×9 block and bias blocks equal
+    # ours to rounding (measured ≤ 3e-16 relative). Its nav–bias cross blocks have the opposite
+    # sign to ours; test_covariance_monte_carlo shows ours is the covariance of our residual.
+    args, pre, _ = nominal_case(seed)
+    bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
+    p = gtsam.PreintegrationCombinedParams(np.array([0, 0, -9.81]))
+    p.setGyroscopeCovariance(EUROC_NOISE.gyro_noise_density ** 2 * np.eye(3))
+    p.setAccelerometerCovariance(EUROC_NOISE.accel_noise_density ** 2 * np.eye(3))
+    p.setIntegrationCovariance(np.zeros((3, 3)))
+    p.setBiasOmegaCovariance(EUROC_NOISE.gyro_random_walk ** 2 * np.eye(3))
+    p.setBiasAccCovariance(EUROC_NOISE.accel_random_walk ** 2 * np.eye(3))
+    pim = feed(gtsam.PreintegratedCombinedMeasurementsManifold(p, bias), args)
+    G = pim.preintMeasCov()
+    T = np.eye(15)
+    T[:9, :9] = nav_to_ours(pre)
+    P = np.eye(15)[[*range(9), 12, 13, 14, 9, 10, 11]]  # GTSAM orders the biases (acc, gyro)
+    C = P @ T @ pre.cov @ T.T @ P.T
+    assert rel_err(C[:9, :9], G[:9, :9], floor=0.0) <= 1e-10
+    assert rel_err(C[9:, 9:], G[9:, 9:], floor=0.0) <= 1e-10
+    assert rel_err(C[:9, 9:], -G[:9, 9:], floor=0.0) <= 1e-10
+    dt = pre.dt
+    assert np.allclose(np.diag(pre.cov)[9:12], EUROC_NOISE.gyro_random_walk ** 2 * dt, rtol=1e-12)
+    assert np.allclose(np.diag(pre.cov)[12:], EUROC_NOISE.accel_random_walk ** 2 * dt, rtol=1e-12)
+
+
+def test_default_gtsam_class_is_tangent_preintegration():
+    # The default PreintegratedImuMeasurements of gtsam 4.3 (TangentPreintegration) integrates a
+    # different (also first-order) scheme, θ ← θ + dexp⁻¹(θ) ω h. On these data (θ ~ 0.1 rad,
+    # ωh ~ 5e-3 rad) it differs from ours by up to 1.4e-6 rad in ΔR, 7e-9 m in Δp, 3e-7 m/s in Δv
+    # and 5e-5 (relative) in the covariance (its p, v errors are in R_k like ours; its rotation
+    # coordinates are additive in Log(ΔR)): far above rounding, far below the noise (σ_θ ~ 4e-5 rad).
+    noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
+    worst = np.zeros(4)
+    for seed in range(10):
+        args, pre, _ = nominal_case(seed, noise)
+        bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
+        pim = feed(gtsam.PreintegratedImuMeasurements(gtsam_params([0, 0, -9.81], noise), bias), args)
+        worst = np.maximum(worst, [
+            np.linalg.norm(so3.log(pim.deltaRij().matrix().T @ pre.dR)),
+            np.abs(pim.deltaPij() - pre.dp).max(), np.abs(pim.deltaVij() - pre.dv).max(),
+            rel_err(pre.cov[:9, :9], pim.preintMeasCov(), floor=0.0)])
+    assert worst[0] > 1e-8  # it really is another scheme
+    assert np.all(worst[:3] < 1e-5)
+    assert worst[3] < 1e-3
+
+
+# --------------------------------------------------------------------------------------------
+# Jacobians against central differences
+
+
+def numerical_block_jacobian(args, pre, block, eps):
+    """d (Log(dRᵀ dR(θ)), dp, dv) / dθ_block by re-integrating with the block perturbed."""
+    value = pre.b_g if block == "b_g" else pre.b_a if block == "b_a" else pre.effect_values[block]
+    cols = []
+    for j in range(value.size):
+        e = np.zeros(value.size)
+        e[j] = eps
+        fp = flat(preintegrate(**perturbed_args(args, block, value + e)), pre.dR)
+        fm = flat(preintegrate(**perturbed_args(args, block, value - e)), pre.dR)
+        cols.append((fp - fm) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
+STEPS = {"b_g": 1e-6, "b_a": 1e-5, "time_offset": 1e-6, "gyro_intrinsics": 1e-6,
+         "accel_intrinsics": 1e-6, "gyro_g_sensitivity": 1e-5}
+
+
+def test_preintegration_jacobians_numerical():
+    worst = {}
+    for seed in range(N_STATES):
+        args, pre, _ = random_case(1000 + seed)
+        assert set(pre.jacobians) == {"b_g", "b_a", *IMU_EFFECTS}
+        for block, J in pre.jacobians.items():
+            Jn = numerical_block_jacobian(args, pre, block, STEPS[block])
+            assert J.shape == Jn.shape == (9, get_effect(block).dim if block in IMU_EFFECTS else 3)
+            worst[block] = max(worst.get(block, 0.0), rel_err(J, Jn))
+    # measured worst over 60 states: b_g 3e-9, b_a 3e-10, time_offset 9e-11, gyro_intrinsics 2e-8,
+    # accel_intrinsics 4e-10, gyro_g_sensitivity 3e-11
+    assert max(worst.values()) <= 1e-6, worst
+
+
+def test_time_offset_jacobian_single_subinterval_and_shift():
+    # one sub-interval spanning the whole (short) interval: its length does not change with t_d
+    rng = np.random.default_rng(7)
+    calib, nominal = random_calibration(rng, td_max=0.0)
+    t, gyro, accel = random_imu(rng)
+    t0 = int(t[10]) + 1_000_000
+    args = dict(t_ns=t, gyro=gyro, accel=accel, t0_cam_ns=t0, t1_cam_ns=t0 + 2_000_000, calib=calib,
+                nominal=nominal, b_g=np.zeros(3), b_a=np.zeros(3), noise=EUROC_NOISE, effects=("time_offset",))
+    pre = preintegrate(**args)
+    assert pre.h.size == 1
+    assert np.all(pre.jacobians["time_offset"] == 0.0)
+    # t_d only shifts the window: t_d = x is the same as moving both camera stamps by x
+    calib2 = calib.copy()
+    calib2.t_d = 0.0012345
+    a = preintegrate(**{**args, "calib": calib2, "t1_cam_ns": t0 + 60_000_000})
+    b = preintegrate(**{**args, "t0_cam_ns": t0 + 1_234_500, "t1_cam_ns": t0 + 61_234_500})
+    assert np.abs(a.dR - b.dR).max() < 1e-12 and np.abs(a.dp - b.dp).max() < 1e-12
+    assert np.abs(a.dv - b.dv).max() < 1e-12 and np.allclose(a.h, b.h, atol=1e-12)
+
+
+def random_residual_state(pre, rng):
+    """Every argument of imu_residual near (but not at) the preintegrated prediction."""
+    T = pre.dt
+    g = so3.exp(rng.normal(0, 1, 3)) @ np.array([0, 0, -9.81])
+    v0 = rng.normal(0, 1, 3)
+    R_rel = pre.dR @ so3.exp(rng.normal(0, 0.05, 3))
+    p_rel = v0 * T + 0.5 * g * T * T + pre.dp + rng.normal(0, 0.05, 3)
+    v1 = R_rel.T @ (v0 + g * T + pre.dv + rng.normal(0, 0.05, 3))
+    state = {"g": g, "v0": v0, "b_g0": pre.b_g + rng.normal(0, 2e-3, 3), "b_a0": pre.b_a + rng.normal(0, 2e-2, 3),
+             "R_rel": R_rel, "p_rel": p_rel, "v1": v1,
+             "b_g1": pre.b_g + rng.normal(0, 2e-3, 3), "b_a1": pre.b_a + rng.normal(0, 2e-2, 3)}
+    effects = {name: val + rng.normal(0, 1e-3 if name == "time_offset" else 5e-3, val.size)
+               for name, val in pre.effect_values.items()}
+    return state, effects
+
+
+def residual_of(pre, state, effects):
+    s = state
+    return imu_residual(pre, s["g"], s["v0"], s["b_g0"], s["b_a0"], s["R_rel"], s["p_rel"], s["v1"],
+                        s["b_g1"], s["b_a1"], effect_values=effects)
+
+
+def test_residual_jacobians_numerical():
+    eps = 1e-6
+    worst = {}
+    for seed in range(N_STATES):
+        _, pre, rng = random_case(2000 + seed)
+        state, effects = random_residual_state(pre, rng)
+        r, J = residual_of(pre, state, effects)
+        assert r.shape == (15,)
+        assert set(J) == {"g", "v0", "b_g0", "b_a0", "R_rel", "p_rel", "v1", "b_g1", "b_a1", *IMU_EFFECTS}
+        for key in J:
+            is_effect = key in pre.effect_values
+            x = effects[key] if is_effect else state[key]
+            dim = 3 if key == "R_rel" else x.size
+            cols = []
+            for j in range(dim):
+                e = np.zeros(dim)
+                e[j] = eps
+                rs = []
+                for sgn in (1, -1):
+                    xp = x @ so3.exp(sgn * e) if key == "R_rel" else x + sgn * e
+                    s2, e2 = (state, {**effects, key: xp}) if is_effect else ({**state, key: xp}, effects)
+                    rs.append(residual_of(pre, s2, e2)[0])
+                cols.append((rs[0] - rs[1]) / (2 * eps))
+            Jn = np.stack(cols, axis=1)
+            assert J[key].shape == Jn.shape == (15, dim)
+            worst[key] = max(worst.get(key, 0.0), rel_err(J[key], Jn))
+    # measured worst over 60 states: ≤ 1.3e-8 (gyro_intrinsics), ≤ 4e-9 for every other key
+    assert max(worst.values()) <= 1e-6, worst
+
+
+def test_residual_is_zero_at_prediction_and_effects_optional():
+    _, pre, rng = random_case(5, effects=("gyro_intrinsics",))
+    assert set(pre.jacobians) == {"b_g", "b_a", "gyro_intrinsics"}
+    T, g, v0 = pre.dt, np.array([0.3, 0.1, -9.8]), rng.normal(0, 1, 3)
+    r, J = imu_residual(pre, g, v0, pre.b_g, pre.b_a, pre.dR, v0 * T + 0.5 * g * T * T + pre.dp,
+                        pre.dR.T @ (v0 + g * T + pre.dv), pre.b_g, pre.b_a)
+    assert np.abs(r).max() < 1e-12
+    assert "gyro_intrinsics" in J and "time_offset" not in J
+    with pytest.raises(ValueError, match="time_offset"):
+        imu_residual(pre, g, v0, pre.b_g, pre.b_a, pre.dR, pre.dp, pre.dv, pre.b_g, pre.b_a,
+                     effect_values={"time_offset": np.zeros(1)})
+
+
+def test_whiten_is_square_root_form():
+    _, pre, rng = random_case(3)
+    state, effects = random_residual_state(pre, rng)
+    r, J = residual_of(pre, state, effects)
+    rw, Jw = whiten(r, J, pre.cov)
+    info = np.linalg.inv(pre.cov)
+    assert np.isclose(rw @ rw, r @ info @ r, rtol=1e-8)
+    for k in J:
+        assert np.allclose(Jw[k].T @ Jw[k], J[k].T @ info @ J[k], rtol=1e-6, atol=1e-9 * np.abs(J[k].T @ info @ J[k]).max())
+    L = np.linalg.cholesky(pre.cov)
+    assert np.allclose(L @ rw, r, rtol=1e-10, atol=1e-14)
+
+
+# --------------------------------------------------------------------------------------------
+# The covariance is the covariance of the residual at the truth (Monte Carlo)
+
+
+def test_covariance_monte_carlo():
+    # Large noise and random walks so that the bias–state correlations (~ −0.8) are far from zero;
+    # white noise σ²/h per sub-step (the model's discretization), bias path = random walk per step.
+    rng = np.random.default_rng(11)
+    noise = ImuNoise(1e-3, 5e-2, 1e-2, 5e-1)
+    calib, nominal = random_calibration(rng)
+    t, gyro_true, acc_true = random_imu(rng)
+    t0, t1 = random_interval(rng, t)
+    zero = np.zeros(3)
+    args = dict(t_ns=t, gyro=gyro_true, accel=acc_true, t0_cam_ns=t0, t1_cam_ns=t1, calib=calib,
+                nominal=nominal, b_g=zero, b_a=zero, noise=noise)
+    truth = preintegrate(**args)  # noise-free ZOH motion with zero bias: the truth
+    idx, hs, _ = _zoh_steps(t, t0, t1, calib.t_d)
+    T, g, v0 = truth.dt, np.array([0.0, 0.0, -9.81]), np.array([1.0, -0.5, 0.2])
+    R_rel, p_rel = truth.dR, v0 * T + 0.5 * g * T * T + truth.dp
+    v1 = R_rel.T @ (v0 + g * T + truth.dv)
+    # gyro_true, acc_true are the noise-free, bias-free readings of the truth; CONVENTIONS §3 adds
+    # b + n to them (ω_m = T_w ω + T_g a + b_g + n_g with the *true* a: the accel noise reaches the
+    # corrected ω through T_g only inside the estimator, as the model says)
+    n_mc, rs = 3000, []
+    for _ in range(n_mc):
+        sq = np.sqrt(hs)[:, None]
+        bg_path = np.cumsum(np.vstack([zero, rng.normal(0, noise.gyro_random_walk, (hs.size, 3)) * sq]), 0)
+        ba_path = np.cumsum(np.vstack([zero, rng.normal(0, noise.accel_random_walk, (hs.size, 3)) * sq]), 0)
+        gm, am = gyro_true.copy(), acc_true.copy()
+        gm[idx] += bg_path[:-1] + rng.normal(0, noise.gyro_noise_density, (hs.size, 3)) / sq
+        am[idx] += ba_path[:-1] + rng.normal(0, noise.accel_noise_density, (hs.size, 3)) / sq
+        pre = preintegrate(**{**args, "gyro": gm, "accel": am})
+        r, _ = imu_residual(pre, g, v0, zero, zero, R_rel, p_rel, v1, bg_path[-1], ba_path[-1], jacobians=False)
+        rs.append(r)
+    C = np.cov(np.array(rs).T)
+    d = np.sqrt(np.diag(truth.cov))
+    corr_model, corr_mc = truth.cov / np.outer(d, d), C / np.outer(d, d)
+    # standard error of a sample correlation ~ 1/√n ≈ 0.018; of a variance ratio ~ √(2/n) ≈ 0.026
+    assert np.abs(corr_mc - corr_model).max() < 0.08
+    assert np.all(np.abs(np.diag(C) / np.diag(truth.cov) - 1) < 0.12)
+    assert corr_model[0, 9] < -0.3  # the cross terms are really tested
+
+
+# --------------------------------------------------------------------------------------------
+# Zero noise: an analytic motion
+
+
+def analytic_motion(t):
+    """R_GI(t) = Exp(α(t) e_z) Exp(β(t) e_x), p(t) smooth; body rate and specific force in closed form."""
+    t = np.asarray(t, float)
+    al, dal = 0.8 * np.sin(1.3 * t), 0.8 * 1.3 * np.cos(1.3 * t)
+    be, dbe = 0.5 * np.sin(2.1 * t + 0.3), 0.5 * 2.1 * np.cos(2.1 * t + 0.3)
+    ez, ex = np.array([0, 0, 1.0]), np.array([1.0, 0, 0])
+    Ra, Rb = so3.exp(al[..., None] * ez), so3.exp(be[..., None] * ex)
+    R = Ra @ Rb
+    omega = np.einsum("...ji,j->...i", Rb, ez) * dal[..., None] + ex * dbe[..., None]  # Rbᵀ α̇ e_z + β̇ e_x
+    w = np.array([0.9, 1.4, 2.0])
+    amp = np.array([1.0, 0.7, 0.4])
+    p = amp * np.sin(w * t[..., None])
+    v = amp * w * np.cos(w * t[..., None])
+    acc = -amp * w ** 2 * np.sin(w * t[..., None])
+    g_G = np.array([0, 0, -9.81])
+    f_I = np.einsum("...ji,...j->...i", R, acc - g_G)
+    return R, p, v, omega, f_I
+
+
+def euler_error(rate_hz, t_d=0.0017):
+    """Residual norm per row group of the noise-free preintegration of the analytic motion."""
+    calib, nominal = Calibration(CAM), Calibration(CAM)
+    calib.t_d = t_d
+    period = int(round(1e9 / rate_hz))
+    t_ns = np.arange(0, int(1.2e9), period, dtype=np.int64) + T_START
+    s = (t_ns - T_START) * 1e-9
+    _, _, _, omega, f_I = analytic_motion(s)
+    b_g, b_a = np.array([0.01, -0.02, 0.005]), np.array([0.1, 0.05, -0.2])
+    t0 = T_START + 300_123_457  # not aligned to samples
+    t1 = t0 + 100_000_000
+    pre = preintegrate(t_ns, omega + b_g, f_I + b_a, t0, t1, calib, nominal, b_g, b_a, EUROC_NOISE)
+    ta, tb = (t0 - T_START) * 1e-9 + t_d, (t1 - T_START) * 1e-9 + t_d
+    Ra, pa, va, _, _ = analytic_motion(np.array([ta]))
+    Rb, pb, vb, _, _ = analytic_motion(np.array([tb]))
+    Ra, Rb, pa, pb, va, vb = Ra[0], Rb[0], pa[0], pb[0], va[0], vb[0]
+    r, _ = imu_residual(pre, Ra.T @ np.array([0, 0, -9.81]), Ra.T @ va, b_g, b_a, Ra.T @ Rb,
+                        Ra.T @ (pb - pa), Rb.T @ vb, b_g, b_a, jacobians=False)
+    return np.array([np.linalg.norm(r[0:3]), np.linalg.norm(r[3:6]), np.linalg.norm(r[6:9])])
+
+
+def test_noise_free_analytic_motion_first_order():
+    e1, e2, e4 = euler_error(1000), euler_error(2000), euler_error(4000)
+    # zero-order hold + Euler: errors O(h). At 1 kHz over 0.1 s (|ω| ~ 1–1.5 rad/s, |ȧ| ~ 10 m/s³)
+    # measured 1.0e-4 rad, 7.0e-6 m, 1.3e-4 m/s, halving (ratio 2.00 ± 0.003) with each doubling:
+    assert e1[0] < 1e-3 and e1[1] < 1e-4 and e1[2] < 2e-3, e1
+    assert np.all(np.abs(e1 / e2 - 2) < 0.3), e1 / e2  # ~linear in the sample period
+    assert np.all(np.abs(e2 / e4 - 2) < 0.3), e2 / e4
+    assert np.all(np.abs(euler_error(1000, 0.0)) < 2e-3)
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input
+
+
+def test_interval_not_covered_raises():
+    rng = np.random.default_rng(0)
+    calib, nominal = random_calibration(rng, td_max=0.0)
+    t, gyro, accel = random_imu(rng, n=30)
+    kw = dict(calib=calib, nominal=nominal, b_g=np.zeros(3), b_a=np.zeros(3), noise=EUROC_NOISE)
+    with pytest.raises(ValueError, match=r"do not cover.*\[" + str(int(t[0]) - 1_000_000)):
+        preintegrate(t, gyro, accel, int(t[0]) - 1_000_000, int(t[5]), **kw)  # starts before the data
+    with pytest.raises(ValueError, match="do not cover"):
+        preintegrate(t, gyro, accel, int(t[20]), int(t[-1]) + 1, **kw)  # ends after the data
+    late = calib.copy()
+    late.t_d = 0.01  # the IMU window moves past the last sample
+    with pytest.raises(ValueError, match="do not cover"):
+        preintegrate(t, gyro, accel, int(t[20]), int(t[-1]) - 5_000_000, **{**kw, "calib": late})
+    with pytest.raises(ValueError, match="not after"):
+        preintegrate(t, gyro, accel, int(t[10]), int(t[10]), **kw)
+    with pytest.raises(ValueError, match="IMU term"):
+        preintegrate(t, gyro, accel, int(t[5]), int(t[10]), **kw, effects=("focal_length",))
+    with pytest.raises(ValueError, match="unknown effect"):
+        preintegrate(t, gyro, accel, int(t[5]), int(t[10]), **kw, effects=("gravity_wobble",))
