@@ -87,8 +87,9 @@ def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int
 
 
 def composition_factor(keys_k: tuple[int, int, int], rel: tuple[int, int], keys_k1: tuple[int, int, int],
-                       sigma: float) -> gtsam.CustomFactor:
-    """Composition (R-VIO2 eq. 42–44) between per-step global states, as a tight factor."""
+                       sigmas) -> gtsam.CustomFactor:
+    """Composition (R-VIO2 eq. 42–44) between per-step global states, as a tight factor; ``sigmas``
+    = (rotation, position, gravity)."""
     keys = [*keys_k, *rel, *keys_k1]
     kinds = [ROT, VEC, VEC, ROT, VEC, ROT, VEC, VEC]
     names = ("R_G_Rk", "p_Rk_G", "g_Rk", "R_rel", "p_rel", "R_G_Rk1", "p_Rk1_G", "g_Rk1")
@@ -97,7 +98,7 @@ def composition_factor(keys_k: tuple[int, int, int], rel: tuple[int, int], keys_
         r, J = composition_residual(*x, jacobians=want)
         return r, ([J[n] for n in names] if want else None)
 
-    return custom_factor(keys, kinds, gtsam.noiseModel.Isotropic.Sigma(9, sigma), fn)
+    return custom_factor(keys, kinds, gtsam.noiseModel.Diagonal.Sigmas(np.repeat(np.asarray(sigmas, float), 3)), fn)
 
 
 def prior_factor(R: np.ndarray, r: np.ndarray, keys: Sequence[int], kinds: Sequence[str],

@@ -2,18 +2,39 @@
 
 Conventions (docs/conventions.md): right perturbations ``R = R̂ Exp(δθ)``, additive otherwise.
 
-Preintegration in ``R_k`` (= ``I`` at IMU time ``t_k + t_d``) over ``[t_k + t_d, t_{k+1} + t_d]``,
-zero-order hold on the samples (each value holds until the next sample; the first sub-interval
-starts at the interval start with the last sample at or before it, the last one is cut at the
-interval end), Euler steps exactly as GTSAM's ``ManifoldPreintegration`` (``NavState::update``):
+Preintegration in ``R_k`` (= ``I`` at IMU time ``t_k + t_d``) over ``[t_k + t_d, t_{k+1} + t_d]``.
+The samples are instantaneous values of the signal at their stamps, so the raw signal
+``(ω_m, a_m)`` is their linear interpolation in time (a zero-order hold would lag it by half a
+sample). The interval is cut at every sample stamp inside it; on each sub-interval ``[s, e]`` of
+length ``h`` the Euler step takes the MEAN of the interpolated raw signal at ``s`` and at ``e``
+(the mean of two consecutive samples inside; at the interval ends the boundary value is
+interpolated between the two samples around the end). The Euler step is exactly GTSAM's
+``ManifoldPreintegration`` (``NavState::update``) fed that (mean, h) sequence:
 ``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``, with the corrected
-signals of CONVENTIONS §3 (self-calibration paper eqs. 14–15):
+signals of CONVENTIONS §3 (self-calibration paper eqs. 14–15) applied to the mean raw signal
+(the correction is affine, so this equals correcting first):
 ``a = R_aIᵀ D_a (a_m − b_a)``, ``ω = D_w (ω_m − b_g − T_g a)``.
+Coverage needs a sample at or before the start and one at or after the end. At duplicate
+stamps the signal jumps: a sub-interval uses the later sample at its start and the earlier at its end.
 
 The Jacobians of ``(δθ, δp, δv)`` w.r.t. every parameter block (biases, IMU intrinsics and the
-time offset ``t_d``) are the exact derivatives of this discrete scheme, propagated alongside it;
-``t_d`` moves both interval ends, so only the first and last sub-interval lengths depend on it
-(``∂h_first/∂t_d = −1``, ``∂h_last/∂t_d = +1``, or 0 when one sub-interval spans the interval).
+time offset ``t_d``) are the exact derivatives of this discrete scheme, propagated alongside it.
+``t_d`` moves both interval ends: the first and last sub-interval lengths change
+(``∂h_first/∂t_d = −1``, ``∂h_last/∂t_d = +1``, 0 when one sub-interval spans the interval) and
+so do the interpolated boundary values, hence the first and last mean signals
+(``∂mean/∂t_d = ½ (x_b − x_a)/(τ_b − τ_a)`` on the segment ``[τ_a, τ_b]`` holding the end, twice
+that when one sub-interval spans the interval). The derivative is that of the smooth branch:
+an end exactly on a sample stamp is a kink of the interpolated signal.
+
+Noise: white noise of density σ enters each sub-step's mean signal as independent noise of
+variance ``σ²/h`` (the discretization GTSAM uses), bias random walk ``σ_w² h`` per sub-step.
+Averaging two samples makes consecutive sub-steps share a sample, which this ignores: with
+independent σ/√Δt noise on the samples the (δθ, δp, δv) variances are a few per cent smaller
+than modelled (slightly conservative; tests/test_imu_term.py checks χ² at the simulator's truth).
+
+Accuracy (noise-free): ΔR is second order in the sample period, Δp and Δv stay first order:
+the mean (≈ mid-sub-step) specific force is rotated with ΔR at the sub-step START, missing
+``½ h² ΔR ⌊ω×⌋ a`` per step (the zero-order hold had ΔR and a both at the start).
 The residual (docs/conventions.md, "IMU term") corrects the preintegration to first order in
 every block, as GTSAM does for the biases (Forster et al.), and is whitened by the caller with
 :func:`whiten` (R-VIO2 eq. 20–21).
@@ -66,7 +87,7 @@ class ImuPreintegration:
     effect_values: dict[str, np.ndarray]  # linearization point of each enabled effect (factors.effects)
     jacobians: dict[str, np.ndarray]
     cov: np.ndarray
-    h: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the ZOH sub-interval lengths [s]
+    h: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the sub-interval lengths [s]
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -74,8 +95,29 @@ class ImuPreintegration:
         return tuple(self.effect_values)
 
 
-def _zoh_steps(t_ns: np.ndarray, t0_cam_ns: int, t1_cam_ns: int, t_d: float):
-    """Sample index, length and ``∂h/∂t_d`` of each ZOH sub-interval of ``[t0 + t_d, t1 + t_d]`` (R-VIO2 eq. 11)."""
+@dataclass(frozen=True)
+class _Steps:
+    """The sub-intervals of one IMU interval: sub-step ``n`` spans ``h[n]`` inside the sample
+    segment ``[τ_a, τ_{a+1}]`` (``a = a[n]``) and its raw signal is ``x_a + μ (x_{a+1} − x_a)``."""
+
+    a: np.ndarray  # (N,) index of the sample at the start of the segment holding each sub-step
+    mu: np.ndarray  # (N,) weight of sample a+1 in the sub-step's mean signal
+    h: np.ndarray  # (N,) sub-interval lengths [s]
+    dh: np.ndarray  # (N,) ∂h/∂t_d
+    dmu: np.ndarray  # (N,) ∂μ/∂t_d [1/s]
+
+    def mean(self, x: np.ndarray) -> np.ndarray:
+        """The mean interpolated signal of each sub-step, (N, 3), from the samples ``x`` (n, 3)."""
+        xa = x[self.a]
+        return xa + self.mu[:, None] * (x[self.a + 1] - xa)
+
+    def mean_rate(self, x: np.ndarray) -> np.ndarray:
+        """``∂mean/∂t_d`` of each sub-step, (N, 3)."""
+        return self.dmu[:, None] * (x[self.a + 1] - x[self.a])
+
+
+def _midpoint_steps(t_ns: np.ndarray, t0_cam_ns: int, t1_cam_ns: int, t_d: float) -> _Steps:
+    """The sub-intervals of ``[t0 + t_d, t1 + t_d]`` cut at the sample stamps, their mean-signal weights and ``t_d`` derivatives (R-VIO2 eq. 11)."""
     t0_cam_ns, t1_cam_ns = int(t0_cam_ns), int(t1_cam_ns)
     name = f"[{t0_cam_ns}, {t1_cam_ns}] ns (camera clock) + t_d = {t_d:.9g} s"
     if t1_cam_ns <= t0_cam_ns:
@@ -87,16 +129,24 @@ def _zoh_steps(t_ns: np.ndarray, t0_cam_ns: int, t1_cam_ns: int, t_d: float):
     if tau[0] > s0 or tau[-1] < s1:
         raise ValueError(
             f"IMU samples [{int(t_ns[0])}, {int(t_ns[-1])}] ns do not cover the IMU interval {name} "
-            f"= [{t0_cam_ns + s0 * 1e9:.0f}, {t0_cam_ns + s1 * 1e9:.0f}] ns (IMU clock)")
-    i0 = int(np.searchsorted(tau, s0, side="right")) - 1  # last sample at or before the start
-    i1 = int(np.searchsorted(tau, s1, side="left"))  # first sample at or after the end
-    idx = np.arange(i0, i1)
-    h = np.diff(np.concatenate([[s0], tau[i0 + 1:i1], [s1]]))
-    dh = np.zeros(idx.size)
-    if idx.size > 1:
+            f"= [{t0_cam_ns + s0 * 1e9:.0f}, {t0_cam_ns + s1 * 1e9:.0f}] ns (IMU clock) "
+            f"(the interpolation needs a sample at or before the start and one at or after the end)")
+    lo = int(np.searchsorted(tau, s0, side="right"))  # first sample after the start
+    hi = int(np.searchsorted(tau, s1, side="left"))  # first sample at or after the end
+    cuts = np.unique(np.concatenate([[s0], tau[lo:hi], [s1]]))  # distinct, sorted
+    start, end = cuts[:-1], cuts[1:]
+    # the segment [τ_a, τ_{a+1}] holding [start, end]: a = last sample at or before the start
+    # (the later one of duplicates); no stamp lies inside (start, end), so τ_{a+1} ≥ end
+    a = np.searchsorted(tau, start, side="right") - 1
+    width = tau[a + 1] - tau[a]
+    mu = 0.5 * ((start - tau[a]) + (end - tau[a])) / width
+    N = start.size
+    dh, dmu = np.zeros(N), np.zeros(N)
+    dmu[0] += 0.5 / width[0]  # the start moves with t_d ...
+    dmu[-1] += 0.5 / width[-1]  # ... and so does the end
+    if N > 1:
         dh[0], dh[-1] = -1.0, 1.0
-    keep = h > 0  # duplicate stamps: the later sample holds
-    return idx[keep], h[keep], dh[keep]
+    return _Steps(a=a, mu=mu, h=end - start, dh=dh, dmu=dmu)
 
 
 def _corrected(calib: Calibration, gyro, accel, b_g, b_a):
@@ -107,8 +157,10 @@ def _corrected(calib: Calibration, gyro, accel, b_g, b_a):
     return w_raw @ calib.D_w.T, a, w_raw, a_raw
 
 
-def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects):
-    """``∂[ω; a]/∂θ`` per sample (n, 6, P) for the blocks b_g, b_a, *effects, and the 6×6 bias part."""
+def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects, dgyro=None, daccel=None):
+    """``∂[ω; a]/∂θ`` per sub-step (n, 6, P) for the blocks b_g, b_a, *effects, and the 6×6 bias part.
+
+    ``dgyro``, ``daccel`` (n, 3): ``∂(mean raw signal)/∂t_d`` of each sub-step (zero when omitted)."""
     M_a = calib.R_aI.T @ calib.D_a  # a = M_a (a_m − b_a)
     K = calib.D_w @ calib.T_g  # ω depends on a through −K
     U_bias = np.zeros((6, 6))
@@ -118,8 +170,11 @@ def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects):
     n = a.shape[0]
     blocks = [np.broadcast_to(U_bias, (n, 6, 6))]
     for name in effects:
-        if name == "time_offset":
-            blocks.append(np.zeros((n, 6, 1)))
+        if name == "time_offset":  # the raw signal moves with t_d; the correction is affine in it
+            dg = np.zeros((n, 3)) if dgyro is None else np.asarray(dgyro, dtype=float)
+            da = np.zeros((n, 3)) if daccel is None else np.asarray(daccel, dtype=float) @ M_a.T
+            dw = (dg - da @ calib.T_g.T) @ calib.D_w.T
+            blocks.append(np.concatenate([dw, da], axis=1)[:, :, None])
         elif name == "gyro_intrinsics":  # ∂ω/∂d_k = E_k w_raw
             dw = np.einsum("kij,nj->nik", _UPPER_BASIS, w_raw)
             blocks.append(np.concatenate([dw, np.zeros((n, 3, 6))], axis=1))
@@ -149,13 +204,23 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     """Preintegrate the IMU over image interval k in ``R_k``, with exact Jacobians and covariance (R-VIO eq. 11–15, R-VIO2 eq. 11–19)."""
     effects = _check_effects(effects)
     t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
-    idx, hs, dhs = _zoh_steps(t_ns, t0_cam_ns, t1_cam_ns, calib.t_d)
+    steps = _midpoint_steps(t_ns, t0_cam_ns, t1_cam_ns, calib.t_d)
+    gyro = np.asarray(gyro, dtype=float).reshape(-1, 3)
+    accel = np.asarray(accel, dtype=float).reshape(-1, 3)
+    return _integrate(steps.mean(gyro), steps.mean(accel), steps.h, steps.dh, steps.mean_rate(gyro),
+                      steps.mean_rate(accel), (int(t1_cam_ns) - int(t0_cam_ns)) * 1e-9, calib, nominal,
+                      b_g, b_a, noise, effects)
+
+
+def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibration, nominal: Calibration,
+               b_g, b_a, noise: ImuNoise, effects: tuple[str, ...]) -> ImuPreintegration:
+    """The Euler recursion over sub-steps with raw mean signals ``gyro``, ``accel`` (N, 3), lengths
+    ``hs`` and the ``t_d`` derivatives ``dhs``, ``dgyro``, ``daccel`` of both (the scheme's core)."""
     b_g = np.asarray(b_g, dtype=float).reshape(3)
     b_a = np.asarray(b_a, dtype=float).reshape(3)
-    gyro = np.asarray(gyro, dtype=float).reshape(-1, 3)[idx]
-    accel = np.asarray(accel, dtype=float).reshape(-1, 3)[idx]
+    hs = np.asarray(hs, dtype=float).reshape(-1)
     W, A, w_raw, a_raw = _corrected(calib, gyro, accel, b_g, b_a)
-    U, U_bias = _signal_jacobians(calib, w_raw, a_raw, A, effects)
+    U, U_bias = _signal_jacobians(calib, w_raw, a_raw, A, effects, dgyro, daccel)
     dims = [3, 3] + [get_effect(e).dim for e in effects]
     offsets = np.concatenate([[0], np.cumsum(dims)])
     i_td = offsets[2 + effects.index("time_offset")] if "time_offset" in effects else None
@@ -164,18 +229,23 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     h1, h2 = hs[:, None, None], 0.5 * hs[:, None, None] ** 2
     phis = W * hs[:, None]
     E, Jr = so3.exp(phis), so3.right_jacobian(phis)
-    # the nominal Euler recursion; ΔR first (sequential), then Δv, Δp by cumulative sums
+    G, Jr2 = so3.exp(0.5 * phis), so3.right_jacobian(0.5 * phis)  # Exp(ω h/2): start → middle
+    Ae = np.einsum("nij,nj->ni", G, A)  # a_eff = Exp(ω h/2) a: the mid-sub-step force, start frame
+    # the nominal recursion; ΔR first (sequential), then Δv, Δp by cumulative sums
     Rs = np.empty((N + 1, 3, 3))
     Rs[0] = _I3
     for n in range(N):
         Rs[n + 1] = Rs[n] @ E[n]
     Rn = Rs[:-1]  # ΔR at the start of each sub-step
-    Ra = np.einsum("nij,nj->ni", Rn, A)
+    Ra = np.einsum("nij,nj->ni", Rn, Ae)  # ΔR a_eff
     vs = np.concatenate([np.zeros((1, 3)), np.cumsum(hs[:, None] * Ra, axis=0)])
     p = np.sum(hs[:, None] * vs[:-1] + 0.5 * hs[:, None] ** 2 * Ra, axis=0)
 
-    # linearized Euler step in (δθ, δp, δv) and its input matrix (R-VIO eq. 13, discrete and exact)
-    RS = Rn @ so3.skew(A)  # ΔR ⌊a×⌋
+    # linearized step in (δθ, δp, δv) and its input matrix (R-VIO eq. 13, discrete and exact)
+    RS = Rn @ so3.skew(Ae)  # ΔR ⌊a_eff×⌋
+    RG = Rn @ G  # ∂(ΔR a_eff)/∂a
+    # ∂(ΔR a_eff)/∂ω: Exp((ω+δω) h/2) a ≈ G Exp(Jr(ω h/2) δω h/2) a = a_eff − ½h G ⌊a×⌋ Jr(ω h/2) δω
+    Rw = -0.5 * h1 * (RS @ G) @ Jr2  # ΔR G ⌊a×⌋ = ΔR ⌊a_eff×⌋ G
     F = np.zeros((N, 15, 15))
     F[:, 0:3, 0:3] = np.swapaxes(E, 1, 2)
     F[:, 3:6, 0:3] = -h2 * RS
@@ -184,11 +254,16 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     F[:, range(3, 15), range(3, 15)] = 1.0
     B = np.zeros((N, 9, 6))  # ∂(δθ, δp, δv)/∂(ω, a)
     B[:, 0:3, 0:3] = h1 * Jr
-    B[:, 3:6, 3:6] = h2 * Rn
-    B[:, 6:9, 3:6] = h1 * Rn
+    B[:, 3:6, 0:3] = h2 * Rw
+    B[:, 6:9, 0:3] = h1 * Rw
+    B[:, 3:6, 3:6] = h2 * RG
+    B[:, 6:9, 3:6] = h1 * RG
     Cin = B @ U  # (N, 9, P): what each sub-step adds to the parameter Jacobians
-    if i_td is not None:  # ∂(step)/∂h · ∂h/∂t_d at the old state (first and last sub-step only)
-        Cin[:, :, i_td] += dhs[:, None] * np.concatenate([W, vs[:-1] + hs[:, None] * Ra, Ra], axis=1)
+    if i_td is not None:  # + ∂(step)/∂h · ∂h/∂t_d at the old state (first and last sub-step only)
+        # ∂a_eff/∂h = ½ G (ω × a) (Exp(ω h/2) moves along its own axis)
+        Rwa = 0.5 * np.einsum("nij,nj->ni", RG, np.cross(W, A))
+        Cin[:, :, i_td] += dhs[:, None] * np.concatenate(
+            [W, vs[:-1] + hs[:, None] * Ra + 0.5 * hs[:, None] ** 2 * Rwa, Ra + hs[:, None] * Rwa], axis=1)
 
     # covariance (R-VIO2 eq. 18): white noise σ²/h per sub-step through the corrected signal,
     # [δω; δa] = U_bias [n_g; n_a]; bias errors drive the state through B U_bias; random walk σ_w² h
@@ -207,7 +282,7 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     R, v = Rs[-1], vs[-1]
     jac = {name: J[:, offsets[i]:offsets[i + 1]].copy() for i, name in enumerate(BIAS_BLOCKS + effects)}
     values = {name: get_effect(name).value(calib, nominal) for name in effects}
-    return ImuPreintegration(dt=(int(t1_cam_ns) - int(t0_cam_ns)) * 1e-9, dR=R, dp=p, dv=v,
+    return ImuPreintegration(dt=dt, dR=R, dp=p, dv=v,
                              b_g=b_g, b_a=b_a, effect_values=values, jacobians=jac,
                              cov=0.5 * (cov + cov.T), h=hs)
 

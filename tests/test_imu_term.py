@@ -6,8 +6,9 @@ About GTSAM (4.3.0 from PyPI): ``gtsam.PreintegratedImuMeasurements`` is built o
 *not* the scheme of docs/conventions.md. ``gtsam.PreintegratedImuMeasurementsManifold``
 (``ManifoldPreintegration``, ``NavState::update``) integrates exactly
 ``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``; that is the class
-we compare to at 1e-9. The default class is checked separately at the (measured) size of the
-difference between the two schemes.
+we compare to at 1e-9, fed our scheme's (mean interpolated sample, h) sequence (``feed``).
+The default class is checked separately at the (measured) size of the difference between the
+two schemes.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from factors.calibration import Calibration, CameraIntrinsics
 from factors.effects import get_effect, upper_triangular_from_vector
 from factors.imu_term import (IMU_EFFECTS, ImuNoise, ImuPreintegration, corrected_delta,
                               imu_residual, preintegrate, whiten)
-from factors.imu_term import _zoh_steps
+from factors.imu_term import _integrate, _midpoint_steps
 
 CAM = CameraIntrinsics(752, 480, 458.654, 457.296, 367.215, 248.375)
 EUROC_NOISE = ImuNoise(1.6968e-4, 1.9393e-5, 2.0e-3, 3.0e-3)
@@ -98,6 +99,49 @@ def perturbed_args(args, block, value):
 
 
 # --------------------------------------------------------------------------------------------
+# The sub-steps: linear interpolation of the samples, mean of each sub-interval's two ends
+
+
+def test_midpoint_steps_reproduce_a_linear_signal():
+    # a signal linear in time is its own interpolation: each sub-step's mean is its value at the
+    # sub-interval's midpoint, so Σ h·mean is its exact integral; the cuts are the stamps inside
+    rng = np.random.default_rng(3)
+    t, _, _ = random_imu(rng)
+    c, d = rng.normal(0, 1, 3), rng.normal(0, 1, 3)
+    t0, t1 = random_interval(rng, t)
+    t_d = 0.0021
+    x = c + d * ((t - t0) * 1e-9)[:, None]
+    steps = _midpoint_steps(t, t0, t1, t_d)
+    s0, s1 = t_d, (t1 - t0) * 1e-9 + t_d
+    tau = (t - t0) * 1e-9
+    cuts = np.concatenate([[s0], tau[(tau > s0) & (tau < s1)], [s1]])
+    assert np.allclose(steps.h, np.diff(cuts), atol=1e-15)
+    mid = 0.5 * (cuts[:-1] + cuts[1:])
+    assert np.allclose(steps.mean(x), c + d * mid[:, None], atol=1e-12)
+    assert np.allclose(steps.h @ steps.mean(x), c * (s1 - s0) + 0.5 * d * (s1 ** 2 - s0 ** 2), atol=1e-13)
+    # interior sub-steps: the mean of two consecutive samples; ends: interpolated (∂/∂t_d = ½ slope)
+    y = rng.normal(0, 1, x.shape)
+    inner = np.flatnonzero((tau > s0) & (tau < s1))
+    assert np.allclose(steps.mean(y)[1:-1], 0.5 * (y[inner[:-1]] + y[inner[1:]]), atol=1e-14)
+    assert np.allclose(steps.mean_rate(x)[[0, -1]], 0.5 * d, atol=1e-12)
+    assert np.all(steps.mean_rate(x)[1:-1] == 0.0) and list(steps.dh[[0, -1]]) == [-1.0, 1.0]
+
+
+def test_midpoint_steps_duplicate_and_boundary_stamps():
+    # an end exactly on a sample needs no neighbour past it; at duplicate stamps the signal jumps
+    # (the later sample starts the next sub-interval, the earlier one ends the previous)
+    t = T_START + np.array([0, 5, 10, 10, 15, 20], dtype=np.int64) * 1_000_000
+    x = np.arange(6, dtype=float)[:, None] * np.ones(3)
+    steps = _midpoint_steps(t, int(t[0]), int(t[-1]), 0.0)
+    assert np.allclose(steps.h, 5e-3, atol=1e-15) and steps.h.size == 4
+    assert np.allclose(steps.mean(x)[:, 0], [0.5, 1.5, 3.5, 4.5], atol=1e-14)
+    with pytest.raises(ValueError, match="do not cover"):
+        _midpoint_steps(t, int(t[0]) - 1, int(t[-1]), 0.0)
+    with pytest.raises(ValueError, match="do not cover"):
+        _midpoint_steps(t, int(t[0]), int(t[-1]) + 1, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
 # GTSAM's own preintegration
 
 
@@ -111,11 +155,11 @@ def gtsam_params(n_gravity, noise):
 
 
 def feed(pim, args):
-    """The (sample, h) sequence of our ZOH scheme, into a GTSAM preintegrator."""
-    idx, hs, _ = _zoh_steps(np.asarray(args["t_ns"], np.int64), args["t0_cam_ns"], args["t1_cam_ns"],
+    """The (mean sample, h) sequence of our midpoint scheme, into a GTSAM preintegrator."""
+    steps = _midpoint_steps(np.asarray(args["t_ns"], np.int64), args["t0_cam_ns"], args["t1_cam_ns"],
                             args["calib"].t_d)
-    for i, h in zip(idx, hs):
-        pim.integrateMeasurement(args["accel"][i], args["gyro"][i], float(h))
+    for w, a, h in zip(steps.mean(np.asarray(args["gyro"])), steps.mean(np.asarray(args["accel"])), steps.h):
+        pim.integrateMeasurement(a, w, float(h))
     return pim
 
 
@@ -172,7 +216,7 @@ def test_covariance_matches_gtsam_manifold(seed):
     # Same scheme on both sides (ManifoldPreintegration: first-order propagation Σ ← A Σ Aᵀ +
     # B (σ²/h) Bᵀ of the same Euler step, with exact A, B), so the only differences are the
     # coordinates of the position/velocity errors (GTSAM: in the body frame at j, rotate by ΔRᵀ)
-    # and rounding: measured ≤ 3e-15 relative (max |ΔΣ| / max |Σ|, 20 cases); we allow 1e-10.
+    # and rounding: measured ≤ 2e-15 relative (max |ΔΣ| / max |Σ|, 20 cases); we allow 1e-10.
     # ImuFactor's preintegration has no bias random walk: set it to zero for this comparison.
     noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
     args, pre, _ = nominal_case(seed, noise)
@@ -190,7 +234,7 @@ def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
     # With bias random walks, the bias drift inside the interval (the residual corrects with the
     # start bias only) adds to the (δθ, δp, δv) block (R-VIO2 eq. 18 propagates the 15-state).
     # GTSAM's CombinedManifold preintegration does the same: its 9×9 block and bias blocks equal
-    # ours to rounding (measured ≤ 3e-16 relative). Its nav–bias cross blocks have the opposite
+    # ours to rounding (measured ≤ 2e-15 relative). Its nav–bias cross blocks have the opposite
     # sign to ours; test_covariance_monte_carlo shows ours is the covariance of our residual.
     args, pre, _ = nominal_case(seed)
     bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
@@ -217,8 +261,8 @@ def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
 def test_default_gtsam_class_is_tangent_preintegration():
     # The default PreintegratedImuMeasurements of gtsam 4.3 (TangentPreintegration) integrates a
     # different (also first-order) scheme, θ ← θ + dexp⁻¹(θ) ω h. On these data (θ ~ 0.1 rad,
-    # ωh ~ 5e-3 rad) it differs from ours by up to 1.4e-6 rad in ΔR, 7e-9 m in Δp, 3e-7 m/s in Δv
-    # and 5e-5 (relative) in the covariance (its p, v errors are in R_k like ours; its rotation
+    # ωh ~ 5e-3 rad) it differs from ours by up to 9e-7 rad in ΔR, 3e-9 m in Δp, 1.4e-7 m/s in Δv
+    # and 6e-5 (relative) in the covariance (its p, v errors are in R_k like ours; its rotation
     # coordinates are additive in Log(ΔR)): far above rounding, far below the noise (σ_θ ~ 4e-5 rad).
     noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
     worst = np.zeros(4)
@@ -265,13 +309,15 @@ def test_preintegration_jacobians_numerical():
             Jn = numerical_block_jacobian(args, pre, block, STEPS[block])
             assert J.shape == Jn.shape == (9, get_effect(block).dim if block in IMU_EFFECTS else 3)
             worst[block] = max(worst.get(block, 0.0), rel_err(J, Jn))
-    # measured worst over 60 states: b_g 3e-9, b_a 3e-10, time_offset 9e-11, gyro_intrinsics 2e-8,
+    # measured worst over 60 states: b_g 3e-9, b_a 3e-10, time_offset 1.5e-9 (its interpolated-end
+    # part matters: dropping it gives 0.7), gyro_intrinsics 3e-8,
     # accel_intrinsics 4e-10, gyro_g_sensitivity 3e-11
     assert max(worst.values()) <= 1e-6, worst
 
 
 def test_time_offset_jacobian_single_subinterval_and_shift():
-    # one sub-interval spanning the whole (short) interval: its length does not change with t_d
+    # one sub-interval spanning the whole (short) interval: its length does not change with t_d,
+    # but both interpolated ends do, so its mean signal moves with the segment's slope
     rng = np.random.default_rng(7)
     calib, nominal = random_calibration(rng, td_max=0.0)
     t, gyro, accel = random_imu(rng)
@@ -280,7 +326,11 @@ def test_time_offset_jacobian_single_subinterval_and_shift():
                 nominal=nominal, b_g=np.zeros(3), b_a=np.zeros(3), noise=EUROC_NOISE, effects=("time_offset",))
     pre = preintegrate(**args)
     assert pre.h.size == 1
-    assert np.all(pre.jacobians["time_offset"] == 0.0)
+    steps = _midpoint_steps(t, t0, t0 + 2_000_000, 0.0)
+    assert steps.dh[0] == 0.0 and np.isclose(steps.dmu[0], 1e9 / (t[11] - t[10]), rtol=1e-12)
+    Jn = numerical_block_jacobian(args, pre, "time_offset", STEPS["time_offset"])
+    assert np.abs(pre.jacobians["time_offset"]).max() > 1e-3  # non-trivial ...
+    assert rel_err(pre.jacobians["time_offset"], Jn) <= 1e-6  # ... and exact
     # t_d only shifts the window: t_d = x is the same as moving both camera stamps by x
     calib2 = calib.copy()
     calib2.t_d = 0.0012345
@@ -338,7 +388,7 @@ def test_residual_jacobians_numerical():
             Jn = np.stack(cols, axis=1)
             assert J[key].shape == Jn.shape == (15, dim)
             worst[key] = max(worst.get(key, 0.0), rel_err(J[key], Jn))
-    # measured worst over 60 states: ≤ 1.3e-8 (gyro_intrinsics), ≤ 4e-9 for every other key
+    # measured worst over 60 states: ≤ 1.6e-8 (gyro_intrinsics), ≤ 4e-9 for every other key
     assert max(worst.values()) <= 1e-6, worst
 
 
@@ -373,8 +423,12 @@ def test_whiten_is_square_root_form():
 
 
 def test_covariance_monte_carlo():
-    # Large noise and random walks so that the bias–state correlations (~ −0.8) are far from zero;
-    # white noise σ²/h per sub-step (the model's discretization), bias path = random walk per step.
+    # Large noise and random walks so that the bias–state correlations (~ −0.8) are far from zero.
+    # The model's discretization: independent white noise σ²/h on each sub-step's mean signal,
+    # bias path = random walk per sub-step; so the noise enters the sub-steps' mean signals
+    # directly (factors.imu_term._integrate, the core preintegrate runs on the midpoint signals).
+    # Noise on the samples themselves (consecutive means share a sample) is checked against the
+    # model on the simulator: test_chi2_at_true_states_on_simulated_data.
     rng = np.random.default_rng(11)
     noise = ImuNoise(1e-3, 5e-2, 1e-2, 5e-1)
     calib, nominal = random_calibration(rng)
@@ -383,8 +437,9 @@ def test_covariance_monte_carlo():
     zero = np.zeros(3)
     args = dict(t_ns=t, gyro=gyro_true, accel=acc_true, t0_cam_ns=t0, t1_cam_ns=t1, calib=calib,
                 nominal=nominal, b_g=zero, b_a=zero, noise=noise)
-    truth = preintegrate(**args)  # noise-free ZOH motion with zero bias: the truth
-    idx, hs, _ = _zoh_steps(t, t0, t1, calib.t_d)
+    truth = preintegrate(**args)  # noise-free motion with zero bias: the truth
+    steps = _midpoint_steps(t, t0, t1, calib.t_d)
+    hs, g_mean, a_mean = steps.h, steps.mean(gyro_true), steps.mean(acc_true)
     T, g, v0 = truth.dt, np.array([0.0, 0.0, -9.81]), np.array([1.0, -0.5, 0.2])
     R_rel, p_rel = truth.dR, v0 * T + 0.5 * g * T * T + truth.dp
     v1 = R_rel.T @ (v0 + g * T + truth.dv)
@@ -396,10 +451,9 @@ def test_covariance_monte_carlo():
         sq = np.sqrt(hs)[:, None]
         bg_path = np.cumsum(np.vstack([zero, rng.normal(0, noise.gyro_random_walk, (hs.size, 3)) * sq]), 0)
         ba_path = np.cumsum(np.vstack([zero, rng.normal(0, noise.accel_random_walk, (hs.size, 3)) * sq]), 0)
-        gm, am = gyro_true.copy(), acc_true.copy()
-        gm[idx] += bg_path[:-1] + rng.normal(0, noise.gyro_noise_density, (hs.size, 3)) / sq
-        am[idx] += ba_path[:-1] + rng.normal(0, noise.accel_noise_density, (hs.size, 3)) / sq
-        pre = preintegrate(**{**args, "gyro": gm, "accel": am})
+        gm = g_mean + bg_path[:-1] + rng.normal(0, noise.gyro_noise_density, (hs.size, 3)) / sq
+        am = a_mean + ba_path[:-1] + rng.normal(0, noise.accel_noise_density, (hs.size, 3)) / sq
+        pre = _integrate(gm, am, hs, steps.dh, zero * gm, zero * am, T, calib, nominal, zero, zero, noise, ())
         r, _ = imu_residual(pre, g, v0, zero, zero, R_rel, p_rel, v1, bg_path[-1], ba_path[-1], jacobians=False)
         rs.append(r)
     C = np.cov(np.array(rs).T)
@@ -434,8 +488,12 @@ def analytic_motion(t):
     return R, p, v, omega, f_I
 
 
-def euler_error(rate_hz, t_d=0.0017):
-    """Residual norm per row group of the noise-free preintegration of the analytic motion."""
+def euler_residual(rate_hz, t_d=0.0017):
+    """Noise-free residual (rows θ, p, v) of the analytic motion and the predicted O(h) p, v terms.
+
+    The Euler step applies the sub-step's mean (≈ mid-sub-step) specific force with ΔR at the
+    sub-step START: per step ``Δv`` misses ``½ h² ΔR ⌊ω×⌋ a`` (≈ ΔR (Exp(ω h/2) − I) a h), which
+    sums to ``½ h ∫ ΔR ⌊ω×⌋ a dt`` = O(h), and ``Δp`` misses the sum of those velocity errors × h."""
     calib, nominal = Calibration(CAM), Calibration(CAM)
     calib.t_d = t_d
     period = int(round(1e9 / rate_hz))
@@ -452,17 +510,94 @@ def euler_error(rate_hz, t_d=0.0017):
     Ra, Rb, pa, pb, va, vb = Ra[0], Rb[0], pa[0], pb[0], va[0], vb[0]
     r, _ = imu_residual(pre, Ra.T @ np.array([0, 0, -9.81]), Ra.T @ va, b_g, b_a, Ra.T @ Rb,
                         Ra.T @ (pb - pa), Rb.T @ vb, b_g, b_a, jacobians=False)
-    return np.array([np.linalg.norm(r[0:3]), np.linalg.norm(r[3:6]), np.linalg.norm(r[6:9])])
+    steps = _midpoint_steps(t_ns, t0, t1, t_d)
+    h, w, a = steps.h, steps.mean(omega), steps.mean(f_I)
+    R, dv = np.eye(3), np.zeros((h.size + 1, 3))
+    for n in range(h.size):
+        dv[n + 1] = dv[n] + 0.5 * h[n] ** 2 * R @ np.cross(w[n], a[n])
+        R = R @ so3.exp(w[n] * h[n])
+    return r[:9], np.concatenate([h @ dv[:-1], dv[-1]])
 
 
-def test_noise_free_analytic_motion_first_order():
-    e1, e2, e4 = euler_error(1000), euler_error(2000), euler_error(4000)
-    # zero-order hold + Euler: errors O(h). At 1 kHz over 0.1 s (|ω| ~ 1–1.5 rad/s, |ȧ| ~ 10 m/s³)
-    # measured 1.0e-4 rad, 7.0e-6 m, 1.3e-4 m/s, halving (ratio 2.00 ± 0.003) with each doubling:
-    assert e1[0] < 1e-3 and e1[1] < 1e-4 and e1[2] < 2e-3, e1
-    assert np.all(np.abs(e1 / e2 - 2) < 0.3), e1 / e2  # ~linear in the sample period
-    assert np.all(np.abs(e2 / e4 - 2) < 0.3), e2 / e4
-    assert np.all(np.abs(euler_error(1000, 0.0)) < 2e-3)
+def test_noise_free_analytic_motion_convergence():
+    res = {rate: euler_residual(rate) for rate in (1000, 2000, 4000)}
+    e = {rate: np.array([np.linalg.norm(r[i:i + 3]) for i in (0, 3, 6)]) for rate, (r, _) in res.items()}
+    # Rotation: Exp(ω̄ h) with ω̄ the mean of the interpolated ends is second order, O(h²): at 1 kHz
+    # over 0.1 s (|ω| ~ 1–1.5 rad/s) measured 2.5e-8 rad (ZOH: 1.0e-4 rad), ratio 4.000 per doubling.
+    assert e[1000][0] < 1e-7, e[1000]
+    assert abs(e[1000][0] / e[2000][0] - 4) < 0.2 and abs(e[2000][0] / e[4000][0] - 4) < 0.2
+    # Position and velocity stay FIRST order with GTSAM's Euler step: measured 1.35e-5 m and
+    # 2.56e-4 m/s at 1 kHz (ZOH: 7.0e-6 m, 1.3e-4 m/s), ratio 2.00 per doubling. The O(h) term is
+    # the mean (mid-sub-step) specific force rotated with ΔR at the sub-step start (the ZOH used
+    # ΔR and a both at the start, so that there the gravity part cancelled): it is predicted to
+    # 0.04% at 1 kHz (what is left, 1.0e-7, falls as h²: ratio 4.0 per doubling).
+    for rate in (1000, 2000, 4000):
+        assert e[rate][1] < 2e-5 * 1000 / rate and e[rate][2] < 4e-4 * 1000 / rate, (rate, e[rate])
+    assert np.all(np.abs(e[1000][1:] / e[2000][1:] - 2) < 0.1), e[1000] / e[2000]
+    assert np.all(np.abs(e[2000][1:] / e[4000][1:] - 2) < 0.1), e[2000] / e[4000]
+    left = {rate: np.abs(r[3:] - pred).max() for rate, (r, pred) in res.items()}
+    assert left[1000] < 2e-3 * np.abs(res[1000][0][3:]).max(), left
+    assert left[1000] / left[2000] > 3.5 and left[2000] / left[4000] > 3.5, left
+    assert np.all(np.abs(euler_residual(1000, 0.0)[0]) < 4e-4)
+
+
+# --------------------------------------------------------------------------------------------
+# The simulator: the residual at the true states is as large as the noise says
+
+
+def simulated_chi2(zero_order_hold=False):
+    """Whitened residuals (n_intervals, 15) of every image interval of a 6 s handheld simulation,
+    at the true relative poses, velocities and biases (camera t_d = 0, true calibration).
+
+    ``zero_order_hold``: feed each sample held until the next instead (the former scheme), as
+    a piecewise-constant signal: duplicate stamps, the held value at both ends of each segment."""
+    from rvio2_gtsam.sim.simulate import SimConfig, simulate
+
+    sim = simulate(SimConfig(trajectory="handheld", duration=6.0, seed=0))
+    ds, traj = sim.dataset, sim.trajectory
+    s = ds.imu_sensor
+    noise = ImuNoise(s.gyroscope_noise_density, s.gyroscope_random_walk,
+                     s.accelerometer_noise_density, s.accelerometer_random_walk)
+    assert sim.truth.t_d == 0.0 and np.allclose(sim.truth.gravity, [0, 0, -9.81])
+    t, gyro, accel = ds.imu.t_ns, ds.imu.gyro, ds.imu.accel
+    if zero_order_hold:
+        t, gyro, accel = np.repeat(t, 2)[1:-1], np.repeat(gyro[:-1], 2, axis=0), np.repeat(accel[:-1], 2, axis=0)
+    gt = ds.groundtruth
+    cam = ds.images.t_ns
+    k_gt = np.searchsorted(gt.t_ns, cam)
+    assert np.all(gt.t_ns[k_gt] == cam)  # the images are on the IMU grid here: biases at those stamps
+    ts = (cam - sim.t0_ns) * 1e-9
+    R, p, v = traj.rotation(ts).as_matrix(), traj.position(ts), traj.velocity(ts)
+    g_G = np.array([0.0, 0.0, -9.81])
+    out = []
+    for k in range(len(cam) - 1):
+        b_g0, b_a0, b_g1, b_a1 = gt.b_w[k_gt[k]], gt.b_a[k_gt[k]], gt.b_w[k_gt[k + 1]], gt.b_a[k_gt[k + 1]]
+        pre = preintegrate(t, gyro, accel, int(cam[k]), int(cam[k + 1]), sim.truth, sim.nominal, b_g0, b_a0, noise)
+        Ra = R[k]
+        r, _ = imu_residual(pre, Ra.T @ g_G, Ra.T @ v[k], b_g0, b_a0, Ra.T @ R[k + 1], Ra.T @ (p[k + 1] - p[k]),
+                            R[k + 1].T @ v[k + 1], b_g1, b_a1, jacobians=False)
+        out.append(whiten(r, {}, pre.cov)[0])
+    return np.array(out)
+
+
+def test_chi2_at_true_states_on_simulated_data():
+    # The simulator's samples are the signal's instantaneous values at the stamps (as a real
+    # IMU's): a zero-order hold lags the signal by half a sample (2.5 ms at 200 Hz), far outside
+    # the gyro noise. Measured over the 118 intervals (mean χ² per row group θ, p, v, b_g, b_a;
+    # expectation 3 each, 15 in all, standard error of the mean ≈ 0.4):
+    #   linear interpolation + midpoint: 16.8 (θ 2.94, p 4.73, v 3.09, b_g 2.97, b_a 3.02)
+    #   zero-order hold:                131  (θ 112,  p 8.34, v 5.04, b_g 2.97, b_a 3.04)
+    # The p excess is the first-order Euler term of test_noise_free_analytic_motion_convergence
+    # (the mean specific force rotated with ΔR at the sub-step start).
+    r = simulated_chi2()
+    groups = (r ** 2).reshape(len(r), 5, 3).sum(axis=2).mean(axis=0)
+    chi2 = groups.sum()
+    assert len(r) > 100
+    assert 12.0 < chi2 < 18.0, (chi2, groups)
+    assert np.all((groups > 2.0) & (groups < 5.5)), groups
+    r_zoh = simulated_chi2(zero_order_hold=True)
+    groups_zoh = (r_zoh ** 2).reshape(len(r_zoh), 5, 3).sum(axis=2).mean(axis=0)
+    assert groups_zoh.sum() > 100 and groups_zoh[0] > 80, groups_zoh  # the former scheme: far above
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,7 +15,8 @@ Factors:
   ``t_{k-1} + t_d`` and ``t_k + t_d`` as a zero-order hold (each sample held until the next one),
   with the first and last pieces cut at the two image times.
 * ``gtsam.BetweenFactorConstantBias(B(k-1), B(k))``, zero mean, σ = random-walk density · √Δt.
-  (``CombinedImuFactor`` is not used: ISAM2's Cholesky fails on it in gtsam 4.3, NOTES.md.)
+  (``CombinedImuFactor`` is avoided because of NOTES.md; in this very setup it happened to work and
+  gave the same trajectory.)
 * One ``SmartProjectionPoseFactorCal3DS2`` (radial-tangential) or ``…Cal3Fisheye`` (equidistant)
   per (sub-)track, ``body_P_sensor`` = T_IC, isotropic pixel noise σ = ``pixel_noise``,
   ``JACOBIAN_SVD`` linearization, ``ZERO_ON_DEGENERACY``, a landmark distance threshold and dynamic
@@ -35,6 +36,16 @@ indices, with lag ``window + 0.5``: after the update at step ``k`` the states ``
 ones are marginalized. The reported trajectory is causal: ``X(k)`` as estimated right after the
 update at step ``k`` (``p_smoothed``/``q_wxyz_smoothed`` hold each state's last estimate before it
 left the window).
+
+What was tried in gtsam 4.3 (20 s ``handheld``, see docs/results/baseline_worldcentric.md):
+smart factors in ``JACOBIAN_SVD`` or ``JACOBIAN_Q`` work with ISAM2 (Cholesky) under every
+degeneracy mode and with ``BatchFixedLagSmoother`` under ``ZERO_ON_DEGENERACY`` and
+``IGNORE_DEGENERACY``; ``HESSIAN`` works only with ``ZERO_ON_DEGENERACY`` (``HANDLE_INFINITY`` /
+``IGNORE_DEGENERACY`` throw ``CheiralityException`` in ISAM2 and an empty ``RuntimeError`` in the
+batch smoother); ``BatchFixedLagSmoother`` + ``HANDLE_INFINITY`` throws in every mode;
+``IMPLICIT_SCHUR`` throws "RegularImplicitSchurFactor::updateHessian not implemented". All working
+combinations give the same trajectory; the batch smoother costs ~5× more per step. Extra ISAM2
+iterations (empty updates) change nothing at ``relinearize_threshold=0.1``.
 """
 from __future__ import annotations
 
@@ -141,8 +152,9 @@ def _imu_params(imu: ImuSensor):
 def _integrate(pim, imu: ImuSamples, ta: int, tb: int, hold: str = "zoh") -> int:
     """Add the IMU pieces of [ta, tb] (int ns) to ``pim``; returns the piece count.
 
-    ``hold="zoh"``: each sample held until the next one (the project's model). ``"linear"``: the
-    samples linearly interpolated at the middle of each piece (midpoint rule; a diagnostic option).
+    ``hold="linear"`` (default, the project's IMU model): the samples linearly interpolated at the
+    middle of each piece (midpoint rule). ``"zoh"``: each sample held until the next one (lags the
+    signal by half a sample; kept to measure that error).
     """
     s = imu.t_ns
     i0 = int(np.searchsorted(s, ta, side="right")) - 1  # sample held at ta
@@ -220,7 +232,7 @@ def _groundtruth_state(dataset: Dataset, t_ns: int):
 def run_worldcentric(dataset: Dataset, window: int = 15, init: str = "groundtruth",
                      max_features: int | None = None, progress: bool = False,
                      relinearize_threshold: float = 0.1, extra_iterations: int = 0,
-                     imu_hold: str = "zoh", smoother: str = "isam2") -> BaselineResult:
+                     imu_hold: str = "linear", smoother: str = "isam2") -> BaselineResult:
     """Run the world-centric fixed-lag smoother over the images of ``dataset``.
 
     ``window``: image steps kept in the smoother (``window + 1`` states) and the longest sub-track.
@@ -228,11 +240,12 @@ def run_worldcentric(dataset: Dataset, window: int = 15, init: str = "groundtrut
     ``"rest"`` (the data start at rest: attitude from gravity with yaw 0, position 0, zero velocity,
     gyro bias from the mean gyro of the first second). ``max_features``: at most this many
     observations per image (the lowest feature ids, i.e. the oldest tracks) are used.
-    ``extra_iterations``: extra ISAM2 iterations (empty updates) after each step's update.
+    ``extra_iterations``: extra ISAM2 iterations (empty updates) after each step's update (no effect
+    measured: ISAM2 only moves when a relinearization is triggered).
     ``smoother``: ``"isam2"`` (``IncrementalFixedLagSmoother``) or ``"batch"``
     (``BatchFixedLagSmoother``, Levenberg-Marquardt over the whole window every step; slower).
-    ``imu_hold``: ``"zoh"`` (zero-order hold, the project's IMU model) or ``"linear"`` (midpoint of
-    the linearly interpolated samples; see ``_integrate``).
+    ``imu_hold``: ``"linear"`` (default: midpoint of the linearly interpolated samples, the project's
+    IMU model) or ``"zoh"`` (zero-order hold; see ``_integrate``).
 
     ``n_skipped`` counts: ``images_outside_imu`` (images whose IMU time is not covered by IMU samples
     on both sides), ``observations_without_image`` (track rows whose stamp is not a used image),

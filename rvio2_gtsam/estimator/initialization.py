@@ -30,7 +30,7 @@ class InitialState:
     b_g: np.ndarray
     b_a: np.ndarray
     sigma: dict = field(default_factory=lambda: {
-        "theta_G": 1e-6, "p_G": 1e-6,  # gauge: G is defined at R_0
+        "theta_G": 1e-5, "p_G": 1e-5,  # gauge: G is defined at R_0 (σ > 0 keeps GTSAM's Cholesky well posed)
         "g": 0.1, "v": 0.01, "b_g": 1e-3, "b_a": 0.1})
 
 

@@ -24,7 +24,8 @@ from ..estimator.schedule import landmark_schedule
 from ..types import Dataset
 from . import keys as K
 
-COMPOSITION_SIGMA = 1e-6  # the composition factor is an equality up to this (rad, m, m/s²)
+COMPOSITION_SIGMA = (1e-6, 1e-6, 1e-4)  # composition as an equality up to (rad, m, m/s²); a tighter gravity
+# block against the weak prior on gravity at rest makes GTSAM's Cholesky (Marginals) indeterminate
 CHI2_GATE = 0.999  # landmarks whose triangulated residual exceeds this χ² quantile are rejected
 
 

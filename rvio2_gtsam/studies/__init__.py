@@ -1,0 +1,1 @@
+"""Studies over many runs: the Monte Carlo runner and its statistics."""
