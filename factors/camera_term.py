@@ -71,10 +71,12 @@ CAMERA_EFFECTS = (
     "tangential_distortion",
 )
 
-# Triangulation rejects a track whose rays (rotation-compensated, in C_a) span less than this
-# angle: below ~0.5° the depth of a 1-px-noise feature with a ~500 px focal length is not
-# determined to better than ~100 % (1 px ≈ 0.11°), so ρ would be mostly noise.
-MIN_PARALLAX_DEG = 0.5
+# Smallest parallax (largest angle between a landmark's rays once the rotation is removed) for a
+# landmark to be used. Measured on simulated handheld data started exactly at ground truth: with
+# 0.5° the estimated drift during the initial rest fakes enough baseline for landmarks whose depth
+# the data do not determine, they pull the position, and the position NEES of a 6 s run was 7.6;
+# with 1.0° it was 1.3–2 and the rest-period landmarks are all rejected.
+MIN_PARALLAX_DEG = 1.0
 
 _RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
 
@@ -202,7 +204,7 @@ def _observation_poses(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt):
 
 # --------------------------------------------------------------------------- residual
 def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal: Calibration,
-                      sigma_px, effects=(), frame_dt=None, jacobians: bool = True):
+                      sigma_px, effects=(), frame_dt=None, jacobians: bool = True, check_in_front: bool = True):
     """Whitened ``r = (ẑ − z)/σ`` of one landmark (eq. 29–31) and ``J = −H/σ`` (eq. 51–56)."""
     # uv (M,2) raw pixels; frames (M,) in 0..K, frames[0] the anchor; R_rel (K,3,3); p_rel (K,3);
     # lam = (φ, ψ, ρ); frame_dt (K,) image periods [s] (needed with rolling shutter, i.e. when
@@ -210,7 +212,9 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     # else a LandmarkResidual (r, J_lam (2M,3), J_R (2M,K,3), J_p (2M,K,3), J_eff) with
     # J_eff[name] (2M, dim) for each name in effects (⊆ CAMERA_EFFECTS; extrinsic_rotation w.r.t.
     # the effect value δθ, R_IC = R_IC,nominal Exp(δθ); intrinsics absolute). Rows [u_0, v_0, u_1, …].
-    # LandmarkRejected if ρ < 0, any h_o[2] ≤ 0 (behind a camera) or non-finite numbers.
+    # LandmarkRejected if ρ < 0, any h_o[2] ≤ 0 (behind a camera) or non-finite numbers; with
+    # check_in_front=False (an optimizer's trial step) only if a point is exactly in a camera plane,
+    # so that a step through a camera gets a large residual with valid Jacobians and is refused.
     uv, frames, R_rel, p_rel, K = _check_inputs(uv, frames, R_rel, p_rel)
     effects = tuple(effects)
     for name in effects:
@@ -229,7 +233,7 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
             and np.all(np.isfinite(R_rel)) and np.all(np.isfinite(p_rel))):
         raise LandmarkRejected("non-finite λ, pixels or poses")
     phi, psi, rho = lam
-    if rho < 0:
+    if rho < 0 and check_in_front:
         raise LandmarkRejected(f"inverse depth ρ = {rho:.3g} < 0: landmark behind the anchor camera")
     rs = calib.t_r != 0 or "rolling_shutter" in effects
     cam = calib.camera
@@ -244,7 +248,7 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     Rf, pf = Ra[frames], pa[frames]
     Xo = np.einsum("oji,oj->oi", Rs, X[frames] - rho * ps)  # ρ · landmark in I_o (row time)
     h = (Xo - rho * p_IC) @ R_IC  # eq. 29: R_ICᵀ (X_o − ρ p_I_C)
-    if not np.all(h[:, 2] > 0):
+    if not np.all(h[:, 2] > 0 if check_in_front else np.abs(h[:, 2]) > 1e-12):
         bad = np.flatnonzero(~(h[:, 2] > 0))
         raise LandmarkRejected(f"landmark behind the camera of frame(s) {frames[bad].tolist()}")
     uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(cam, h, with_jacobians=jacobians)

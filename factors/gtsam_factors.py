@@ -70,11 +70,13 @@ def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int
         calib = model.calibration(dict(zip(effects, x[1 + 2 * K:])))
         try:
             out = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
-                                    effects=tuple(effects), frame_dt=frame_dt, jacobians=want)
-        except LandmarkRejected:  # an optimizer's trial step put the point behind a camera:
+                                    effects=tuple(effects), frame_dt=frame_dt, jacobians=want, check_in_front=False)
+        except LandmarkRejected:  # a trial step put the point exactly in a camera plane (or NaN):
             r = np.full(2 * len(frames), REJECTED_RESIDUAL)  # a large cost, so that the step is refused
-            return r, ([np.zeros((len(r), 3))] * (1 + 2 * K) + [np.zeros((len(r), get_effect(e).dim)) for e in effects]
-                       if want else None)
+            J_lam = np.zeros((len(r), 3))
+            J_lam[:3] = np.eye(3)  # keeps λ determined in the (refused) linearization
+            return r, ([J_lam] + [np.zeros((len(r), 3))] * (2 * K) + [np.zeros((len(r), get_effect(e).dim))
+                                                                     for e in effects] if want else None)
         if not want:
             return out, None
         r, J_lam, J_R, J_p, J_eff = out

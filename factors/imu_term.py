@@ -6,35 +6,41 @@ Preintegration in ``R_k`` (= ``I`` at IMU time ``t_k + t_d``) over ``[t_k + t_d,
 The samples are instantaneous values of the signal at their stamps, so the raw signal
 ``(ω_m, a_m)`` is their linear interpolation in time (a zero-order hold would lag it by half a
 sample). The interval is cut at every sample stamp inside it; on each sub-interval ``[s, e]`` of
-length ``h`` the Euler step takes the MEAN of the interpolated raw signal at ``s`` and at ``e``
+length ``h`` the step takes the MEAN of the interpolated raw signal at ``s`` and at ``e``
 (the mean of two consecutive samples inside; at the interval ends the boundary value is
-interpolated between the two samples around the end). The Euler step is exactly GTSAM's
-``ManifoldPreintegration`` (``NavState::update``) fed that (mean, h) sequence:
-``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``, with the corrected
-signals of CONVENTIONS §3 (self-calibration paper eqs. 14–15) applied to the mean raw signal
-(the correction is affine, so this equals correcting first):
-``a = R_aIᵀ D_a (a_m − b_a)``, ``ω = D_w (ω_m − b_g − T_g a)``.
+interpolated between the two samples around the end), corrects it with CONVENTIONS §3
+(self-calibration paper eqs. 14–15; the correction is affine, so this equals correcting first)
+``a = R_aIᵀ D_a (a_m − b_a)``, ``ω = D_w (ω_m − b_g − T_g a)``, rotates the specific force to the
+sub-step's middle, ``a_eff = Exp(ω h/2) a`` (still in the sub-step's start frame), and takes the
+Euler step ``Δp ← Δp + Δv h + ½ ΔR a_eff h²``, ``Δv ← Δv + ΔR a_eff h``, ``ΔR ← ΔR Exp(ω h)``.
+That is exactly GTSAM's ``ManifoldPreintegration`` (``NavState::update``) fed the sequence
+(a_eff, ω, h); GTSAM would however take a_eff as a fixed measurement, while here it depends on
+ω (the bias, intrinsics and noise Jacobians below carry that).
 Coverage needs a sample at or before the start and one at or after the end. At duplicate
 stamps the signal jumps: a sub-interval uses the later sample at its start and the earlier at its end.
 
 The Jacobians of ``(δθ, δp, δv)`` w.r.t. every parameter block (biases, IMU intrinsics and the
-time offset ``t_d``) are the exact derivatives of this discrete scheme, propagated alongside it.
+time offset ``t_d``) are the exact derivatives of this discrete scheme, propagated alongside it;
+a_eff contributes ``∂a_eff/∂a = Exp(ω h/2)`` and ``∂a_eff/∂ω = −½h Exp(ω h/2) ⌊a×⌋ J_r(ω h/2)``.
 ``t_d`` moves both interval ends: the first and last sub-interval lengths change
-(``∂h_first/∂t_d = −1``, ``∂h_last/∂t_d = +1``, 0 when one sub-interval spans the interval) and
+(``∂h_first/∂t_d = −1``, ``∂h_last/∂t_d = +1``, 0 when one sub-interval spans the interval;
+h enters Exp(ω h) and Exp(ω h/2), ``∂a_eff/∂h = ½ ω × a_eff``) and
 so do the interpolated boundary values, hence the first and last mean signals
 (``∂mean/∂t_d = ½ (x_b − x_a)/(τ_b − τ_a)`` on the segment ``[τ_a, τ_b]`` holding the end, twice
 that when one sub-interval spans the interval). The derivative is that of the smooth branch:
 an end exactly on a sample stamp is a kink of the interpolated signal.
 
 Noise: white noise of density σ enters each sub-step's mean signal as independent noise of
-variance ``σ²/h`` (the discretization GTSAM uses), bias random walk ``σ_w² h`` per sub-step.
-Averaging two samples makes consecutive sub-steps share a sample, which this ignores: with
-independent σ/√Δt noise on the samples the (δθ, δp, δv) variances are a few per cent smaller
-than modelled (slightly conservative; tests/test_imu_term.py checks χ² at the simulator's truth).
+variance ``σ²/h`` (the discretization GTSAM uses), bias random walk ``σ_w² h`` per sub-step,
+propagated to first order through the same exact step Jacobians (the gyro noise also reaches
+δp, δv through a_eff, which GTSAM fed a_eff does not model). Averaging two samples makes
+consecutive sub-steps share a sample, which this ignores: with independent σ/√Δt noise on the
+samples the residual is smaller than modelled (conservative: on the simulator the expected χ²
+per 3-row group is θ 2.85, p 2.77, v 2.63 instead of 3; tests/test_imu_term.py).
 
-Accuracy (noise-free): ΔR is second order in the sample period, Δp and Δv stay first order:
-the mean (≈ mid-sub-step) specific force is rotated with ΔR at the sub-step START, missing
-``½ h² ΔR ⌊ω×⌋ a`` per step (the zero-order hold had ΔR and a both at the start).
+Accuracy (noise-free): ΔR, Δp and Δv are all second order in the sample period. Without the
+rotation to the sub-step middle (the mean, ≈ mid-sub-step, force rotated with ΔR at the
+sub-step START) Δp, Δv were first order, missing ``½ h² ΔR ⌊ω×⌋ a`` per step.
 The residual (docs/conventions.md, "IMU term") corrects the preintegration to first order in
 every block, as GTSAM does for the biases (Forster et al.), and is whitened by the caller with
 :func:`whiten` (R-VIO2 eq. 20–21).
@@ -214,8 +220,9 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
 
 def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibration, nominal: Calibration,
                b_g, b_a, noise: ImuNoise, effects: tuple[str, ...]) -> ImuPreintegration:
-    """The Euler recursion over sub-steps with raw mean signals ``gyro``, ``accel`` (N, 3), lengths
-    ``hs`` and the ``t_d`` derivatives ``dhs``, ``dgyro``, ``daccel`` of both (the scheme's core)."""
+    """The recursion over sub-steps (a_eff = Exp(ω h/2) a, Euler step) with raw mean signals
+    ``gyro``, ``accel`` (N, 3), lengths ``hs`` and the ``t_d`` derivatives ``dhs``, ``dgyro``,
+    ``daccel`` of both (the scheme's core)."""
     b_g = np.asarray(b_g, dtype=float).reshape(3)
     b_a = np.asarray(b_a, dtype=float).reshape(3)
     hs = np.asarray(hs, dtype=float).reshape(-1)
@@ -228,8 +235,10 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     N, P = hs.size, offsets[-1]
     h1, h2 = hs[:, None, None], 0.5 * hs[:, None, None] ** 2
     phis = W * hs[:, None]
-    E, Jr = so3.exp(phis), so3.right_jacobian(phis)
-    G, Jr2 = so3.exp(0.5 * phis), so3.right_jacobian(0.5 * phis)  # Exp(ω h/2): start → middle
+    G = so3.exp(0.5 * phis)  # Exp(ω h/2): the rotation from the sub-step's start to its middle
+    E = G @ G  # Exp(ω h)
+    Jrs = so3.right_jacobian(np.concatenate([phis, 0.5 * phis]))
+    Jr, Jr2 = Jrs[:N], Jrs[N:]  # J_r(ω h), J_r(ω h/2)
     Ae = np.einsum("nij,nj->ni", G, A)  # a_eff = Exp(ω h/2) a: the mid-sub-step force, start frame
     # the nominal recursion; ΔR first (sequential), then Δv, Δp by cumulative sums
     Rs = np.empty((N + 1, 3, 3))
@@ -243,9 +252,10 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
 
     # linearized step in (δθ, δp, δv) and its input matrix (R-VIO eq. 13, discrete and exact)
     RS = Rn @ so3.skew(Ae)  # ΔR ⌊a_eff×⌋
-    RG = Rn @ G  # ∂(ΔR a_eff)/∂a
-    # ∂(ΔR a_eff)/∂ω: Exp((ω+δω) h/2) a ≈ G Exp(Jr(ω h/2) δω h/2) a = a_eff − ½h G ⌊a×⌋ Jr(ω h/2) δω
-    Rw = -0.5 * h1 * (RS @ G) @ Jr2  # ΔR G ⌊a×⌋ = ΔR ⌊a_eff×⌋ G
+    # ∂(ΔR a_eff)/∂a = ΔR G; ∂(ΔR a_eff)/∂ω: Exp((ω+δω) h/2) a ≈ G Exp(½h J_r(ω h/2) δω) a
+    # = a_eff − ½h G ⌊a×⌋ J_r(ω h/2) δω, and G ⌊a×⌋ J_r(ω h/2) = ⌊a_eff×⌋ G J_r(ω h/2) = ⌊a_eff×⌋ J_r(ω h/2)ᵀ
+    Rw = -0.5 * h1 * RS @ np.swapaxes(Jr2, 1, 2)
+    RG = Rn @ G
     F = np.zeros((N, 15, 15))
     F[:, 0:3, 0:3] = np.swapaxes(E, 1, 2)
     F[:, 3:6, 0:3] = -h2 * RS
@@ -260,8 +270,8 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     B[:, 6:9, 3:6] = h1 * RG
     Cin = B @ U  # (N, 9, P): what each sub-step adds to the parameter Jacobians
     if i_td is not None:  # + ∂(step)/∂h · ∂h/∂t_d at the old state (first and last sub-step only)
-        # ∂a_eff/∂h = ½ G (ω × a) (Exp(ω h/2) moves along its own axis)
-        Rwa = 0.5 * np.einsum("nij,nj->ni", RG, np.cross(W, A))
+        # ∂(ΔR a_eff)/∂h = ½ ΔR G (ω × a) = ½ ΔR (ω × a_eff) = −½ ΔR ⌊a_eff×⌋ ω
+        Rwa = -0.5 * np.einsum("nij,nj->ni", RS, W)
         Cin[:, :, i_td] += dhs[:, None] * np.concatenate(
             [W, vs[:-1] + hs[:, None] * Ra + 0.5 * hs[:, None] ** 2 * Rwa, Ra + hs[:, None] * Rwa], axis=1)
 

@@ -5,8 +5,12 @@ About GTSAM (4.3.0 from PyPI): ``gtsam.PreintegratedImuMeasurements`` is built o
 ``TangentPreintegration`` (it integrates θ ← θ + dexp⁻¹(θ) ω h in the tangent space), which is
 *not* the scheme of docs/conventions.md. ``gtsam.PreintegratedImuMeasurementsManifold``
 (``ManifoldPreintegration``, ``NavState::update``) integrates exactly
-``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``; that is the class
-we compare to at 1e-9, fed our scheme's (mean interpolated sample, h) sequence (``feed``).
+``ΔR ← ΔR Exp(ω h)``, ``Δp ← Δp + Δv h + ½ ΔR a h²``, ``Δv ← Δv + ΔR a h``; fed our scheme's
+sequence of (mid-sub-step specific force ``a_eff = Exp(ω h/2) a``, mean rate ``ω``, h)
+(``feed``) it reproduces our ΔR, Δp, Δv and predict() at 1e-9 at the linearization bias. Away
+from it GTSAM takes ``a_eff`` as a fixed measurement: its bias correction and its noise
+propagation miss that ``a_eff`` depends on ω (and its b_a Jacobian misses the rotation
+``Exp(ω h/2)``), so those are compared at measured tolerances (and shown to be the less exact).
 The default class is checked separately at the (measured) size of the difference between the
 two schemes.
 """
@@ -155,11 +159,16 @@ def gtsam_params(n_gravity, noise):
 
 
 def feed(pim, args):
-    """The (mean sample, h) sequence of our midpoint scheme, into a GTSAM preintegrator."""
-    steps = _midpoint_steps(np.asarray(args["t_ns"], np.int64), args["t0_cam_ns"], args["t1_cam_ns"],
-                            args["calib"].t_d)
+    """Our scheme's sub-steps into a GTSAM preintegrator (nominal IMU intrinsics only, as GTSAM's):
+    the mean rate ``ω_m`` and the mid-sub-step force ``a_eff = Exp((ω_m − b_g) h/2)(a_m − b_a)``,
+    passed as ``a_eff + b_a`` since GTSAM subtracts its bias (b_g, b_a = the linearization bias)."""
+    calib, nominal = args["calib"], args["nominal"]
+    assert all(np.array_equal(getattr(calib, k), getattr(nominal, k)) for k in ("D_w", "D_a", "T_g", "R_aI"))
+    steps = _midpoint_steps(np.asarray(args["t_ns"], np.int64), args["t0_cam_ns"], args["t1_cam_ns"], calib.t_d)
+    b_g, b_a = np.asarray(args["b_g"], float), np.asarray(args["b_a"], float)
     for w, a, h in zip(steps.mean(np.asarray(args["gyro"])), steps.mean(np.asarray(args["accel"])), steps.h):
-        pim.integrateMeasurement(a, w, float(h))
+        a_eff = gtsam.Rot3.Expmap((w - b_g) * (0.5 * h)).rotate(a - b_a)
+        pim.integrateMeasurement(a_eff + b_a, w, float(h))
     return pim
 
 
@@ -186,6 +195,7 @@ def nav_to_ours(pre):
 
 @pytest.mark.parametrize("seed", range(20))
 def test_deltas_and_prediction_match_gtsam_manifold(seed):
+    # measured ≤ 1.4e-15 on ΔR, Δp, Δv (20 cases): the same recursion, fed a_eff
     args, pre, rng = nominal_case(seed)
     g_Rk = so3.exp(rng.normal(0, 1, 3)) @ np.array([0, 0, -9.81])
     v0 = rng.normal(0, 1, 3)
@@ -195,47 +205,99 @@ def test_deltas_and_prediction_match_gtsam_manifold(seed):
     assert np.abs(pim.deltaRij().matrix() - pre.dR).max() <= 1e-9
     assert np.abs(pim.deltaPij() - pre.dp).max() <= 1e-9
     assert np.abs(pim.deltaVij() - pre.dv).max() <= 1e-9
-    # prediction at the linearization bias and, first-order corrected, at another one
-    for dbg, dba in [(np.zeros(3), np.zeros(3)), (rng.normal(0, 2e-3, 3), rng.normal(0, 2e-2, 3))]:
-        b_g, b_a = args["b_g"] + dbg, args["b_a"] + dba
-        st = pim.predict(gtsam.NavState(gtsam.Rot3(), np.zeros(3), v0), gtsam.imuBias.ConstantBias(b_a, b_g))
-        dR, dp, dv, _ = corrected_delta(pre, b_g, b_a)
-        T = pre.dt
-        R_rel, p_rel, Rv1 = dR, v0 * T + 0.5 * g_Rk * T * T + dp, v0 + g_Rk * T + dv
-        assert np.abs(st.attitude().matrix() - R_rel).max() <= 1e-9
-        assert np.abs(st.position() - p_rel).max() <= 1e-9
-        assert np.abs(st.velocity() - Rv1).max() <= 1e-9
-        # ... and our residual vanishes at GTSAM's prediction
-        r, _ = imu_residual(pre, g_Rk, v0, b_g, b_a, st.attitude().matrix(), st.position(),
-                            st.attitude().matrix().T @ st.velocity(), b_g, b_a, jacobians=False)
-        assert np.abs(r).max() <= 1e-9
+    # prediction at the linearization bias (away from it see the next test)
+    st = pim.predict(gtsam.NavState(gtsam.Rot3(), np.zeros(3), v0), bias)
+    dR, dp, dv, _ = corrected_delta(pre, args["b_g"], args["b_a"])
+    T = pre.dt
+    R_rel, p_rel, Rv1 = dR, v0 * T + 0.5 * g_Rk * T * T + dp, v0 + g_Rk * T + dv
+    assert np.abs(st.attitude().matrix() - R_rel).max() <= 1e-9
+    assert np.abs(st.position() - p_rel).max() <= 1e-9
+    assert np.abs(st.velocity() - Rv1).max() <= 1e-9
+    # ... and our residual vanishes at GTSAM's prediction
+    r, _ = imu_residual(pre, g_Rk, v0, args["b_g"], args["b_a"], st.attitude().matrix(), st.position(),
+                        st.attitude().matrix().T @ st.velocity(), args["b_g"], args["b_a"], jacobians=False)
+    assert np.abs(r).max() <= 1e-9
 
 
 @pytest.mark.parametrize("seed", range(20))
-def test_covariance_matches_gtsam_manifold(seed):
-    # Same scheme on both sides (ManifoldPreintegration: first-order propagation Σ ← A Σ Aᵀ +
-    # B (σ²/h) Bᵀ of the same Euler step, with exact A, B), so the only differences are the
-    # coordinates of the position/velocity errors (GTSAM: in the body frame at j, rotate by ΔRᵀ)
-    # and rounding: measured ≤ 2e-15 relative (max |ΔΣ| / max |Σ|, 20 cases); we allow 1e-10.
-    # ImuFactor's preintegration has no bias random walk: set it to zero for this comparison.
-    noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
-    args, pre, _ = nominal_case(seed, noise)
+def test_bias_correction_closer_to_reintegration_than_gtsam(seed):
+    # At a shifted bias (δb_g ~ 2e-3 rad/s, δb_a ~ 2e-2 m/s²) both first-order corrections are
+    # compared with a full re-integration of our scheme at that bias. GTSAM's treats a_eff as a
+    # fixed measurement (no ∂a_eff/∂ω, no Exp(ω h/2) on the b_a column): a first-order error in
+    # Δp, Δv; ours is exact to first order, only the O(δb²) remainder is left. Measured over the
+    # 20 cases: ours ≤ 2.2e-8 m, 6.9e-7 m/s; GTSAM's ≤ 4.8e-7 m, 9.6e-6 m/s; GTSAM's error / ours
+    # ≥ 7.5 (median 30 for Δp, 21 for Δv). ΔR does not involve a_eff: both corrections are the
+    # same (≤ 8.8e-10 rad from the re-integration, equal to 1e-16).
+    args, pre, rng = nominal_case(seed)
+    g_Rk = so3.exp(rng.normal(0, 1, 3)) @ np.array([0, 0, -9.81])
+    v0 = rng.normal(0, 1, 3)
     bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
-    pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params([0, 0, -9.81], noise), bias), args)
-    T = nav_to_ours(pre)
-    G = pim.preintMeasCov()
-    assert rel_err(T @ pre.cov[:9, :9] @ T.T, G, floor=0.0) <= 1e-10
-    # bias blocks: random walk σ_w² Δt, uncorrelated with the rest (no random walk here)
-    assert np.all(pre.cov[9:, :] == 0.0)
+    pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params(g_Rk, EUROC_NOISE), bias), args)
+    b_g, b_a = args["b_g"] + rng.normal(0, 2e-3, 3), args["b_a"] + rng.normal(0, 2e-2, 3)
+    T = pre.dt
+    st = pim.predict(gtsam.NavState(gtsam.Rot3(), np.zeros(3), v0), gtsam.imuBias.ConstantBias(b_a, b_g))
+    theirs = (st.attitude().matrix(), st.position() - v0 * T - 0.5 * g_Rk * T * T, st.velocity() - v0 - g_Rk * T)
+    ours = corrected_delta(pre, b_g, b_a)[:3]
+    full = preintegrate(**{**args, "b_g": b_g, "b_a": b_a})
+
+    def err(d):
+        return np.array([np.linalg.norm(so3.log(full.dR.T @ d[0])), np.linalg.norm(d[1] - full.dp),
+                         np.linalg.norm(d[2] - full.dv)])
+
+    e_ours, e_gtsam = err(ours), err(theirs)
+    assert e_ours[0] < 2e-9 and abs(e_ours[0] - e_gtsam[0]) < 1e-12, (e_ours, e_gtsam)
+    assert np.all(e_ours[1:] < [1e-7, 2e-6]), e_ours
+    assert np.all(e_gtsam[1:] > 3 * e_ours[1:]), (e_ours, e_gtsam)
+
+
+def gtsam_manifold_cov_difference(noise, seeds=range(20)):
+    """max over seeds of rel_err(ours, GTSAM fed a_eff) for the 9×9 block and its θθ, pp, vv blocks."""
+    worst = np.zeros(4)
+    for seed in seeds:
+        args, pre, _ = nominal_case(seed, noise)
+        bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
+        pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params([0, 0, -9.81], noise), bias), args)
+        T = nav_to_ours(pre)
+        C, G = T @ pre.cov[:9, :9] @ T.T, pim.preintMeasCov()
+        worst = np.maximum(worst, [rel_err(C, G, floor=0.0)] +
+                           [rel_err(C[i:i + 3, i:i + 3], G[i:i + 3, i:i + 3], floor=1e-300) for i in (0, 3, 6)])
+        # bias blocks: random walk σ_w² Δt, uncorrelated with the rest (no random walk here)
+        assert np.all(pre.cov[9:, :] == 0.0)
+    return worst
+
+
+def test_covariance_matches_gtsam_manifold():
+    # ManifoldPreintegration propagates Σ ← A Σ Aᵀ + B (σ²/h) Bᵀ of the same step with exact A, B
+    # for its inputs (a_eff, ω); the coordinates of the p, v errors differ (GTSAM: in the body
+    # frame at j, rotate by ΔRᵀ). ImuFactor's preintegration has no bias random walk: zero here.
+    # Accelerometer noise: a_eff = Exp(ω h/2) a rotates it (isotropic: same covariance), so with
+    # accel noise only the two agree to rounding (measured ≤ 3.5e-15 relative, 20 cases).
+    acc_only = ImuNoise(0.0, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
+    assert np.all(gtsam_manifold_cov_difference(acc_only)[[0, 2, 3]] <= 1e-10)
+    # Gyro noise also enters a_eff (−½h ΔR G ⌊a×⌋ Jr(ω h/2) δω per sub-step), which GTSAM does not
+    # model: it shifts each gyro noise's effect on p, v by half a sub-step, an O(h/Δt) change of
+    # the gyro part of the p, v covariance. Measured (20 cases): with gyro noise only, θθ equal
+    # to 1.8e-15, pp differs by 30%, vv by 17% (test_covariance_monte_carlo_gyro_noise shows
+    # ours is the right one); with EuRoC densities (the accel part of p, v dominates) the 9×9
+    # blocks differ by ≤ 1.9e-4 relative (max |ΔΣ| / max |Σ|): allowed 5e-4, θθ 1e-10.
+    gyro_only = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, 0.0, 0.0)
+    worst = gtsam_manifold_cov_difference(gyro_only)
+    assert worst[1] <= 1e-10 and np.all(worst[2:] > 0.05), worst
+    both = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
+    worst = gtsam_manifold_cov_difference(both)
+    assert worst[1] <= 1e-10 and worst[0] <= 5e-4 and worst[0] > 1e-6, worst
 
 
 @pytest.mark.parametrize("seed", range(10))
 def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
     # With bias random walks, the bias drift inside the interval (the residual corrects with the
     # start bias only) adds to the (δθ, δp, δv) block (R-VIO2 eq. 18 propagates the 15-state).
-    # GTSAM's CombinedManifold preintegration does the same: its 9×9 block and bias blocks equal
-    # ours to rounding (measured ≤ 2e-15 relative). Its nav–bias cross blocks have the opposite
-    # sign to ours; test_covariance_monte_carlo shows ours is the covariance of our residual.
+    # GTSAM's CombinedManifold preintegration does the same; fed a_eff it misses, as above, the
+    # gyro noise in a_eff and, in the nav–bias cross blocks, ∂a_eff/∂b_g and the rotation of the
+    # b_a column by Exp(ω h/2). Measured (10 cases): bias blocks and every θ row equal to
+    # rounding (≤ 5e-15 relative), the 9×9 block differs by ≤ 1.9e-4 and the cross blocks by
+    # ≤ 2.1e-3 relative (allowed 5e-4, 5e-3). Its nav–bias cross blocks have the opposite sign
+    # to ours; test_covariance_monte_carlo shows ours is the covariance of our residual.
     args, pre, _ = nominal_case(seed)
     bias = gtsam.imuBias.ConstantBias(args["b_a"], args["b_g"])
     p = gtsam.PreintegrationCombinedParams(np.array([0, 0, -9.81]))
@@ -250,9 +312,11 @@ def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
     T[:9, :9] = nav_to_ours(pre)
     P = np.eye(15)[[*range(9), 12, 13, 14, 9, 10, 11]]  # GTSAM orders the biases (acc, gyro)
     C = P @ T @ pre.cov @ T.T @ P.T
-    assert rel_err(C[:9, :9], G[:9, :9], floor=0.0) <= 1e-10
+    assert rel_err(C[:3, :3], G[:3, :3], floor=0.0) <= 1e-10
+    assert rel_err(C[:3, 9:], -G[:3, 9:], floor=0.0) <= 1e-10
     assert rel_err(C[9:, 9:], G[9:, 9:], floor=0.0) <= 1e-10
-    assert rel_err(C[:9, 9:], -G[:9, 9:], floor=0.0) <= 1e-10
+    assert rel_err(C[:9, :9], G[:9, :9], floor=0.0) <= 5e-4
+    assert rel_err(C[:9, 9:], -G[:9, 9:], floor=0.0) <= 5e-3
     dt = pre.dt
     assert np.allclose(np.diag(pre.cov)[9:12], EUROC_NOISE.gyro_random_walk ** 2 * dt, rtol=1e-12)
     assert np.allclose(np.diag(pre.cov)[12:], EUROC_NOISE.accel_random_walk ** 2 * dt, rtol=1e-12)
@@ -260,10 +324,12 @@ def test_covariance_with_bias_random_walk_vs_gtsam_combined(seed):
 
 def test_default_gtsam_class_is_tangent_preintegration():
     # The default PreintegratedImuMeasurements of gtsam 4.3 (TangentPreintegration) integrates a
-    # different (also first-order) scheme, θ ← θ + dexp⁻¹(θ) ω h. On these data (θ ~ 0.1 rad,
-    # ωh ~ 5e-3 rad) it differs from ours by up to 9e-7 rad in ΔR, 3e-9 m in Δp, 1.4e-7 m/s in Δv
-    # and 6e-5 (relative) in the covariance (its p, v errors are in R_k like ours; its rotation
-    # coordinates are additive in Log(ΔR)): far above rounding, far below the noise (σ_θ ~ 4e-5 rad).
+    # different scheme, θ ← θ + dexp⁻¹(θ) ω h. On these data (θ ~ 0.1 rad,
+    # ωh ~ 5e-3 rad), fed a_eff as the manifold class, it differs from ours by up to 9.2e-7 rad in
+    # ΔR, 2.5e-9 m in Δp, 1.4e-7 m/s in Δv and 1.9e-4 (relative) in the covariance (its p, v
+    # errors are in R_k like ours; its rotation coordinates are additive in Log(ΔR); it misses the
+    # gyro noise in a_eff as the manifold class does): far above rounding, far below the noise
+    # (σ_θ ~ 4e-5 rad).
     noise = ImuNoise(EUROC_NOISE.gyro_noise_density, 0.0, EUROC_NOISE.accel_noise_density, 0.0)
     worst = np.zeros(4)
     for seed in range(10):
@@ -309,9 +375,11 @@ def test_preintegration_jacobians_numerical():
             Jn = numerical_block_jacobian(args, pre, block, STEPS[block])
             assert J.shape == Jn.shape == (9, get_effect(block).dim if block in IMU_EFFECTS else 3)
             worst[block] = max(worst.get(block, 0.0), rel_err(J, Jn))
-    # measured worst over 60 states: b_g 3e-9, b_a 3e-10, time_offset 1.5e-9 (its interpolated-end
-    # part matters: dropping it gives 0.7), gyro_intrinsics 3e-8,
-    # accel_intrinsics 4e-10, gyro_g_sensitivity 3e-11
+    # measured worst over 60 states: b_g 4.5e-9, b_a 4.3e-10, time_offset 1.4e-9 (its
+    # interpolated-end part matters: dropping it gives 0.7), gyro_intrinsics 3.3e-8,
+    # accel_intrinsics 6.2e-10, gyro_g_sensitivity 4.8e-11. The a_eff = Exp(ω h/2) a terms are
+    # seen (worst over 5 states with one dropped): ∂a_eff/∂ω 0.03 (b_g), 5e-3 (time_offset);
+    # the rotation G in ∂a_eff/∂a 1.4e-3 (b_a); ∂a_eff/∂h 0.011 (time_offset)
     assert max(worst.values()) <= 1e-6, worst
 
 
@@ -388,7 +456,7 @@ def test_residual_jacobians_numerical():
             Jn = np.stack(cols, axis=1)
             assert J[key].shape == Jn.shape == (15, dim)
             worst[key] = max(worst.get(key, 0.0), rel_err(J[key], Jn))
-    # measured worst over 60 states: ≤ 1.6e-8 (gyro_intrinsics), ≤ 4e-9 for every other key
+    # measured worst over 60 states: ≤ 1.3e-8 (gyro_intrinsics), ≤ 4e-9 for every other key
     assert max(worst.values()) <= 1e-6, worst
 
 
@@ -465,6 +533,39 @@ def test_covariance_monte_carlo():
     assert corr_model[0, 9] < -0.3  # the cross terms are really tested
 
 
+def test_covariance_monte_carlo_gyro_noise():
+    # Gyro white noise only (in test_covariance_monte_carlo the accel noise dominates p, v): it
+    # reaches p, v through δθ AND through a_eff = Exp(ω h/2) a of the same sub-step; the second
+    # path shifts its effect by half a sub-step. Our model has both; GTSAM's manifold class fed
+    # a_eff (a fixed measurement to it) only the first. Measured (4000 draws, variance-ratio
+    # standard error ≈ 2.2%, the entries correlated): MC / ours 0.96–1.00 on every diagonal
+    # entry (0.98–1.01 with 20000 draws); MC / GTSAM 1.08–1.26 on the p, v entries.
+    rng = np.random.default_rng(12)
+    noise = ImuNoise(1e-3, 0.0, 0.0, 0.0)
+    args = {**nominal_case(12, noise)[0], "b_g": np.zeros(3), "b_a": np.zeros(3)}  # nominal: GTSAM too
+    truth = preintegrate(**args)
+    steps = _midpoint_steps(args["t_ns"], args["t0_cam_ns"], args["t1_cam_ns"], args["calib"].t_d)
+    hs, g_mean, a_mean = steps.h, steps.mean(args["gyro"]), steps.mean(args["accel"])
+    zero = np.zeros(3)
+    ds = []
+    for _ in range(4000):
+        gm = g_mean + rng.normal(0, noise.gyro_noise_density, (hs.size, 3)) / np.sqrt(hs)[:, None]
+        pre = _integrate(gm, a_mean, hs, steps.dh, 0 * gm, 0 * gm, truth.dt, args["calib"], args["nominal"],
+                         zero, zero, noise, ())
+        ds.append(np.concatenate([so3.log(truth.dR.T @ pre.dR), pre.dp - truth.dp, pre.dv - truth.dv]))
+    C = np.cov(np.array(ds).T)
+    ratio_ours = np.diag(C) / np.diag(truth.cov[:9, :9])
+    bias = gtsam.imuBias.ConstantBias(zero, zero)
+    pim = feed(gtsam.PreintegratedImuMeasurementsManifold(gtsam_params([0, 0, -9.81], noise), bias), args)
+    T = nav_to_ours(truth)
+    ratio_gtsam = np.diag(C) / np.diag(T.T @ pim.preintMeasCov() @ T)
+    assert np.all(np.abs(ratio_ours - 1) < 0.08), ratio_ours
+    d = np.sqrt(np.diag(truth.cov[:9, :9]))
+    assert np.abs(C / np.outer(d, d) - truth.cov[:9, :9] / np.outer(d, d)).max() < 0.08
+    assert np.abs(ratio_gtsam[:3] - ratio_ours[:3]).max() < 1e-6  # the rotation part is the same
+    assert ratio_gtsam[3:].max() > 1.1, ratio_gtsam  # GTSAM's underestimates p, v
+
+
 # --------------------------------------------------------------------------------------------
 # Zero noise: an analytic motion
 
@@ -489,11 +590,7 @@ def analytic_motion(t):
 
 
 def euler_residual(rate_hz, t_d=0.0017):
-    """Noise-free residual (rows θ, p, v) of the analytic motion and the predicted O(h) p, v terms.
-
-    The Euler step applies the sub-step's mean (≈ mid-sub-step) specific force with ΔR at the
-    sub-step START: per step ``Δv`` misses ``½ h² ΔR ⌊ω×⌋ a`` (≈ ΔR (Exp(ω h/2) − I) a h), which
-    sums to ``½ h ∫ ΔR ⌊ω×⌋ a dt`` = O(h), and ``Δp`` misses the sum of those velocity errors × h."""
+    """Noise-free residual (rows θ, p, v) of the analytic motion, samples at ``rate_hz``."""
     calib, nominal = Calibration(CAM), Calibration(CAM)
     calib.t_d = t_d
     period = int(round(1e9 / rate_hz))
@@ -510,35 +607,23 @@ def euler_residual(rate_hz, t_d=0.0017):
     Ra, Rb, pa, pb, va, vb = Ra[0], Rb[0], pa[0], pb[0], va[0], vb[0]
     r, _ = imu_residual(pre, Ra.T @ np.array([0, 0, -9.81]), Ra.T @ va, b_g, b_a, Ra.T @ Rb,
                         Ra.T @ (pb - pa), Rb.T @ vb, b_g, b_a, jacobians=False)
-    steps = _midpoint_steps(t_ns, t0, t1, t_d)
-    h, w, a = steps.h, steps.mean(omega), steps.mean(f_I)
-    R, dv = np.eye(3), np.zeros((h.size + 1, 3))
-    for n in range(h.size):
-        dv[n + 1] = dv[n] + 0.5 * h[n] ** 2 * R @ np.cross(w[n], a[n])
-        R = R @ so3.exp(w[n] * h[n])
-    return r[:9], np.concatenate([h @ dv[:-1], dv[-1]])
+    return r[:9]
 
 
 def test_noise_free_analytic_motion_convergence():
-    res = {rate: euler_residual(rate) for rate in (1000, 2000, 4000)}
-    e = {rate: np.array([np.linalg.norm(r[i:i + 3]) for i in (0, 3, 6)]) for rate, (r, _) in res.items()}
-    # Rotation: Exp(ω̄ h) with ω̄ the mean of the interpolated ends is second order, O(h²): at 1 kHz
-    # over 0.1 s (|ω| ~ 1–1.5 rad/s) measured 2.5e-8 rad (ZOH: 1.0e-4 rad), ratio 4.000 per doubling.
-    assert e[1000][0] < 1e-7, e[1000]
-    assert abs(e[1000][0] / e[2000][0] - 4) < 0.2 and abs(e[2000][0] / e[4000][0] - 4) < 0.2
-    # Position and velocity stay FIRST order with GTSAM's Euler step: measured 1.35e-5 m and
-    # 2.56e-4 m/s at 1 kHz (ZOH: 7.0e-6 m, 1.3e-4 m/s), ratio 2.00 per doubling. The O(h) term is
-    # the mean (mid-sub-step) specific force rotated with ΔR at the sub-step start (the ZOH used
-    # ΔR and a both at the start, so that there the gravity part cancelled): it is predicted to
-    # 0.04% at 1 kHz (what is left, 1.0e-7, falls as h²: ratio 4.0 per doubling).
-    for rate in (1000, 2000, 4000):
-        assert e[rate][1] < 2e-5 * 1000 / rate and e[rate][2] < 4e-4 * 1000 / rate, (rate, e[rate])
-    assert np.all(np.abs(e[1000][1:] / e[2000][1:] - 2) < 0.1), e[1000] / e[2000]
-    assert np.all(np.abs(e[2000][1:] / e[4000][1:] - 2) < 0.1), e[2000] / e[4000]
-    left = {rate: np.abs(r[3:] - pred).max() for rate, (r, pred) in res.items()}
-    assert left[1000] < 2e-3 * np.abs(res[1000][0][3:]).max(), left
-    assert left[1000] / left[2000] > 3.5 and left[2000] / left[4000] > 3.5, left
-    assert np.all(np.abs(euler_residual(1000, 0.0)[0]) < 4e-4)
+    e = {rate: np.array([np.linalg.norm(euler_residual(rate)[i:i + 3]) for i in (0, 3, 6)])
+         for rate in (1000, 2000, 4000)}
+    # Every block is second order, O(h²): Exp(ω̄ h) with ω̄ the mean of the interpolated ends for
+    # ΔR, and for Δp, Δv the mean specific force rotated to the sub-step middle, a_eff =
+    # Exp(ω̄ h/2) ā, before the Euler step. Over 0.1 s of |ω| ~ 1–1.5 rad/s, measured at 1 kHz:
+    # 2.5e-8 rad, 2.4e-8 m, 4.0e-8 m/s, ratio 4.00 ± 0.01 per doubling (250 Hz – 8 kHz). Without
+    # the rotation (ā with ΔR at the sub-step start) Δp, Δv were FIRST order: 1.35e-5 m,
+    # 2.56e-4 m/s at 1 kHz (ratio 2), missing ½ h² ΔR ⌊ω×⌋ a per step; the zero-order hold gave
+    # 1.0e-4 rad, 7.0e-6 m, 1.3e-4 m/s.
+    assert np.all(e[1000] < [5e-8, 5e-8, 8e-8]), e[1000]
+    for lo, hi in ((1000, 2000), (2000, 4000)):
+        assert np.all(np.abs(e[lo] / e[hi] - 4) < 0.2), (lo, e[lo] / e[hi])
+    assert np.all(np.abs(euler_residual(1000, 0.0)) < 1e-7)  # t_d = 0: the same accuracy
 
 
 # --------------------------------------------------------------------------------------------
@@ -584,17 +669,20 @@ def test_chi2_at_true_states_on_simulated_data():
     # The simulator's samples are the signal's instantaneous values at the stamps (as a real
     # IMU's): a zero-order hold lags the signal by half a sample (2.5 ms at 200 Hz), far outside
     # the gyro noise. Measured over the 118 intervals (mean χ² per row group θ, p, v, b_g, b_a;
-    # expectation 3 each, 15 in all, standard error of the mean ≈ 0.4):
-    #   linear interpolation + midpoint: 16.8 (θ 2.94, p 4.73, v 3.09, b_g 2.97, b_a 3.02)
-    #   zero-order hold:                131  (θ 112,  p 8.34, v 5.04, b_g 2.97, b_a 3.04)
-    # The p excess is the first-order Euler term of test_noise_free_analytic_motion_convergence
-    # (the mean specific force rotated with ΔR at the sub-step start).
+    # 15 in all, standard error of the mean ≈ 0.2 per group, 0.5 in all):
+    #   interpolation, a_eff, Euler: 14.2 (θ 2.94, p 2.93, v 2.34, b_g 2.97, b_a 3.03)
+    #   ... a without the Exp(ω h/2) (first order in p, v):  16.8 (p 4.73, v 3.09)
+    #   zero-order hold:             133  (θ 112,  p 9.6,  v 5.4,  b_g 2.97, b_a 3.06)
+    # What is left is the noise model, not the scheme: the same data without sample noise give
+    # θ 0.002, p 0.009, v 0.024, and 40 redraws of the sample noise average θ 2.85, p 2.77,
+    # v 2.63 (total 14.2 ± 0.36 per draw): independent σ²/h per sub-step over-counts the noise
+    # of means that share a sample (conservative), most in v.
     r = simulated_chi2()
     groups = (r ** 2).reshape(len(r), 5, 3).sum(axis=2).mean(axis=0)
     chi2 = groups.sum()
     assert len(r) > 100
-    assert 12.0 < chi2 < 18.0, (chi2, groups)
-    assert np.all((groups > 2.0) & (groups < 5.5)), groups
+    assert 12.5 < chi2 < 16.0, (chi2, groups)
+    assert np.all((groups > 2.0) & (groups < 4.0)), groups
     r_zoh = simulated_chi2(zero_order_hold=True)
     groups_zoh = (r_zoh ** 2).reshape(len(r_zoh), 5, 3).sum(axis=2).mean(axis=0)
     assert groups_zoh.sum() > 100 and groups_zoh[0] > 80, groups_zoh  # the former scheme: far above

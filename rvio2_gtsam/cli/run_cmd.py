@@ -22,7 +22,8 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--calib", type=Path, help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, help="Kalibr imu.yaml replacing imu0/sensor.yaml")
     p.add_argument("--window", type=int, default=15, help="image steps in the window (default 15)")
-    p.add_argument("--init", choices=["rest", "groundtruth"], default="rest")
+    p.add_argument("--init", choices=["rest", "groundtruth", "sampled"], default="rest",
+                   help="rest: R-VIO §II-F; groundtruth: the true state; sampled: truth + a draw from the prior")
     p.add_argument("--out", required=True, type=Path)
 
 

@@ -91,3 +91,28 @@ def initialize_from_groundtruth(dataset: Dataset, calib: Calibration) -> Initial
     state = InitialState(k0, R, -R.T @ p, R.T @ calib.gravity, R.T @ v, b_g, b_a)
     state.sigma.update({"g": 1e-3, "v": 0.01, "b_g": 1e-3, "b_a": 0.05})
     return state
+
+
+INIT_MODES = ("rest", "groundtruth", "sampled")
+
+
+def initialize(mode: str, dataset: Dataset, calib: Calibration, seed: int = 0) -> InitialState:
+    """``rest`` (R-VIO §II-F), ``groundtruth`` (the true state), or ``sampled``: the true state plus an
+    error drawn from the prior (so that Monte Carlo NEES studies start consistent)."""
+    if mode == "rest":
+        return initialize_from_rest(dataset, calib)
+    if mode not in INIT_MODES:
+        raise ValueError(f"unknown initialization {mode!r} (known: {', '.join(INIT_MODES)})")
+    state = initialize_from_groundtruth(dataset, calib)
+    if mode == "sampled":
+        from factors.so3 import exp
+
+        rng = np.random.default_rng(seed)
+        s = state.sigma
+        state.g_R0 = state.g_R0 + s["g"] * rng.standard_normal(3)
+        state.v_I0 = state.v_I0 + s["v"] * rng.standard_normal(3)
+        state.b_g = state.b_g + s["b_g"] * rng.standard_normal(3)
+        state.b_a = state.b_a + s["b_a"] * rng.standard_normal(3)
+        state.R_G_R0 = state.R_G_R0 @ exp(s["theta_G"] * rng.standard_normal(3))
+        state.p_R0_G = state.p_R0_G + s["p_G"] * rng.standard_normal(3)
+    return state

@@ -17,16 +17,19 @@ from factors.effects import get_effect
 from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate
 from factors.camera_term import CAMERA_EFFECTS
 
-from ..estimator.initialization import initialize_from_groundtruth, initialize_from_rest
+from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
 from ..estimator.schedule import landmark_schedule
 from ..types import Dataset
 from . import keys as K
 
-COMPOSITION_SIGMA = (1e-6, 1e-6, 1e-4)  # composition as an equality up to (rad, m, m/s²); a tighter gravity
+COMPOSITION_SIGMA = (1e-5, 1e-5, 1e-4)  # composition as an equality up to (rad, m, m/s²); a tighter gravity
 # block against the weak prior on gravity at rest makes GTSAM's Cholesky (Marginals) indeterminate
 CHI2_GATE = 0.999  # landmarks whose triangulated residual exceeds this χ² quantile are rejected
+INVERSE_DEPTH_PRIOR_SIGMA = 1.0  # 1/m: a weak prior on each landmark's ρ keeps a landmark without
+# parallax (at rest, the estimated drift fakes a baseline) from making the window's system singular;
+# it is a regularizer, not a measurement, and is left out of χ² (its information is ≪ the data's).
 
 
 SKIP_REASONS = ("single_observation", "behind_camera", "small_parallax", "non_finite", "not_converged",
@@ -47,9 +50,9 @@ class OracleSmoother:
     """Fixed-lag smoother on one data set with one model. ``run()`` returns an EstimatorResult."""
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
-                 lm_iterations: int = 10):
+                 lm_iterations: int = 10, init_seed: int = 0):
         self.ds, self.model, self.window = dataset, model, window
-        self.init_mode = init
+        self.init_mode, self.init_seed = init, init_seed
         self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(lm_iterations)
@@ -74,13 +77,13 @@ class OracleSmoother:
 
     def _add(self, graph, kind, factor):
         graph.add(factor)
-        if kind != "composition":  # an equality between global states: no information, no dof
+        if kind not in ("composition", "regularizer"):  # equality between global states / not data
             self.pending.append((kind, factor))
 
     # ------------------------------------------------------------------ initialization
     def _initialize(self):
         calib = self.model.calibration({n: self.model.initial_effect_value(n) for n in self.model.effects})
-        init = (initialize_from_groundtruth if self.init_mode == "groundtruth" else initialize_from_rest)(self.ds, calib)
+        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
         self.k0 = k = init.k0
         s = init.sigma
         values, graph, stamps = gtsam.Values(), gtsam.NonlinearFactorGraph(), {}
@@ -92,11 +95,8 @@ class OracleSmoother:
         for key, kind, mean, sigma in blocks:
             values.insert(key, gtsam.Rot3(mean) if kind == gf.ROT else np.asarray(mean, dtype=float))
             stamps[key] = 0.0
-        # the prior on effects is around the nominal value, the start may differ (studies start off-nominal)
-        for key, kind, mean, sigma in blocks:
-            name = next((n for n in self.model.effects if K.effect(n) == key), None)
-            prior_mean = get_effect(name).nominal_value(self.model.nominal) if name else mean
-            self._add(graph, "prior", gf.diagonal_prior([key], [kind], [prior_mean], [sigma]))
+        for key, kind, mean, sigma in blocks:  # the prior is centred on the starting values, as the filter's
+            self._add(graph, "prior", gf.diagonal_prior([key], [kind], [mean], [sigma]))
         self._update(graph, values, stamps)
 
     def _update(self, graph, values, stamps):
@@ -174,6 +174,9 @@ class OracleSmoother:
         rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in idx[1:]]
         cam_eff = {n: K.effect(n) for n in model.effects_of(CAMERA_EFFECTS)}
         self._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model))
+        R = np.zeros((1, 3))
+        R[0, 2] = 1.0 / INVERSE_DEPTH_PRIOR_SIGMA
+        self._add(graph, "regularizer", gf.prior_factor(R, np.zeros(1), [K.lam(j)], [gf.VEC], [np.asarray(lam, float)]))
 
     # ------------------------------------------------------------------ run
     def run(self, progress: bool = False, max_steps: int | None = None) -> EstimatorResult:

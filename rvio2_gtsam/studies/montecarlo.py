@@ -26,7 +26,7 @@ class RunSpec:
     model_effects: tuple = ()
     initial_values: dict = field(default_factory=dict)
     window: int = 15
-    init: str = "groundtruth"
+    init: str = "sampled"
     options: dict = field(default_factory=dict)
 
 
@@ -56,7 +56,8 @@ def run_one(spec: RunSpec) -> RunRecord:
                              effects=spec.effects_hidden))
     ds = sim.dataset
     model = model_for(ds, spec.model_effects, spec.initial_values)
-    res = run_estimator(spec.estimator, ds, model, window=spec.window, init=spec.init, **spec.options)
+    res = run_estimator(spec.estimator, ds, model, window=spec.window, init=spec.init, init_seed=spec.seed,
+                        **spec.options)
     truth = interpolate(ds.groundtruth, res.t_ns)
     n = nees_orientation_position(res.trajectory(), truth, res.cov_theta, res.cov_p, max_diff_ns=0)
     a = ate_against_groundtruth(res, ds)

@@ -1,0 +1,185 @@
+"""The robocentric filter loop shared by the square-root filter (R-VIO2) and the covariance
+EKF (R-VIO): per image, preintegrate and append the new relative pose, update with the IMU
+term (the EKF: propagate) and the landmarks whose tracks end, compose, marginalize, record.
+Subclasses supply the algebra in information or covariance form."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.stats import chi2
+from tqdm import tqdm
+
+from factors.camera_term import LandmarkRejected
+from factors.effects import get_effect
+
+from ..estimator.initialization import initialize
+from ..estimator.model import Model
+from ..estimator.result import EstimatorResult, pose_covariance_in_G
+from ..estimator.schedule import landmark_schedule
+from ..smoother.oracle import SKIP_REASONS, skip_reason
+from ..types import Dataset
+from . import terms
+from .state import FilterState
+
+GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
+
+
+class RobocentricFilter:
+    """Common driver; ``name`` is reported in summary.json."""
+
+    name = "filter"
+
+    def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
+                 iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0):
+        self.ds, self.model, self.window = dataset, model, window
+        self.init_seed = init_seed
+        self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)
+        self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
+        self.max_features = max_features
+        self.skipped = {k: 0 for k in SKIP_REASONS}
+        self.nis, self.nis_dof = 0.0, 0
+
+    # ------------------------------------------------------------------ algebra (subclasses)
+    def init_prior(self, sigmas: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def augment(self, pre, k: int) -> None:
+        raise NotImplementedError
+
+    def update(self, linearize) -> None:
+        raise NotImplementedError
+
+    def compose(self, V: np.ndarray, G: np.ndarray, W: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def marginalize(self, columns: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def covariance(self, columns: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def innovation_covariance(self, J: np.ndarray) -> np.ndarray:
+        """``J P Jᵀ + I`` for whitened rows ``J``."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ loop
+    def _initial_state(self) -> FilterState:
+        model = self.model
+        calib = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
+        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
+        self.k0 = k = init.k0
+        s = init.sigma
+        st = FilterState()
+        sig = []
+        for key, val, sg in [(("theta_G",), init.R_G_R0, s["theta_G"]), (("p_G",), init.p_R0_G, s["p_G"]),
+                             (("g",), init.g_R0, s["g"])]:
+            st.add(key, val)
+            sig += [sg] * 3
+        for n in model.effects:
+            st.add(("effect", n), model.initial_effect_value(n))
+            sig += [get_effect(n).prior_sigma] * get_effect(n).dim
+        for key, val, sg in [(("v", k), init.v_I0, s["v"]), (("b_g", k), init.b_g, s["b_g"]),
+                             (("b_a", k), init.b_a, s["b_a"])]:
+            st.add(key, val)
+            sig += [sg] * 3
+        self.state = st
+        self.init_prior(np.array(sig))  # the prior is centred on the starting values
+        return st
+
+    def _landmark_linearizer(self, tracks):
+        """A function ``state -> [(r2, J2)]`` over the landmarks that pass triangulation and the gate."""
+        accepted = []
+        for track in tracks:
+            if len(track.images) < 2:
+                self.skipped["single_observation"] += 1
+                continue
+            if track.images[0] < self.state.window_frames()[0]:
+                self.skipped["outside_window"] += 1
+                continue
+            try:
+                r2, J2, lam, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns)
+            except LandmarkRejected as err:
+                self.skipped[skip_reason(err)] += 1
+                continue
+            if len(r2) == 0:
+                continue
+            S = self.innovation_covariance(J2)
+            d2 = float(r2 @ np.linalg.solve(S, r2))
+            if d2 > chi2.ppf(GATE_PROBABILITY, len(r2)):
+                self.skipped["chi2_gate"] += 1
+                continue
+            self.nis += d2
+            self.nis_dof += len(r2)
+            accepted.append((track, lam, r2, J2))
+
+        def linearize(state: FilterState):
+            """Rows at ``state``: those just computed at the prediction, or re-linearized (λ
+            re-triangulated at the new window) in the iterations of the update."""
+            if state is self.state:
+                return [(r2, J2) for _, _, r2, J2 in accepted]
+            rows = []
+            for track, _, _, _ in accepted:
+                try:
+                    r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.ds.images.t_ns)
+                except LandmarkRejected:
+                    continue
+                rows.append((r2, J2))
+            return rows
+
+        return linearize
+
+    def _step(self, k: int) -> None:
+        st, model = self.state, self.model
+        pre = terms.preintegrate_step(st, model, self.ds, k)
+        terms.append_prediction(st, pre, k)
+        self.augment(pre, k)
+        tracks = self.schedule.get(k, [])
+        if self.max_features is not None:
+            tracks = tracks[: self.max_features]
+        self.update(self._landmark_linearizer(tracks))
+        V, G, W, _, _ = terms.compose(self.state, k)
+        self.compose(V, G, W)
+        keys = terms.keys_to_marginalize(self.state, k, self.window)
+        cols = self.state.columns(keys)
+        self.marginalize(cols)
+        self.state.remove(keys)
+
+    def _record(self, k: int) -> dict:
+        st = self.state
+        R_G, p_G = st.values[("theta_G",)], st.values[("p_G",)]
+        cov = self.covariance(st.columns([("theta_G",), ("p_G",)]))
+        cov_GI = pose_covariance_in_G(R_G, p_G, cov)
+        eff, sig = {}, {}
+        for n in self.model.effects:
+            eff[n] = st.values[("effect", n)].copy()
+            sig[n] = np.sqrt(np.diag(self.covariance(st.columns([("effect", n)]))))
+        t_d = self.model.calibration(eff).t_d
+        return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G.copy(), p=-R_G @ p_G,
+                    cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig)
+
+    def run(self, progress: bool = False, max_steps: int | None = None) -> EstimatorResult:
+        self._initial_state()
+        n_img = len(self.ds.images)
+        last = n_img if max_steps is None else min(n_img, self.k0 + 1 + max_steps)
+        rows, times = [self._record(self.k0)], []
+        for k in tqdm(range(self.k0 + 1, last), desc=self.name, unit="img", disable=None if progress else True):
+            t0 = time.perf_counter()
+            try:
+                self._step(k)
+            except ValueError as err:
+                if "cover" in str(err):  # the IMU data end before this image
+                    break
+                raise
+            times.append(time.perf_counter() - t0)
+            rows.append(self._record(k))
+        effects = self.model.effects
+        return EstimatorResult(
+            estimator=self.name, model_effects=effects,
+            t_ns=np.array([r["t_ns"] for r in rows], dtype=np.int64),
+            R_GI=np.array([r["R"] for r in rows]), p_G_I=np.array([r["p"] for r in rows]),
+            cov_theta=np.array([r["cov_theta"] for r in rows]), cov_p=np.array([r["cov_p"] for r in rows]),
+            effects={n: np.array([r["eff"][n] for r in rows]) for n in effects},
+            effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
+            chi2=self.nis, dof=self.nis_dof, chi2_by_term={"camera": (self.nis, self.nis_dof)},
+            ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=dict(self.skipped))

@@ -1,0 +1,103 @@
+"""The square-root robocentric filter of R-VIO2 (§II eq. 5–7, §III): the information of the
+state is kept as an upper-triangular ``R`` (``C = ‖R δx‖²``); an update is one QR of the stacked
+prior and new terms, then back substitution; composition multiplies ``R`` by ``V⁻¹`` touching
+only the global-state and newest-pose columns (Lemma 1, eq. 49); marginalization reorders the
+columns and re-triangularizes, keeping ``R_rr`` (Lemma 2).
+
+What is written by hand and why: the QR itself is ``scipy.linalg.qr`` (LAPACK ``geqrf``); the
+hand-written parts are the ones the structure of the problem makes cheaper than a generic
+solver: composition as two column-block products instead of a product with the full ``V⁻¹``,
+marginal covariances from one triangular solve on the needed columns, and the IMU term folded
+into ``R`` once per step (so landmark gating sees the predicted information)."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import terms
+from .driver import RobocentricFilter
+
+
+def triangularize(A: np.ndarray, b: np.ndarray | None = None):
+    """``Qᵀ [A | b] = [[R, c], [0, e]]``: the upper-triangular ``R`` (n×n) and ``c`` (R-VIO2 eq. 6)."""
+    n = A.shape[1]
+    M = A if b is None else np.column_stack([A, b])
+    if M.shape[0] < M.shape[1]:  # fewer rows than columns: pad with zero rows (no information)
+        M = np.vstack([M, np.zeros((M.shape[1] - M.shape[0], M.shape[1]), dtype=M.dtype)])
+    T = sla.qr(M, mode="r", check_finite=False)[0]
+    return (T[:n, :n], None) if b is None else (T[:n, :n], T[:n, n])
+
+
+class SquareRootFilter(RobocentricFilter):
+    """R-VIO2. ``iterations`` > 0 re-linearizes every new term at the updated state (iterated
+    update, eq. 3–7 repeated); 0 is the paper's filter."""
+
+    name = "filter"
+
+    def init_prior(self, sigmas: np.ndarray) -> None:
+        self.R = np.diag(1.0 / sigmas).astype(self.dtype)
+
+    def augment(self, pre, k: int) -> None:
+        """Append zero columns for the new blocks (eq. 38) and fold in the IMU term at the
+        prediction, where its residual is zero (eq. 21): ``R ← qr([R 0; J_I])``."""
+        n_new = self.state.dim - self.R.shape[1]
+        self.R_pad = np.hstack([self.R, np.zeros((self.R.shape[0], n_new), dtype=self.dtype)])
+        self.pre, self.k_new = pre, k
+        self.prediction = self.state.copy()
+        _, J_I = terms.imu_rows(self.state, self.model, pre, k)
+        self.R, _ = triangularize(np.vstack([self.R_pad, J_I.astype(self.dtype)]))
+
+    def update(self, linearize) -> None:
+        """One QR of the prior and the landmark terms, back substitution, ``x ⊞ δx`` (eq. 39–41);
+        then, for each extra iteration, the same with every term re-linearized at the new estimate."""
+        x0 = self.prediction
+        rows = linearize(self.state)
+        if rows:
+            r = np.concatenate([r for r, _ in rows])
+            J = np.vstack([J for _, J in rows])
+            R, c = triangularize(np.vstack([self.R, J.astype(self.dtype)]),
+                                 np.concatenate([np.zeros(self.R.shape[0]), -r]).astype(self.dtype))
+            self.state = self.state.retract(sla.solve_triangular(R, c).astype(float))
+            self.R = R
+        for _ in range(self.iterations):
+            xi = self.state
+            r_I, J_I = terms.imu_rows(xi, self.model, self.pre, self.k_new)
+            rows = linearize(xi)
+            delta = x0.local(xi)
+            A = [self.R_pad, J_I] + [J for _, J in rows]
+            b = [-(self.R_pad.astype(float) @ delta), -r_I] + [-r for r, _ in rows]
+            R, c = triangularize(np.vstack(A).astype(self.dtype), np.concatenate(b).astype(self.dtype))
+            self.state = xi.retract(sla.solve_triangular(R, c).astype(float))
+            self.R = R
+
+    def compose(self, V: np.ndarray, G: np.ndarray, W: np.ndarray) -> None:
+        """Lemma 1 / eq. 49: ``R ← R V⁻¹`` with ``V⁻¹ = [[V_Gᵀ, −V_Gᵀ V_w], [0, I]]``: only the
+        columns of the global state and of the newest relative pose change."""
+        V_G_inv = V[np.ix_(G, G)].T.astype(self.dtype)
+        V_w = V[np.ix_(G, W)].astype(self.dtype)
+        R_G = self.R[:, G] @ V_G_inv
+        self.R[:, W] = self.R[:, W] - R_G @ V_w
+        self.R[:, G] = R_G
+
+    def marginalize(self, columns: np.ndarray) -> None:
+        """Lemma 2: reorder to ``[x_m, x_r]``, re-triangularize, keep ``R_rr``."""
+        m = np.asarray(columns)
+        keep = np.setdiff1d(np.arange(self.R.shape[1]), m)
+        R, _ = triangularize(self.R[:, np.r_[m, keep]])
+        self.R = R[len(m):, len(m):]
+
+    def covariance(self, columns: np.ndarray) -> np.ndarray:
+        """``(RᵀR)⁻¹`` on ``columns``: ``Yᵀ Y`` with ``Y = R⁻ᵀ E_c`` (one triangular solve)."""
+        E = np.zeros((self.R.shape[0], len(columns)))
+        E[columns, np.arange(len(columns))] = 1.0
+        Y = sla.solve_triangular(self.R.astype(float), E, trans="T")
+        return Y.T @ Y
+
+    def innovation_covariance(self, J: np.ndarray) -> np.ndarray:
+        Y = sla.solve_triangular(self.R.astype(float), J.T, trans="T")
+        return Y.T @ Y + np.eye(J.shape[0])
+
+
+def run_srf(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options):
+    """Run the square-root filter (R-VIO2)."""
+    return SquareRootFilter(dataset, model, window, init, **options).run(progress=progress)
