@@ -87,9 +87,9 @@ class RobocentricFilter:
         self.init_prior(np.array(sig))  # the prior is centred on the starting values
         return st
 
-    def _landmark_linearizer(self, tracks):
-        """A function ``state -> [(r2, J2)]`` over the landmarks that pass triangulation and the gate."""
-        accepted = []
+    def _landmark_linearizer(self, tracks) -> "LandmarkBatch":
+        """The landmarks of this step that pass triangulation and the gate, as rows at any state."""
+        batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns)
         for track in tracks:
             if len(track.images) < 2:
                 self.skipped["single_observation"] += 1
@@ -111,23 +111,8 @@ class RobocentricFilter:
                 continue
             self.nis += d2
             self.nis_dof += len(r2)
-            accepted.append((track, lam, r2, J2))
-
-        def linearize(state: FilterState):
-            """Rows at ``state``: those just computed at the prediction, or re-linearized (λ
-            re-triangulated at the new window) in the iterations of the update."""
-            if state is self.state:
-                return [(r2, J2) for _, _, r2, J2 in accepted]
-            rows = []
-            for track, _, _, _ in accepted:
-                try:
-                    r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.ds.images.t_ns)
-                except LandmarkRejected:
-                    continue
-                rows.append((r2, J2))
-            return rows
-
-        return linearize
+            batch.accepted.append((track, lam, r2, J2))
+        return batch
 
     def _step(self, k: int) -> None:
         st, model = self.state, self.model
@@ -183,3 +168,25 @@ class RobocentricFilter:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
             chi2=self.nis, dof=self.nis_dof, chi2_by_term={"camera": (self.nis, self.nis_dof)},
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=dict(self.skipped))
+
+
+class LandmarkBatch:
+    """The landmarks accepted at one step; called with a state it returns their projected rows
+    ``[(r2, J2)]``: those computed at the origin state, or re-linearized (λ re-triangulated) at
+    another (the iterations of the update)."""
+
+    def __init__(self, origin: FilterState, model: Model, image_t_ns: np.ndarray):
+        self.origin, self.model, self.image_t_ns = origin, model, image_t_ns
+        self.accepted: list[tuple] = []  # (track, λ, r2, J2) at the origin
+
+    def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
+        if state is self.origin:
+            return [(r2, J2) for _, _, r2, J2 in self.accepted]
+        rows = []
+        for track, _, _, _ in self.accepted:
+            try:
+                r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.image_t_ns)
+            except LandmarkRejected:
+                continue
+            rows.append((r2, J2))
+        return rows
