@@ -204,7 +204,8 @@ def _observation_poses(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt):
 
 # --------------------------------------------------------------------------- residual
 def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal: Calibration,
-                      sigma_px, effects=(), frame_dt=None, jacobians: bool = True, check_in_front: bool = True):
+                      sigma_px, effects=(), frame_dt=None, jacobians: bool = True, check_in_front: bool = True,
+                      lambda_only: bool = False):
     """Whitened ``r = (ẑ − z)/σ`` of one landmark (eq. 29–31) and ``J = −H/σ`` (eq. 51–56)."""
     # uv (M,2) raw pixels; frames (M,) in 0..K, frames[0] the anchor; R_rel (K,3,3); p_rel (K,3);
     # lam = (φ, ψ, ρ); frame_dt (K,) image periods [s] (needed with rolling shutter, i.e. when
@@ -215,6 +216,7 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     # LandmarkRejected if ρ < 0, any h_o[2] ≤ 0 (behind a camera) or non-finite numbers; with
     # check_in_front=False (an optimizer's trial step) only if a point is exactly in a camera plane,
     # so that a step through a camera gets a large residual with valid Jacobians and is refused.
+    # lambda_only: only r and J_lam (J_R, J_p None, J_eff empty): what triangulation needs.
     uv, frames, R_rel, p_rel, K = _check_inputs(uv, frames, R_rel, p_rel)
     effects = tuple(effects)
     for name in effects:
@@ -265,6 +267,8 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     J_lam[:, :, :2] = A @ R_IC @ bearing_jacobian(phi, psi)
     dXo_drho = np.einsum("oji,oj->oi", Rs, np.einsum("oji,oj->oi", Rf, p_IC - pf) - ps)
     J_lam[:, :, 2] = np.einsum("oij,oj->oi", G, dXo_drho - p_IC)
+    if lambda_only:
+        return LandmarkResidual(r, J_lam.reshape(2 * M, 3), None, None, {})
     # the chain (eq. 54): X_{n+1} = R_rel[n]ᵀ (X_n − ρ p_rel[n]) for a ≤ n < f_o
     n = np.arange(K)
     mask = ((n[None, :] >= a) & (n[None, :] < frames[:, None])).astype(float)[:, None, :, None]
@@ -385,14 +389,14 @@ def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px,
     for _ in range(max_iterations):
         try:
             res = landmark_residual(uv, frames, R_rel, p_rel, lam, calib, calib, sigma_px,
-                                    frame_dt=frame_dt)
+                                    frame_dt=frame_dt, lambda_only=True)
         except LandmarkRejected as e:
             raise LandmarkRejected(f"refinement: {e.reason}") from None
         cost = float(res.r @ res.r)
         step = -np.linalg.lstsq(res.J_lam, res.r, rcond=None)[0]
         if not np.all(np.isfinite(step)):
             break
-        if np.max(np.abs(step)) <= 1e-10 * (1.0 + np.max(np.abs(lam))):
+        if np.max(np.abs(step)) <= 1e-8 * (1.0 + np.max(np.abs(lam))):  # GN converges quadratically
             lam = lam + step  # converged: the last (round-off sized) Gauss-Newton step
             converged = True
             break

@@ -154,3 +154,55 @@ def test_composition_and_marginalization_equal_gtsam_elimination(filter_mid_run)
     _, rest = lin.eliminatePartialSequential(elim, gtsam.EliminateQR)
     info_gtsam = _information(rest, [keys_c[key] for key in f.state.keys])
     assert np.max(np.abs(f.R.T @ f.R - info_gtsam)) < 1e-9 * np.max(np.abs(info_gtsam))
+
+
+def test_iterated_update_converges_to_the_gtsam_optimum_of_the_step():
+    """With a poor prediction (2 cm, 0.5° off), the paper's single update stays away from the
+    minimum of prior + new terms; iterating converges to GTSAM's Levenberg-Marquardt optimum."""
+    from factors.so3 import exp
+
+    sim = simulate(SimConfig(duration=4.0, seed=2))
+    results = {}
+    for iterations in (0, 6):
+        f = SquareRootFilter(sim.dataset, model_for(sim.dataset), window=10, init="groundtruth", iterations=iterations)
+        f._initial_state()
+        for k in range(1, 45):
+            f._step(k)
+        k = 45
+        R_old, old_state = f.R.copy(), f.state.copy()
+        pre = terms.preintegrate_step(f.state, f.model, f.ds, k)
+        terms.append_prediction(f.state, pre, k)
+        f.state.values[("p_rel", k)] = f.state.values[("p_rel", k)] + np.array([0.02, -0.01, 0.01])
+        f.state.values[("R_rel", k)] = f.state.values[("R_rel", k)] @ exp(np.radians([0.5, 0.0, -0.3]))
+        f.augment(pre, k)
+        x0 = f.state.copy()
+        batch = f._landmark_linearizer(f.schedule.get(k, []))
+        f.update(batch)
+        results[iterations] = (x0, f.state.copy(), batch, pre, R_old, old_state, f)
+    x0, _, batch, pre, R_old, old_state, f = results[6]
+    keys_of = {key: gtsam.symbol("z", i) for i, key in enumerate(x0.keys)}
+    graph = gtsam.NonlinearFactorGraph()
+    values = _graph_of(f, x0, keys_of)
+    kinds = [gf.ROT if is_rotation(key) else gf.VEC for key in old_state.keys]
+    graph.add(gf.prior_factor(R_old, np.zeros(R_old.shape[0]), [keys_of[key] for key in old_state.keys], kinds,
+                              [old_state.values[key] for key in old_state.keys]))
+    imu_keys = {"g": keys_of[("g",)], "v0": keys_of[("v", k - 1)], "b_g0": keys_of[("b_g", k - 1)],
+                "b_a0": keys_of[("b_a", k - 1)], "R_rel": keys_of[("R_rel", k)], "p_rel": keys_of[("p_rel", k)],
+                "v1": keys_of[("v", k)], "b_g1": keys_of[("b_g", k)], "b_a1": keys_of[("b_a", k)]}
+    graph.add(gf.imu_factor(pre, imu_keys, {}))
+    for j, (track, lam, _, _) in enumerate(batch.accepted):
+        values.insert(gtsam.symbol("l", j), np.asarray(lam, float))
+        frame_dt = np.diff(f.ds.images.t_ns[track.images]) * 1e-9
+        rel = [(keys_of[("R_rel", i)], keys_of[("p_rel", i)]) for i in track.images[1:]]
+        graph.add(gf.camera_factor(track, frame_dt, rel, gtsam.symbol("l", j), {}, f.model))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(1e-14)
+    params.setMaxIterations(100)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    x_opt = x0.copy()
+    for key in x0.keys:
+        x_opt.values[key] = opt.atRot3(keys_of[key]).matrix() if is_rotation(key) else opt.atVector(keys_of[key])
+    err = {it: np.max(np.abs(results[it][1].local(x_opt))) for it in results}
+    assert err[6] < 1e-7, err
+    assert err[0] > 100 * err[6], err

@@ -9,9 +9,9 @@ import argparse
 import sys
 
 from ..errors import DataError
-from . import check_cmd, run_cmd, simulate_cmd
+from . import check_cmd, crosscheck_cmd, run_cmd, simulate_cmd
 
-COMMANDS = {"simulate": simulate_cmd, "check": check_cmd, "run": run_cmd}
+COMMANDS = {"simulate": simulate_cmd, "check": check_cmd, "run": run_cmd, "crosscheck": crosscheck_cmd}
 
 
 def build_parser() -> argparse.ArgumentParser:

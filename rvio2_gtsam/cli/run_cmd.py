@@ -43,12 +43,22 @@ def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run an estimator on a data set", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", choices=ESTIMATORS, default="smoother")
+    p.add_argument("--iterations", type=int, default=0,
+                   help="filter/ekf: re-linearizations per update (0 = the papers' filters)")
+    p.add_argument("--float32", action="store_true", help="filter/ekf: float32 linear algebra (as R-VIO2 runs)")
     add_dataset_arguments(p)
 
 
 def run(args) -> int:
     ds, model = load(args)
-    result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True)
+    options = {}
+    if args.estimator != "smoother":
+        import numpy as np
+
+        options = {"iterations": args.iterations, "dtype": np.float32 if args.float32 else np.float64}
+    elif args.iterations or args.float32:
+        raise ValueError("--iterations and --float32 apply to --estimator filter|ekf only")
+    result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
     summary = write_run(args.out, result, ds)
     print(json.dumps({k: summary[k] for k in ("estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step")}))
     return 0

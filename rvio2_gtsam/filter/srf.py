@@ -28,6 +28,20 @@ def triangularize(A: np.ndarray, b: np.ndarray | None = None):
     return (T[:n, :n], None) if b is None else (T[:n, :n], T[:n, n])
 
 
+def prior_jacobian(x0, delta: np.ndarray) -> np.ndarray:
+    """d (x ⊟ x0) / d ε at ``x = x0 ⊞ delta``, moving ``x ⊞ ε``: ``J_r⁻¹`` on rotation blocks, ``I`` elsewhere
+    (so that iterating converges to the exact minimum of the prior plus the new terms)."""
+    from factors.so3 import right_jacobian_inverse
+
+    from .state import is_rotation
+
+    D = np.eye(len(delta))
+    for key, sl in x0.slices().items():
+        if is_rotation(key):
+            D[sl, sl] = right_jacobian_inverse(delta[sl])
+    return D
+
+
 class SquareRootFilter(RobocentricFilter):
     """R-VIO2. ``iterations`` > 0 re-linearizes every new term at the updated state (iterated
     update, eq. 3–7 repeated); 0 is the paper's filter."""
@@ -39,32 +53,33 @@ class SquareRootFilter(RobocentricFilter):
 
     def augment(self, pre, k: int) -> None:
         """Append zero columns for the new blocks (eq. 38) and fold in the IMU term at the
-        prediction, where its residual is zero (eq. 21): ``R ← qr([R 0; J_I])``."""
+        prediction: ``[R, c] ← qr([R 0, 0; J_I, −r_I])`` (``r_I = 0`` at the filter's own prediction, eq. 21)."""
         n_new = self.state.dim - self.R.shape[1]
         self.R_pad = np.hstack([self.R, np.zeros((self.R.shape[0], n_new), dtype=self.dtype)])
         self.pre, self.k_new = pre, k
         self.prediction = self.state.copy()
-        _, J_I = terms.imu_rows(self.state, self.model, pre, k)
-        self.R, _ = triangularize(np.vstack([self.R_pad, J_I.astype(self.dtype)]))
+        r_I, J_I = terms.imu_rows(self.state, self.model, pre, k)
+        self.R, self.c = triangularize(np.vstack([self.R_pad, J_I.astype(self.dtype)]),
+                                       np.concatenate([np.zeros(self.R_pad.shape[0]), -r_I]).astype(self.dtype))
 
     def update(self, linearize) -> None:
         """One QR of the prior and the landmark terms, back substitution, ``x ⊞ δx`` (eq. 39–41);
         then, for each extra iteration, the same with every term re-linearized at the new estimate."""
         x0 = self.prediction
         rows = linearize(self.state)
+        R, c = self.R, self.c
         if rows:
             r = np.concatenate([r for r, _ in rows])
             J = np.vstack([J for _, J in rows])
-            R, c = triangularize(np.vstack([self.R, J.astype(self.dtype)]),
-                                 np.concatenate([np.zeros(self.R.shape[0]), -r]).astype(self.dtype))
-            self.state = self.state.retract(sla.solve_triangular(R, c).astype(float))
-            self.R = R
+            R, c = triangularize(np.vstack([R, J.astype(self.dtype)]), np.concatenate([c, -r]).astype(self.dtype))
+        self.state = self.state.retract(sla.solve_triangular(R, c).astype(float))
+        self.R = R
         for _ in range(self.iterations):
             xi = self.state
             r_I, J_I = terms.imu_rows(xi, self.model, self.pre, self.k_new)
             rows = linearize(xi)
             delta = x0.local(xi)
-            A = [self.R_pad, J_I] + [J for _, J in rows]
+            A = [self.R_pad.astype(float) @ prior_jacobian(x0, delta), J_I] + [J for _, J in rows]
             b = [-(self.R_pad.astype(float) @ delta), -r_I] + [-r for r, _ in rows]
             R, c = triangularize(np.vstack(A).astype(self.dtype), np.concatenate(b).astype(self.dtype))
             self.state = xi.retract(sla.solve_triangular(R, c).astype(float))

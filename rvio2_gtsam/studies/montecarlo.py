@@ -44,6 +44,8 @@ class RunRecord:
     effect_sigmas: dict
     truth: dict
     skipped: dict
+    pos_err: np.ndarray  # |p_est − p_true| per image [m], no alignment
+    ori_err_deg: np.ndarray  # orientation error angle per image [deg]
 
 
 def run_one(spec: RunSpec) -> RunRecord:
@@ -64,10 +66,14 @@ def run_one(spec: RunSpec) -> RunRecord:
     from factors.effects import get_effect
 
     true_eff = {e: get_effect(e).value(sim.truth, sim.nominal) for e in spec.model_effects}
+    from ..evaluation import pose_errors
+
+    pe = pose_errors(res.trajectory(), truth, max_diff_ns=0)
     return RunRecord(spec, (res.t_ns - res.t_ns[0]) * 1e-9, n.orientation, n.position, float(a.rmse_m),
                      float(a.rmse_deg), float(res.chi2_per_dof), float(res.ms_per_step),
                      {k: v for k, v in res.effects.items()}, {k: v for k, v in res.effect_sigmas.items()},
-                     true_eff, dict(res.skipped))
+                     true_eff, dict(res.skipped), np.linalg.norm(pe.dp, axis=1),
+                     np.degrees(np.linalg.norm(pe.dtheta, axis=1)))
 
 
 def run_many(specs: list[RunSpec], workers: int | None = None, dask_address: str | None = None,
