@@ -35,6 +35,27 @@ def _graph_of(f, state, keys_of):
     return values
 
 
+def _step_graph(f, x0, old_state, R_old, pre, k, batch):
+    """The GTSAM graph of one filter step: the old prior, the IMU term and the accepted landmarks
+    (λ as variables), with values at ``x0``; returns (graph, values, keys_of)."""
+    keys_of = {key: gtsam.symbol("z", i) for i, key in enumerate(x0.keys)}
+    graph = gtsam.NonlinearFactorGraph()
+    values = _graph_of(f, x0, keys_of)
+    kinds = [gf.ROT if is_rotation(key) else gf.VEC for key in old_state.keys]
+    graph.add(gf.prior_factor(R_old, np.zeros(R_old.shape[0]), [keys_of[key] for key in old_state.keys], kinds,
+                              [old_state.values[key] for key in old_state.keys]))
+    imu_keys = {"g": keys_of[("g",)], "v0": keys_of[("v", k - 1)], "b_g0": keys_of[("b_g", k - 1)],
+                "b_a0": keys_of[("b_a", k - 1)], "R_rel": keys_of[("R_rel", k)], "p_rel": keys_of[("p_rel", k)],
+                "v1": keys_of[("v", k)], "b_g1": keys_of[("b_g", k)], "b_a1": keys_of[("b_a", k)]}
+    graph.add(gf.imu_factor(pre, imu_keys, {n: keys_of[("effect", n)] for n in f.model.effects}))
+    for j, (track, lam, _, _) in enumerate(batch.accepted):
+        values.insert(gtsam.symbol("l", j), np.asarray(lam, float))
+        frame_dt = np.diff(f.ds.images.t_ns[track.images]) * 1e-9
+        rel = [(keys_of[("R_rel", i)], keys_of[("p_rel", i)]) for i in track.images[1:]]
+        graph.add(gf.camera_factor(track, frame_dt, rel, gtsam.symbol("l", j), {}, f.model))
+    return graph, values, keys_of
+
+
 def _prepare(f, k):
     st = f.state
     pre = terms.preintegrate_step(st, f.model, f.ds, k)
@@ -48,7 +69,6 @@ def test_update_equals_one_gauss_newton_step_of_the_gtsam_graph(filter_mid_run):
     f, k = filter_mid_run
     pre, R_old, old_state = _prepare(f, k)
     x0 = f.state.copy()
-    keys_of = {key: gtsam.symbol("z", i) for i, key in enumerate(x0.keys)}
     linearize = f._landmark_linearizer(f.schedule.get(k, []))
     rows = linearize(x0)
     assert len(rows) >= 3, "the test needs a few landmarks at this step"
@@ -56,22 +76,8 @@ def test_update_equals_one_gauss_newton_step_of_the_gtsam_graph(filter_mid_run):
     delta_filter = x0.local(f.state)
 
     # the same prior, IMU term and landmarks (λ kept as variables) in a GTSAM graph
-    graph = gtsam.NonlinearFactorGraph()
-    values = _graph_of(f, x0, keys_of)
-    kinds = [gf.ROT if is_rotation(key) else gf.VEC for key in old_state.keys]
-    graph.add(gf.prior_factor(R_old, np.zeros(R_old.shape[0]), [keys_of[key] for key in old_state.keys], kinds,
-                              [old_state.values[key] for key in old_state.keys]))
-    imu_keys = {"g": keys_of[("g",)], "v0": keys_of[("v", k - 1)], "b_g0": keys_of[("b_g", k - 1)],
-                "b_a0": keys_of[("b_a", k - 1)], "R_rel": keys_of[("R_rel", k)], "p_rel": keys_of[("p_rel", k)],
-                "v1": keys_of[("v", k)], "b_g1": keys_of[("b_g", k)], "b_a1": keys_of[("b_a", k)]}
-    graph.add(gf.imu_factor(pre, imu_keys, {"time_offset": keys_of[("effect", "time_offset")]}))
+    graph, values, keys_of = _step_graph(f, x0, old_state, R_old, pre, k, linearize)
     landmarks = linearize.accepted
-    for j, (track, lam, _, _) in enumerate(landmarks):
-        lam_key = gtsam.symbol("l", j)
-        values.insert(lam_key, np.asarray(lam, float))
-        frame_dt = np.diff(f.ds.images.t_ns[track.images]) * 1e-9
-        rel = [(keys_of[("R_rel", i)], keys_of[("p_rel", i)]) for i in track.images[1:]]
-        graph.add(gf.camera_factor(track, frame_dt, rel, lam_key, {}, f.model))
     lin = graph.linearize(values)
     delta = lin.optimize()
     delta_gtsam = np.concatenate([delta.at(keys_of[key]) for key in x0.keys])
@@ -180,21 +186,7 @@ def test_iterated_update_converges_to_the_gtsam_optimum_of_the_step():
         f.update(batch)
         results[iterations] = (x0, f.state.copy(), batch, pre, R_old, old_state, f)
     x0, _, batch, pre, R_old, old_state, f = results[6]
-    keys_of = {key: gtsam.symbol("z", i) for i, key in enumerate(x0.keys)}
-    graph = gtsam.NonlinearFactorGraph()
-    values = _graph_of(f, x0, keys_of)
-    kinds = [gf.ROT if is_rotation(key) else gf.VEC for key in old_state.keys]
-    graph.add(gf.prior_factor(R_old, np.zeros(R_old.shape[0]), [keys_of[key] for key in old_state.keys], kinds,
-                              [old_state.values[key] for key in old_state.keys]))
-    imu_keys = {"g": keys_of[("g",)], "v0": keys_of[("v", k - 1)], "b_g0": keys_of[("b_g", k - 1)],
-                "b_a0": keys_of[("b_a", k - 1)], "R_rel": keys_of[("R_rel", k)], "p_rel": keys_of[("p_rel", k)],
-                "v1": keys_of[("v", k)], "b_g1": keys_of[("b_g", k)], "b_a1": keys_of[("b_a", k)]}
-    graph.add(gf.imu_factor(pre, imu_keys, {}))
-    for j, (track, lam, _, _) in enumerate(batch.accepted):
-        values.insert(gtsam.symbol("l", j), np.asarray(lam, float))
-        frame_dt = np.diff(f.ds.images.t_ns[track.images]) * 1e-9
-        rel = [(keys_of[("R_rel", i)], keys_of[("p_rel", i)]) for i in track.images[1:]]
-        graph.add(gf.camera_factor(track, frame_dt, rel, gtsam.symbol("l", j), {}, f.model))
+    graph, values, keys_of = _step_graph(f, x0, old_state, R_old, pre, k, batch)
     params = gtsam.LevenbergMarquardtParams()
     params.setRelativeErrorTol(1e-14)
     params.setAbsoluteErrorTol(1e-14)

@@ -1,5 +1,5 @@
 """The square-root filter and the EKF on small cases (the studies are benchmarks/mc_filters.py,
-benchmarks/calib_smoother.py --estimator filter, benchmarks/bench_filters.py)."""
+benchmarks/calib_online.py --estimator filter, benchmarks/bench_filters.py)."""
 from __future__ import annotations
 
 import json

@@ -1,5 +1,5 @@
 """The oracle smoother (issue 3) on small cases; the full studies are benchmarks/mc_smoother.py
-and benchmarks/calib_smoother.py (results in docs/results/)."""
+and benchmarks/calib_online.py (results in docs/results/)."""
 from __future__ import annotations
 
 import json

@@ -1,0 +1,42 @@
+"""Every study script of benchmarks/ on a small case (the full runs are committed in docs/results/)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name, *args, tmp):
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *map(str, args), "--out", str(tmp)],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+def test_mc_filters_small(tmp_path):
+    out = _script("mc_filters.py", "--runs", 2, "--duration", 4, "--estimators", "filter", "ekf",
+                  "--iterations", 0, 1, "--workers", 2, tmp=tmp_path)
+    text = (tmp_path / "mc_filters.md").read_text()
+    assert "| filter |" in text and "| filter (1 it.) |" in text and "| ekf |" in text
+    assert (tmp_path / "mc_filters_nees.png").is_file() and "nan" not in text.lower()
+
+
+def test_calibration_study_small(tmp_path):
+    _script("calib_online.py", "--estimator", "filter", "--scenario", "hidden", "--duration", 5, tmp=tmp_path)
+    text = (tmp_path / "calib_filter_hidden.md").read_text()
+    assert text.count("| extrinsic_rotation |") == 3 and (tmp_path / "calib_filter_hidden.png").is_file()
+
+
+def test_mc_smoother_small(tmp_path):
+    _script("mc_smoother.py", "--runs", 2, "--duration", 4, "--workers", 2, tmp=tmp_path)
+    text = (tmp_path / "mc_smoother.md").read_text()
+    assert "mean NEES orientation" in text and "baseline" in text
+
+
+@pytest.mark.slow
+def test_bench_filters_small(tmp_path):
+    _script("bench_filters.py", "--duration", 4, tmp=tmp_path / "bench.md")
