@@ -1,6 +1,7 @@
 """Monte Carlo consistency of the oracle smoother (issue 3): simulated ``handheld`` runs with the
-true calibration, started from ground truth; mean NEES of orientation and position against the
-two-sided 95% bounds, χ²/dof and ATE, and the world-centric GTSAM baseline on the same data.
+true calibration, started from the true state plus a draw from the prior; mean NEES of orientation
+and position against the two-sided 95% bounds, χ²/dof and ATE. (The ATE comparison with the
+world-centric baseline, both from the exact truth, is benchmarks/ate_vs_baseline.py.)
 
     python benchmarks/mc_smoother.py [--runs 10] [--duration 20] [--workers N] [--dask ADDRESS]
 
@@ -23,19 +24,6 @@ from rvio2_gtsam.studies.montecarlo import RunSpec, mean_nees, run_many  # noqa:
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def baseline_ate(seed: int, duration: float, window: int) -> tuple[float, float]:
-    from rvio2_gtsam.baseline import run_worldcentric
-    from rvio2_gtsam.evaluation import ate
-    from rvio2_gtsam.evaluation.trajectory import interpolate
-    from rvio2_gtsam.sim.simulate import SimConfig, simulate
-
-    ds = simulate(SimConfig(duration=duration, seed=seed)).dataset
-    r = run_worldcentric(ds, window=window, init="groundtruth", imu_hold="linear")
-    truth = interpolate(ds.groundtruth, r.t_ns)
-    a = ate(r, truth, alignment="posyaw", max_diff_ns=0)
-    return float(a.rmse_m), float(a.rmse_deg)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10)
@@ -50,14 +38,11 @@ def main() -> None:
     records = run_many(specs, workers=args.workers, dask_address=args.dask)
     wall = time.perf_counter() - t0
     stats = mean_nees(records)
-    base = [baseline_ate(s, args.duration, args.window) for s in range(args.runs)]
     lo, hi = stats["bounds"]
-    rows = ["| seed | ATE m | ATE deg | baseline ATE m | baseline ATE deg | χ²/dof | ms/step |", "|---:|---:|---:|---:|---:|---:|---:|"]
-    for r, b in zip(records, base):
-        rows.append(f"| {r.spec.seed} | {r.ate_m:.4f} | {r.ate_deg:.3f} | {b[0]:.4f} | {b[1]:.3f} | "
-                    f"{r.chi2_per_dof:.3f} | {r.ms_per_step:.0f} |")
+    rows = ["| seed | ATE m | ATE deg | χ²/dof | ms/step |", "|---:|---:|---:|---:|---:|"]
+    for r in records:
+        rows.append(f"| {r.spec.seed} | {r.ate_m:.4f} | {r.ate_deg:.3f} | {r.chi2_per_dof:.3f} | {r.ms_per_step:.0f} |")
     ate_s = np.mean([r.ate_m for r in records])
-    ate_b = np.mean([b[0] for b in base])
     text = "\n".join([
         "# Oracle smoother: Monte Carlo consistency",
         "",
@@ -66,7 +51,8 @@ def main() -> None:
         "",
         f"Simulated `handheld`, {args.duration:g} s each, true calibration, 150 features, 1 px noise; the smoother "
         "(BatchFixedLagSmoother over the robocentric terms, window "
-        f"{args.window}) starts from ground truth. NEES of orientation and position (3 DoF each) at every image, "
+        f"{args.window}) starts from the true state plus one draw from its prior. NEES of orientation and position "
+        "(3 DoF each) at every image, "
         f"averaged over the {args.runs} runs and then over time.",
         "",
         "| quantity | value | two-sided 95% bounds for the mean |",
@@ -76,8 +62,8 @@ def main() -> None:
         f"| steps with the run-mean inside the bounds (orientation / position) | "
         f"{100 * stats['fraction_inside_orientation']:.0f}% / {100 * stats['fraction_inside_position']:.0f}% | |",
         f"| mean χ²/dof | {np.mean([r.chi2_per_dof for r in records]):.3f} | |",
-        f"| mean ATE (posyaw) smoother / world-centric GTSAM baseline | {ate_s:.4f} m / {ate_b:.4f} m "
-        f"(ratio {ate_s / ate_b:.2f}) | |",
+        f"| mean ATE (posyaw) | {ate_s:.4f} m (from a sampled start; see ate_vs_baseline.md for the "
+        "comparison with the baseline from the exact truth) | |",
         "",
         *rows,
         "",

@@ -34,7 +34,7 @@ def test_calibration_study_small(tmp_path):
 def test_mc_smoother_small(tmp_path):
     _script("mc_smoother.py", "--runs", 2, "--duration", 4, "--workers", 2, tmp=tmp_path)
     text = (tmp_path / "mc_smoother.md").read_text()
-    assert "mean NEES orientation" in text and "baseline" in text
+    assert "mean NEES orientation" in text and "χ²/dof" in text and (tmp_path / "mc_smoother_nees.png").is_file()
 
 
 @pytest.mark.slow

@@ -14,7 +14,7 @@ from factors import gtsam_factors as gf
 from factors.camera_term import LandmarkRejected, landmark_residual, triangulate_landmark
 from factors.composition import compose_global
 from factors.effects import get_effect
-from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate
+from factors.imu_term import IMU_EFFECTS, preintegrate
 from factors.camera_term import CAMERA_EFFECTS
 
 from ..estimator.initialization import initialize
@@ -180,7 +180,7 @@ class OracleSmoother:
 
     # ------------------------------------------------------------------ run
     def run(self, progress: bool = False, max_steps: int | None = None) -> EstimatorResult:
-        ds, model = self.ds, self.model
+        ds = self.ds
         self._initialize()
         n_img = len(ds.images)
         last = n_img if max_steps is None else min(n_img, self.k0 + 1 + max_steps)

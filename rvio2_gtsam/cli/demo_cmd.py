@@ -1,0 +1,71 @@
+"""``rvio2 demo [--out DIR]``: the whole loop on a built-in data set with a hidden effect.
+Simulate ``handheld`` motion with a hidden camera-IMU time offset (10 ms by default), diagnose
+the nominal model, add the first-ranked effect (``model.with_effect(NAME)``), refit, and print and
+plot the before and after: ``DIR/dataset`` (the data set and its truth.json), ``DIR/diagnosis``
+(diagnosis.json, report.html, figures), ``DIR/demo.json``."""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="simulate a hidden effect, diagnose it, add it, refit", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("rvio2_demo"), help="output folder (default ./rvio2_demo)")
+    p.add_argument("--duration", type=float, default=15.0, help="seconds of data, rest included (default 15)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--effect", default="time_offset=0.01", metavar="NAME=VALUE[,VALUE...]",
+                   help="the hidden effect (default time_offset=0.01)")
+    p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
+
+
+def run(args) -> int:
+    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from ..estimator.model import model_for
+    from ..io import read_dataset
+    from ..outputs import atomic_output_dir
+    from ..sim.simulate import SimConfig, simulate, write_simulation
+    from .simulate_cmd import parse_effect
+
+    name, value = parse_effect(args.effect)
+    if args.duration < 8.0:
+        raise ValueError(f"--duration {args.duration}: the demo needs at least 8 s (2.5 s of rest and ramp)")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be at least 1")
+    t0 = time.perf_counter()
+    with atomic_output_dir(args.out) as tmp:
+        print(f"1. simulate {args.duration:g} s of handheld motion, hidden: {name} = {value}")
+        sim = simulate(SimConfig(duration=args.duration, seed=args.seed, effects={name: value}))
+        write_simulation(sim, tmp / "dataset")
+        ds = read_dataset(tmp / "dataset")
+        model = model_for(ds)
+        print("2. diagnose the nominal model (base fit + one refit per effect of CONVENTIONS §5)")
+        d = diagnose(ds, model, workers=args.workers, progress=True)
+        js = write_diagnosis(tmp / "diagnosis", d, model.nominal.camera)
+        print("\n".join(summary_lines(js)[:-1] if "after" in js else summary_lines(js)))
+        first = js["effects"][0]["name"] if js["effects"] else None
+        if d.after_name is None:
+            print(f"3. no finding: nothing to add (first ranked: {first})")
+        else:
+            a = js["after"]
+            print(f"3. add the first-ranked effect: model.with_effect({d.after_name!r})  "
+                  f"(rvio2 run {args.out}/dataset --estimator filter --with {d.after_name})")
+            print("4. refit, before -> after:")
+            print(f"   chi2/dof (ungated) {js['chi2_per_dof']:.3f} -> {a['chi2_per_dof']:.3f}; "
+                  f"gated {js['chi2_per_dof_gated']:.3f} -> {a['chi2_per_dof_gated']:.3f}; "
+                  f"gate rejections {100 * js['gated_fraction']:.0f}% -> {100 * a['gated_fraction']:.0f}%")
+            print(f"   ATE {js['ate_m']:.4f} m -> {a['ate_m']:.4f} m")
+            tr = a.get("truth")
+            print(f"   {d.after_name} = {a['estimate']} ± {a['sigma']} (1σ); truth {tr}")
+        summary = {"hidden": {name: value}, "first_ranked": first, "added": d.after_name,
+                   "found_hidden": d.after_name == name, "chi2_per_dof_before": js["chi2_per_dof"],
+                   "chi2_per_dof_after": js.get("after", {}).get("chi2_per_dof"),
+                   "ate_m_before": js["ate_m"], "ate_m_after": js.get("after", {}).get("ate_m"),
+                   "estimate": js.get("after", {}).get("estimate"), "sigma": js.get("after", {}).get("sigma"),
+                   "truth": value, "seconds": round(time.perf_counter() - t0, 1)}
+        (tmp / "demo.json").write_text(json.dumps(summary, indent=1))
+    print(f"wrote {args.out}/ (report: {args.out}/diagnosis/report.html) in {summary['seconds']:.0f} s")
+    return 0

@@ -1,0 +1,30 @@
+"""``rvio2 diagnose DATASET [--with NAME]... --out DIR`` (CONVENTIONS §6): fit the model with the
+square-root filter, refit it with every effect of §5 it does not hold (in parallel on the local
+cores), test each (Wald test, observability, Bonferroni-corrected decision) and write
+``DIR/diagnosis.json``, the figures (PNG) and ``DIR/report.html`` with the before/after of adding
+the first-ranked finding. See rvio2_gtsam/diagnosis/ for the statistics."""
+from __future__ import annotations
+
+import argparse
+
+from .run_cmd import add_dataset_arguments, load
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("diagnose", help="name the physical effect a model is missing", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
+    add_dataset_arguments(p)
+
+
+def run(args) -> int:
+    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be at least 1")
+    ds, model = load(args)
+    d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)
+    js = write_diagnosis(args.out, d, model.nominal.camera)
+    print("\n".join(summary_lines(js)))
+    print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")
+    return 0

@@ -1,0 +1,245 @@
+"""Effect tests: for every effect of CONVENTIONS §5 that the model does not hold, refit with it
+added (``Model.with_effect``) using the square-root filter, and test its estimate.
+
+Statistic (per candidate effect ``e`` of dimension ``m``): the **Wald test** of the refit's final
+estimate ``θ̂`` against the nominal value ``θ₀`` with the refit's posterior covariance ``P``
+(the marginal of the effect block of the filter's final information, i.e. with every other
+estimated variable accounted for, not held fixed)::
+
+    W = (θ̂ − θ₀)ᵀ P⁻¹ (θ̂ − θ₀)  ~  χ²(m)  if the effect is absent,   p = chi2.sf(W, m)
+
+(``log10_p`` is evaluated in log space, so that p-values below 1e-308 still rank). Supporting
+evidence: χ²/dof of the camera innovations before and after adding the effect (gated, as the
+filter reports it, and ungated: every landmark that triangulated; see recording.py), the fraction
+of landmarks the χ² gate rejects, and the ATE where there is ground truth.
+
+Observability. A parameter is *informed by the data* when the refit's posterior σ of every
+component is well below its prior σ (``factors.effects.Effect.prior_sigma``):
+``σ_post/σ_prior < OBSERVABLE_RATIO = 0.5`` (at least a 4× gain in information on every
+component). Along an unobservable direction the filter only has its prior, so the ratio stays
+near 1 (up to linearization errors); the self-calibration paper (Yang et al., §7, Tables 2–3,
+../shared/papers/003_…) lists the motions that make parameters unobservable: constant angular
+rate about a gyro axis (``D_w``: ω₁ → d_w1; ω₂ → d_w2, d_w3; ω₃ → d_w4..6), constant specific force
+along an accelerometer axis (``D_a``: a₁ → d_a1; a₂ → d_a2, d_a3; a₃ → d_a4..6; ``T_g``: a₁ → t1..t3,
+a₂ → t4..t6, a₃ → t7..t9), pure translation (``p_I_C``), one-axis rotation (``p_I_C`` along the
+axis), constant angular and linear velocity or constant angular velocity and global acceleration
+(``t_d``). So on ``planar`` motion (yaw only, constant height) ``gyro_intrinsics``,
+``gyro_g_sensitivity``, ``accel_intrinsics`` (a₃ = g) and ``extrinsic_translation`` (its z) are
+partly unobservable. An effect is ``observable`` only if *every* component is informed; an
+unobservable effect is never a finding: its p-value is reported with ``"observable": false``.
+
+Decision ("consistent"). Family-wise error α = ``ALPHA = 1e-3`` over the candidates, Bonferroni
+corrected: an observable effect is a finding when ``p < α / n_candidates`` (≈ 9e-5 for 11
+candidates). The data are consistent with the model when there is no finding **and** the base
+fit's ungated χ²/dof is inside ``CHI2_BAND`` (see ``consistency_band``).
+
+A refit that fits the data worse than the base fit has diverged (``diverged``: the models are
+nested, so this is a failure of the filter's linearization, not evidence); it is never a finding.
+
+Ranking (most evident first): observable effects before unobservable ones, healthy refits before
+diverged ones, then by p-value
+(``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
+refit's ungated χ²/dof (the effect that explains the data better first).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import gammaln
+from scipy.stats import chi2
+
+from factors.calibration import RADTAN
+from factors.effects import EFFECT_NAMES, get_effect
+
+from ..estimator.model import Model
+from .recording import FitRecord, fit
+
+ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
+OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
+RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
+
+
+def consistency_band(dof: int) -> tuple[float, float]:
+    """Accepted range of the base fit's ungated χ²/dof.
+
+    Under a correct model the ungated innovations are χ²(dof) up to the filter's linearization;
+    the sampling spread of χ²/dof (√(2/dof) ≈ 0.007 at 40 000 dof) is far below the modelling
+    spread measured on clean simulated data (0.95–1.10 over seeds, tests/test_diagnosis.py and
+    docs), so the band is [0.85, 1.15] widened by 4 sampling σ. A hidden effect at the magnitudes
+    of docs/simulator.md moves it to 1.3–20; an effect test is the sharper detector, the band
+    catches what no §5 effect explains (wrong noise densities, outliers)."""
+    s = 4.0 * math.sqrt(2.0 / max(dof, 1))
+    return 0.85 - s, 1.15 + s
+
+
+def log10_chi2_sf(x: float, k: int) -> float:
+    """log10 of the χ²(k) upper tail, accurate where ``chi2.sf`` underflows (asymptotic
+    ``Γ(s, y) ≈ y^(s−1) e^(−y) (1 + (s−1)/y)``, s = k/2, y = x/2)."""
+    if not np.isfinite(x):
+        return -math.inf
+    p = chi2.sf(x, k)
+    if p > 1e-300:
+        return math.log10(p)
+    s, y = 0.5 * k, 0.5 * x
+    ln = (s - 1) * math.log(y) - y - gammaln(s) + math.log1p((s - 1) / y)
+    return ln / math.log(10)
+
+
+@dataclass
+class EffectTest:
+    """The test of one candidate effect."""
+
+    name: str
+    dof: int
+    statistic: float = float("nan")
+    p_value: float = float("nan")
+    log10_p: float = float("nan")
+    observable: bool = False
+    estimate: list = field(default_factory=list)
+    sigma: list = field(default_factory=list)
+    nominal: list = field(default_factory=list)
+    sigma_ratio: list = field(default_factory=list)  # σ_post / σ_prior per component
+    chi2_per_dof: float = float("nan")  # refit, gated (the filter's)
+    chi2_per_dof_ungated: float = float("nan")
+    gated_fraction: float = float("nan")
+    ate_m: float | None = None
+    finding: bool = False
+    diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
+    error: str | None = None
+    seconds: float = float("nan")
+
+
+@dataclass
+class Candidates:
+    """The base fit, every refit and the tests, ranked."""
+
+    model: Model
+    base: FitRecord
+    refits: dict  # name -> FitRecord (absent when the refit failed)
+    tests: list  # [EffectTest], ranked
+    alpha: float
+    threshold: float  # per-test p threshold (Bonferroni)
+    band: tuple
+    consistent: bool
+    skipped: dict  # name -> reason (not applicable to this data set)
+    seconds: float
+
+
+def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
+    """The effects of §5 not in the model that apply to its camera, and the ones skipped (why)."""
+    out, skipped = [], {}
+    for name in EFFECT_NAMES:
+        if name in model.effects:
+            continue
+        if name in RADTAN_ONLY and model.nominal.camera.distortion_model != RADTAN:
+            skipped[name] = f"defined for the radial-tangential model only (camera: {model.nominal.camera.distortion_model})"
+            continue
+        out.append(name)
+    return out, skipped
+
+
+def _job(args):
+    dataset, model, window, init, options = args
+    try:
+        return fit(dataset, model, window=window, init=init, **options)
+    except Exception as err:  # a refit that fails is reported, not fatal
+        return f"{type(err).__name__}: {err}"
+
+
+def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
+             options: dict | None = None, progress: bool = False) -> list:
+    """Fit every model (recording filter), on ``workers`` local processes (default: every core)."""
+    from tqdm import tqdm
+
+    jobs = [(dataset, m, window, init, dict(options or {})) for m in models]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    if workers == 1:
+        return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=not progress)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=not progress))
+
+
+def wald_test(name: str, model: Model, refit: FitRecord, dataset=None) -> EffectTest:
+    """Wald test of effect ``name`` in ``refit`` (which holds it) against its nominal value."""
+    from ..estimator.run import ate_against_groundtruth
+
+    e = get_effect(name)
+    res = refit.result
+    theta = np.asarray(res.effects[name][-1], dtype=float)
+    theta0 = e.nominal_value(model.nominal)
+    P = np.asarray(refit.effect_cov[name], dtype=float)
+    d = theta - theta0
+    W = float(d @ np.linalg.pinv(P, rcond=1e-12, hermitian=True) @ d)
+    sig = np.sqrt(np.clip(np.diag(P), 0.0, None))
+    ratio = sig / e.prior_sigma
+    t = EffectTest(name=name, dof=e.dim, statistic=W, p_value=float(chi2.sf(W, e.dim)),
+                   log10_p=log10_chi2_sf(W, e.dim), observable=bool(np.all(ratio < OBSERVABLE_RATIO)),
+                   estimate=theta.tolist(), sigma=sig.tolist(), nominal=theta0.tolist(),
+                   sigma_ratio=ratio.tolist(), chi2_per_dof=float(res.chi2_per_dof),
+                   chi2_per_dof_ungated=refit.chi2_per_dof_ungated, gated_fraction=refit.gated_fraction,
+                   seconds=refit.seconds)
+    if dataset is not None:
+        a = ate_against_groundtruth(res, dataset)
+        t.ate_m = None if a is None else float(a.rmse_m)
+    return t
+
+
+def diverged(base: FitRecord, refit: FitRecord) -> bool:
+    """Whether a refit fits the data worse than the base fit. The refit's model contains the
+    base model (the effect at its nominal value), so its best fit cannot be worse: a refit whose
+    ungated χ²/dof exceeds the base's by more than 2 % plus 4 sampling σ has left the region where
+    the filter's linearization holds (seen with ``radial_distortion`` on clean data: 1.9 vs 1.0),
+    and its Wald statistic means nothing. Such a test is reported but is never a finding."""
+    c0, d0 = base.chi2_ungated
+    c1, d1 = refit.chi2_ungated
+    if d0 == 0 or d1 == 0:
+        return True
+    return c1 / d1 > 1.02 * c0 / d0 + 4.0 * math.sqrt(2.0 / min(d0, d1))
+
+
+def rank(tests: list[EffectTest]) -> list[EffectTest]:
+    """Observable first, then healthy refits before diverged ones, then smallest p (log10_p),
+    then the best refit (ungated χ²/dof)."""
+    def key(t):
+        failed = t.error is not None
+        lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
+        cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
+        return (failed, not t.observable, t.diverged, round(lp, 6), cd)
+
+    return sorted(tests, key=key)
+
+
+def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
+                 options: dict | None = None, alpha: float = ALPHA, progress: bool = False,
+                 base: FitRecord | None = None) -> Candidates:
+    """The base fit and one refit per candidate effect (in parallel), tested and ranked."""
+    t0 = time.perf_counter()
+    names, skipped = candidate_effects(model)
+    models = ([] if base is not None else [model]) + [model.with_effect(n) for n in names]
+    fits = run_fits(dataset, models, window, init, workers, options, progress)
+    if base is None:
+        base, fits = fits[0], fits[1:]
+    if isinstance(base, str):
+        raise ValueError(f"{dataset.root}: the base fit failed: {base}")
+    refits, tests = {}, []
+    for name, f in zip(names, fits):
+        if isinstance(f, str):
+            tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=f))
+            continue
+        refits[name] = f
+        t = wald_test(name, model, f, dataset)
+        t.diverged = diverged(base, f)
+        tests.append(t)
+    threshold = alpha / max(len(names), 1)
+    for t in tests:
+        t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
+    band = consistency_band(base.chi2_ungated[1])
+    c = base.chi2_per_dof_ungated
+    consistent = (not any(t.finding for t in tests)) and bool(band[0] <= c <= band[1])
+    return Candidates(model, base, refits, rank(tests), alpha, threshold, band, consistent, skipped,
+                      time.perf_counter() - t0)

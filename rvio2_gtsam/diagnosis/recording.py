@@ -1,0 +1,181 @@
+"""A square-root filter run that also records what the diagnosis looks at.
+
+:class:`RecordingFilter` is R-VIO2's square-root filter (``rvio2_gtsam.filter.srf``) unchanged
+in its estimate; it additionally keeps, for every landmark that reaches the update:
+
+- its innovation ``d² = r₂ᵀ S⁻¹ r₂`` with ``r₂`` the nullspace-projected residual and ``S`` its
+  predicted covariance, and whether the χ² gate (95 %) accepted it. The filter's own χ²/dof
+  (``summary.json``) sums the accepted landmarks only; a model that is missing an effect gets
+  many landmarks gated out and then looks *better* than it is, so the diagnosis also reports the
+  χ²/dof of every landmark that triangulated ("ungated");
+- the per-observation pixel residual ``ẑ − z`` at the filter's predicted window (before this
+  step's landmark update), with ``λ`` triangulated at those poses (Gauss-Newton in pixels,
+  ``factors.camera_term.triangulate_landmark``): what the innovation is made of before the
+  nullspace projection; the triangulated landmark absorbs the part of a systematic error that a
+  single 3-D point can explain, what remains is the signature of the missing effect;
+- the whitened IMU residual of each step at the updated state (``terms.imu_rows``), with the mean
+  measured angular rate and specific force of the interval;
+- at the end, the full marginal covariance of each effect block (for the Wald test).
+
+The landmark loop mirrors ``RobocentricFilter._landmark_linearizer`` (same gate, same skip
+counters); ``tests/test_diagnosis.py`` checks that the recorded run's χ² equals the plain filter's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from factors.camera_term import LandmarkRejected
+
+from ..estimator.result import EstimatorResult
+from ..filter import terms
+from ..filter.driver import GATE_PROBABILITY, LandmarkBatch
+from ..filter.srf import SquareRootFilter
+from ..smoother.oracle import skip_reason
+
+
+@dataclass
+class LandmarkRecord:
+    """Observation-level arrays (one row per observation of a processed landmark)."""
+
+    landmark: np.ndarray  # (N,) landmark number (index into d2/dof/accepted/step)
+    image: np.ndarray  # (N,) image index
+    uv: np.ndarray  # (N,2) measured raw pixels
+    residual_px: np.ndarray  # (N,2) ẑ − z [px] at the predicted window, λ triangulated
+    velocity_px_s: np.ndarray  # (N,2) measured image velocity of the track [px/s]
+    # per landmark
+    d2: np.ndarray  # (L,) innovation Mahalanobis distance
+    dof: np.ndarray  # (L,) rows after the nullspace projection (2M − 3)
+    accepted: np.ndarray  # (L,) bool: passed the χ² gate
+    step: np.ndarray  # (L,) image index at which it was processed
+
+
+@dataclass
+class ImuRecord:
+    """Per step: whitened IMU residual (15: δθ, δp, δv, δb_g, δb_a) at the updated state, and the
+    interval's mean measured angular rate [rad/s] and specific force [m/s²] (IMU frame)."""
+
+    step: np.ndarray  # (S,)
+    residual: np.ndarray  # (S,15)
+    gyro: np.ndarray  # (S,3)
+    accel: np.ndarray  # (S,3)
+
+
+@dataclass
+class FitRecord:
+    """One fit: the estimator result plus the diagnostic records (small, picklable)."""
+
+    result: EstimatorResult
+    landmarks: LandmarkRecord
+    imu: ImuRecord
+    effect_cov: dict = field(default_factory=dict)  # name -> (dim, dim) final marginal covariance
+    seconds: float = float("nan")
+
+    @property
+    def chi2_gated(self) -> tuple[float, int]:
+        a = self.landmarks.accepted
+        return float(self.landmarks.d2[a].sum()), int(self.landmarks.dof[a].sum())
+
+    @property
+    def chi2_ungated(self) -> tuple[float, int]:
+        return float(self.landmarks.d2.sum()), int(self.landmarks.dof.sum())
+
+    @property
+    def chi2_per_dof_ungated(self) -> float:
+        c, d = self.chi2_ungated
+        return c / d if d else float("nan")
+
+    @property
+    def gated_fraction(self) -> float:
+        n = len(self.landmarks.accepted)
+        return float(np.mean(~self.landmarks.accepted)) if n else float("nan")
+
+
+class RecordingFilter(SquareRootFilter):
+    """The square-root filter, recording landmark innovations, pixel residuals and IMU residuals."""
+
+    name = "filter"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._obs: list[tuple] = []
+        self._lm: list[tuple] = []
+        self._imu: list[tuple] = []
+
+    def _landmark_linearizer(self, tracks) -> LandmarkBatch:  # mirrors RobocentricFilter's
+        batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns)
+        t_img = self.ds.images.t_ns
+        for track in tracks:
+            if len(track.images) < 2:
+                self.skipped["single_observation"] += 1
+                continue
+            if track.images[0] < self.state.window_frames()[0]:
+                self.skipped["outside_window"] += 1
+                continue
+            try:
+                r2, J2, lam, r, *_ = terms.landmark_rows(self.state, self.model, track, t_img)
+            except LandmarkRejected as err:
+                self.skipped[skip_reason(err)] += 1
+                continue
+            if len(r2) == 0:
+                continue
+            S = self.innovation_covariance(J2)
+            d2 = float(r2 @ np.linalg.solve(S, r2))
+            ok = d2 <= chi2.ppf(GATE_PROBABILITY, len(r2))
+            n = len(self._lm)
+            self._lm.append((d2, len(r2), ok, int(self.state.newest)))
+            t = t_img[track.images] * 1e-9
+            vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
+            self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
+                              r.reshape(-1, 2) * self.model.pixel_noise, vel))
+            if not ok:
+                self.skipped["chi2_gate"] += 1
+                continue
+            self.nis += d2
+            self.nis_dof += len(r2)
+            batch.accepted.append((track, lam, r2, J2))
+        return batch
+
+    def update(self, linearize) -> None:
+        super().update(linearize)
+        try:
+            r_I, _ = terms.imu_rows(self.state, self.model, self.pre, self.k_new)
+        except ValueError:
+            return
+        k = self.k_new
+        imu = self.ds.imu
+        t0, t1 = self.ds.images.t_ns[k - 1], self.ds.images.t_ns[k]
+        sel = (imu.t_ns >= t0) & (imu.t_ns <= t1)
+        if not sel.any():
+            sel = np.argmin(np.abs(imu.t_ns - t1))
+        self._imu.append((k, np.asarray(r_I, dtype=float), np.atleast_2d(imu.gyro[sel]).mean(0),
+                          np.atleast_2d(imu.accel[sel]).mean(0)))
+
+    def run_recorded(self, progress: bool = False) -> FitRecord:
+        import time
+
+        t0 = time.perf_counter()
+        result = self.run(progress=progress)
+        cov = {n: self.covariance(self.state.columns([("effect", n)])) for n in self.model.effects}
+        if self._obs:
+            cat = lambda i: np.concatenate([o[i] for o in self._obs])  # noqa: E731
+            lmk = LandmarkRecord(cat(0), cat(1), cat(2), cat(3), cat(4),
+                                 np.array([x[0] for x in self._lm]), np.array([x[1] for x in self._lm]),
+                                 np.array([x[2] for x in self._lm], dtype=bool), np.array([x[3] for x in self._lm]))
+        else:
+            z2, z1 = np.zeros((0, 2)), np.zeros(0)
+            lmk = LandmarkRecord(z1.astype(int), z1.astype(int), z2, z2, z2, z1, z1.astype(int),
+                                 z1.astype(bool), z1.astype(int))
+        if self._imu:
+            imu = ImuRecord(np.array([x[0] for x in self._imu]), np.array([x[1] for x in self._imu]),
+                            np.array([x[2] for x in self._imu]), np.array([x[3] for x in self._imu]))
+        else:
+            imu = ImuRecord(np.zeros(0, int), np.zeros((0, 15)), np.zeros((0, 3)), np.zeros((0, 3)))
+        return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0)
+
+
+def fit(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options) -> FitRecord:
+    """Run the recording square-root filter (``run_estimator("filter", ...)`` plus the records)."""
+    return RecordingFilter(dataset, model, window, init, **options).run_recorded(progress=progress)

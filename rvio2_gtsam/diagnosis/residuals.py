@@ -1,0 +1,288 @@
+"""Residual analysis of a fit (recorded by :mod:`.recording`), and its figures.
+
+Camera residuals are the per-observation pixel residuals ``ẑ − z`` of every landmark the filter
+processed (accepted by its χ² gate or not), at the filter's predicted window with ``λ``
+triangulated at those poses (see recording.py). Against the quantities physical effects act
+through:
+
+- the image (mean residual vector per image cell: ``residual_field.png``);
+- the image row: the *apparent time offset* per row band, ``τ = −Σ (r·v) / Σ |v|²`` (r the
+  residual, v the feature's measured image velocity): a time offset t_d makes ``r ≈ −v t_d``
+  (τ ≈ t_d at every row), a rolling shutter ``r ≈ −v (row/H) t_r`` (τ growing linearly from 0 at
+  the top to t_r at the bottom) (``residual_vs_row.png``);
+- the distance from the principal point: the radial component (focal length, distortion:
+  ``residual_vs_radius.png``);
+- the image speed: the component along the image motion (``residual_vs_speed.png``).
+
+Each landmark's triangulation absorbs what one 3-D point can explain (most of a constant shift
+along a track), so these are what is *left*: the signatures are attenuated, not removed. The
+regression ``r·v = −(τ₀ + τ₁ row/H) |v|²`` gives an apparent time offset ``τ₀`` and readout ``τ₁``.
+
+IMU residuals: the whitened IMU term of each step at the updated state (rotation, position,
+velocity rows) against the mean measured angular rate and specific force per axis
+(``imu_residuals.png``): IMU intrinsics and g-sensitivity grow with those.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .recording import FitRecord
+
+OUTLIER_PX = 25.0  # observations with a larger residual are left out of the averages (bad tracks)
+
+
+def _obs(fit: FitRecord):
+    L = fit.landmarks
+    r = L.residual_px
+    ok = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) < OUTLIER_PX)
+    return L.uv[ok], r[ok], L.velocity_px_s[ok]
+
+
+def signature(fit: FitRecord, camera) -> dict:
+    """Summary numbers of the camera residuals: RMS, apparent time offset and readout (s), the
+    radial slope (px per px of radius) and the mean residual (px)."""
+    uv, r, v = _obs(fit)
+    out = {"observations": int(len(r)), "rms_px": float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")}
+    if len(r) < 10:
+        return out
+    y = np.sum(r * v, axis=1)
+    s2 = np.sum(v * v, axis=1)
+    X = np.c_[s2, s2 * uv[:, 1] / camera.height]
+    coef, *_ = np.linalg.lstsq(X, -y, rcond=None)
+    t0, = np.linalg.lstsq(s2[:, None], -y, rcond=None)[0]
+    c = np.array([camera.cu, camera.cv])
+    d = uv - c
+    rad = np.linalg.norm(d, axis=1)
+    e = d / np.maximum(rad, 1e-9)[:, None]
+    radial = np.sum(r * e, axis=1)
+    k, *_ = np.linalg.lstsq(rad[:, None], radial, rcond=None)
+    out.update({"apparent_time_offset_s": float(t0), "apparent_t_d_s": float(coef[0]),
+                "apparent_readout_s": float(coef[1]), "radial_px_per_px": float(k[0]),
+                "mean_residual_px": r.mean(0).tolist()})
+    return out
+
+
+def _binned(x, y, edges, stat=np.median, min_count=20):
+    idx = np.digitize(x, edges) - 1
+    centers, vals, counts = [], [], []
+    for b in range(len(edges) - 1):
+        sel = idx == b
+        if sel.sum() >= min_count:
+            centers.append(0.5 * (edges[b] + edges[b + 1]))
+            vals.append(stat(y[sel]))
+            counts.append(int(sel.sum()))
+    return np.array(centers), np.array(vals), np.array(counts)
+
+
+def _apparent_tau(r, v, sel):
+    y = np.sum(r[sel] * v[sel], axis=1)
+    s2 = np.sum(v[sel] ** 2, axis=1)
+    return -y.sum() / max(s2.sum(), 1e-12)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "") -> dict[str, str]:
+    """Write the residual figures of each fit (``{label: fit}``, drawn side by side) under
+    ``out_dir``; returns ``{figure name: file name}``."""
+    plt = _plt()
+    out_dir = Path(out_dir)
+    labels = list(fits)
+    n = len(labels)
+    W, H = camera.width, camera.height
+    files = {}
+
+    # 1. residual field over the image
+    fig, axes = plt.subplots(1, n, figsize=(6.0 * n, 4.4), squeeze=False)
+    nx, ny = 16, 10
+    for ax, lab in zip(axes[0], labels):
+        uv, r, _ = _obs(fits[lab])
+        ix = np.clip((uv[:, 0] / W * nx).astype(int), 0, nx - 1)
+        iy = np.clip((uv[:, 1] / H * ny).astype(int), 0, ny - 1)
+        X, Y, U, V, C = [], [], [], [], []
+        for i in range(nx):
+            for j in range(ny):
+                sel = (ix == i) & (iy == j)
+                if sel.sum() >= 5:
+                    X.append((i + 0.5) * W / nx)
+                    Y.append((j + 0.5) * H / ny)
+                    m = r[sel].mean(0)
+                    U.append(m[0])
+                    V.append(m[1])
+                    C.append(sel.sum())
+        if X:
+            q = ax.quiver(X, Y, U, V, C, angles="xy", scale_units="xy", scale=1.0 / 40.0, cmap="viridis", width=0.004)
+            ax.quiverkey(q, 0.80, 1.04, 1.0, "1 px (×40)", labelpos="E", fontproperties={"size": 7})
+        ax.plot(camera.cu, camera.cv, "r+", ms=10)
+        ax.set_xlim(0, W)
+        ax.set_ylim(H, 0)
+        ax.set_aspect("equal")
+        ax.set_title(f"{lab}: mean residual per cell (ẑ − z), RMS {np.sqrt(np.mean(r**2)) if len(r) else np.nan:.2f} px",
+                     fontsize=8)
+        ax.set_xlabel("u [px]")
+        ax.set_ylabel("v [px]")
+    fig.tight_layout()
+    files["residual_field"] = f"{prefix}residual_field.png"
+    fig.savefig(out_dir / files["residual_field"], dpi=110)
+    plt.close(fig)
+
+    # 2. apparent time offset vs image row
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    edges = np.linspace(0, H, 11)
+    for lab in labels:
+        uv, r, v = _obs(fits[lab])
+        idx = np.digitize(uv[:, 1], edges) - 1
+        cs, taus, rms = [], [], []
+        for b in range(len(edges) - 1):
+            sel = idx == b
+            if sel.sum() >= 20:
+                cs.append(0.5 * (edges[b] + edges[b + 1]))
+                taus.append(1e3 * _apparent_tau(r, v, sel))
+                rms.append(np.sqrt(np.mean(r[sel] ** 2)))
+        ax[0].plot(cs, taus, "o-", label=lab)
+        ax[1].plot(cs, rms, "o-", label=lab)
+    ax[0].axhline(0, color="k", lw=0.5)
+    ax[0].set_xlabel("image row v [px] (0 = top)")
+    ax[0].set_ylabel("apparent time offset −Σ(r·v)/Σ|v|² [ms]")
+    ax[0].set_title("time offset: flat; rolling shutter: grows with the row", fontsize=8)
+    ax[1].set_xlabel("image row v [px]")
+    ax[1].set_ylabel("RMS residual [px]")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    files["residual_vs_row"] = f"{prefix}residual_vs_row.png"
+    fig.savefig(out_dir / files["residual_vs_row"], dpi=110)
+    plt.close(fig)
+
+    # 3. radial residual vs radius
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    rmax = float(np.hypot(max(camera.cu, W - camera.cu), max(camera.cv, H - camera.cv)))
+    edges = np.linspace(0, rmax, 13)
+    for lab in labels:
+        uv, r, _ = _obs(fits[lab])
+        d = uv - np.array([camera.cu, camera.cv])
+        rad = np.linalg.norm(d, axis=1)
+        e = d / np.maximum(rad, 1e-9)[:, None]
+        radial = np.sum(r * e, axis=1)
+        tang = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
+        c, m, _ = _binned(rad, radial, edges, np.mean)
+        ax[0].plot(c, m, "o-", label=f"{lab} radial")
+        c, m, _ = _binned(rad, tang, edges, np.mean)
+        ax[0].plot(c, m, "x--", label=f"{lab} tangential")
+        c, m, _ = _binned(rad, np.linalg.norm(r, axis=1), edges, lambda a: np.sqrt(np.mean(a**2)))
+        ax[1].plot(c, m, "o-", label=lab)
+    ax[0].axhline(0, color="k", lw=0.5)
+    ax[0].set_xlabel("distance from the principal point [px]")
+    ax[0].set_ylabel("mean residual component [px]")
+    ax[0].set_title("focal length / distortion: radial residual grows with the radius", fontsize=8)
+    ax[1].set_xlabel("distance from the principal point [px]")
+    ax[1].set_ylabel("RMS residual [px]")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    files["residual_vs_radius"] = f"{prefix}residual_vs_radius.png"
+    fig.savefig(out_dir / files["residual_vs_radius"], dpi=110)
+    plt.close(fig)
+
+    # 4. along-flow residual vs image speed
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for lab in labels:
+        uv, r, v = _obs(fits[lab])
+        s = np.linalg.norm(v, axis=1)
+        if len(s) == 0:
+            continue
+        e = v / np.maximum(s, 1e-9)[:, None]
+        along = np.sum(r * e, axis=1)
+        across = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
+        edges = np.quantile(s, np.linspace(0, 1, 13))
+        c, m, _ = _binned(s, along, edges, np.mean)
+        ax[0].plot(c, m, "o-", label=f"{lab} along the motion")
+        c, m, _ = _binned(s, across, edges, np.mean)
+        ax[0].plot(c, m, "x--", label=f"{lab} across")
+        c, m, _ = _binned(s, np.linalg.norm(r, axis=1), edges, lambda a: np.sqrt(np.mean(a**2)))
+        ax[1].plot(c, m, "o-", label=lab)
+    ax[0].axhline(0, color="k", lw=0.5)
+    ax[0].set_xlabel("image speed of the feature [px/s]")
+    ax[0].set_ylabel("mean residual component [px]")
+    ax[0].set_title("time offset: along-motion residual grows with the speed", fontsize=8)
+    ax[1].set_xlabel("image speed [px/s]")
+    ax[1].set_ylabel("RMS residual [px]")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    files["residual_vs_speed"] = f"{prefix}residual_vs_speed.png"
+    fig.savefig(out_dir / files["residual_vs_speed"], dpi=110)
+    plt.close(fig)
+
+    # 5. IMU residuals vs angular rate and specific force, per axis
+    fig, axes = plt.subplots(2, 3, figsize=(11, 5.6), sharey="row")
+    for lab in labels:
+        imu = fits[lab].imu
+        if len(imu.step) < 10:
+            continue
+        for i in range(3):
+            x = imu.gyro[:, i]
+            edges = np.quantile(x, np.linspace(0, 1, 11))
+            c, m, _ = _binned(x, imu.residual[:, i], edges, np.mean, min_count=5)
+            axes[0, i].plot(c, m, "o-", label=lab)
+            x = imu.accel[:, i]
+            edges = np.quantile(x, np.linspace(0, 1, 11))
+            c, m, _ = _binned(x, imu.residual[:, 6 + i], edges, np.mean, min_count=5)
+            axes[1, i].plot(c, m, "o-", label=lab)
+    for i, a in enumerate("xyz"):
+        axes[0, i].set_xlabel(f"angular rate ω_{a} [rad/s]")
+        axes[1, i].set_xlabel(f"specific force a_{a} [m/s²]")
+        for row in range(2):
+            axes[row, i].axhline(0, color="k", lw=0.5)
+            axes[row, i].legend(fontsize=7)
+    axes[0, 0].set_ylabel("whitened IMU rotation residual")
+    axes[1, 0].set_ylabel("whitened IMU velocity residual")
+    fig.suptitle("IMU residuals per axis (gyro intrinsics / g-sensitivity / accel intrinsics grow with these)",
+                 fontsize=9)
+    fig.tight_layout()
+    files["imu_residuals"] = f"{prefix}imu_residuals.png"
+    fig.savefig(out_dir / files["imu_residuals"], dpi=110)
+    plt.close(fig)
+
+    # 6. innovations over time: χ²/dof of the landmarks processed per step, and the gated fraction
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    for lab in labels:
+        L = fits[lab].landmarks
+        res = fits[lab].result
+        if len(L.step) == 0:
+            continue
+        steps = np.unique(L.step)
+        t_img = res.t_ns
+        t0 = t_img[0]
+        ratio, gated, ts = [], [], []
+        for k in steps:
+            sel = L.step == k
+            ratio.append(L.d2[sel].sum() / max(L.dof[sel].sum(), 1))
+            gated.append(np.mean(~L.accepted[sel]))
+            ts.append(k)
+        ts = np.array(ts, dtype=float)
+        ts = (ts - ts[0]) / max(1.0, (len(t_img) - 1) / max((t_img[-1] - t0) * 1e-9, 1e-9))
+        ax[0].semilogy(ts, ratio, ".", ms=3, label=lab)
+        ax[1].plot(ts, np.convolve(gated, np.ones(10) / 10, mode="same"), label=lab)
+    ax[0].axhline(1.0, color="k", lw=0.6)
+    ax[0].set_xlabel("time [s]")
+    ax[0].set_ylabel("χ²/dof of the step's landmarks (ungated)")
+    ax[1].set_xlabel("time [s]")
+    ax[1].set_ylabel("fraction rejected by the 95% gate (10-step mean)")
+    ax[1].axhline(0.05, color="k", lw=0.6, ls="--")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    files["innovations"] = f"{prefix}innovations.png"
+    fig.savefig(out_dir / files["innovations"], dpi=110)
+    plt.close(fig)
+    return files

@@ -1,0 +1,140 @@
+"""The diagnosis (issue 5) on short simulated data: a hidden time offset is named, clean data is
+consistent, the CLI follows CONVENTIONS §6. The full battery (all 11 effects, two at once, clean
+seeds, degenerate motions) is a benchmark, not a test."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from factors.effects import EFFECT_NAMES
+from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, log10_chi2_sf, rank,
+                                                run_effect_tests)
+from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
+from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.estimator.run import run_estimator
+from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+
+SECTION6_KEYS = {"model", "chi2_per_dof", "consistent", "effects"}
+EFFECT_KEYS = {"name", "statistic", "dof", "p_value", "observable", "estimate", "sigma", "explanation"}
+DURATION = 8.0  # s: 1.5 s rest + ramp + ~5.5 s of handheld motion
+
+
+def _rvio2(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+# ------------------------------------------------------------------------------ fast unit tests
+def test_log10_p_is_accurate_and_finite_beyond_underflow():
+    for x, k in [(3.0, 1), (30.0, 3), (400.0, 6), (1200.0, 9)]:
+        assert log10_chi2_sf(x, k) == pytest.approx(chi2.logsf(x, k) / math.log(10), rel=1e-3)
+    big = [log10_chi2_sf(x, 1) for x in (2e3, 5e4, 1e5)]
+    assert all(np.isfinite(big)) and big[0] > big[1] > big[2]
+    assert log10_chi2_sf(5e4, 1) == pytest.approx(-5e4 / 2 / math.log(10), rel=1e-3)
+
+
+def test_ranking_observable_first_then_p_then_fit():
+    t = [EffectTest("a", 1, log10_p=-50, observable=False, chi2_per_dof_ungated=1.0),
+         EffectTest("b", 1, log10_p=-3, observable=True, chi2_per_dof_ungated=2.0),
+         EffectTest("c", 1, log10_p=-40, observable=True, chi2_per_dof_ungated=3.0),
+         EffectTest("d", 1, log10_p=-40, observable=True, chi2_per_dof_ungated=1.0),
+         EffectTest("e", 1, log10_p=-90, observable=True, diverged=True, chi2_per_dof_ungated=5.0),
+         EffectTest("f", 1, error="ValueError: x")]
+    assert [x.name for x in rank(t)] == ["d", "c", "b", "e", "a", "f"]
+
+
+def test_band_and_explanations():
+    lo, hi = consistency_band(40000)
+    assert 0.8 < lo < 0.9 and 1.1 < hi < 1.2
+    assert set(SIGNATURES) == set(EFFECT_NAMES)
+    assert "image speed" in SIGNATURES["time_offset"] and "row" in SIGNATURES["rolling_shutter"]
+    assert "radius" in SIGNATURES["radial_distortion"] and "angular rate" in SIGNATURES["gyro_intrinsics"]
+    assert "not a finding" in explanation("gyro_intrinsics", observable=False)
+
+
+def test_unknown_effect_in_with_exits_2_with_one_line(tmp_path):
+    r = _rvio2("diagnose", tmp_path / "nowhere", "--with", "time_ofset", "--out", tmp_path / "out")
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "time_ofset" in r.stderr and "time_offset" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_dataset_exits_2_and_writes_nothing(tmp_path):
+    r = _rvio2("diagnose", tmp_path / "nowhere", "--out", tmp_path / "out")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "nowhere" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------ hidden time offset (CLI)
+@pytest.fixture(scope="module")
+def hidden_td(tmp_path_factory):
+    root = tmp_path_factory.mktemp("diag_td")
+    sim = simulate(SimConfig(duration=DURATION, seed=3, effects={"time_offset": [0.010]}))
+    write_simulation(sim, root / "ds")
+    r = _rvio2("diagnose", root / "ds", "--out", root / "out")
+    assert r.returncode == 0, r.stderr[-2000:]
+    return root / "out", json.loads((root / "out" / "diagnosis.json").read_text())
+
+
+def test_diagnosis_json_has_the_section6_keys(hidden_td):
+    out, js = hidden_td
+    assert SECTION6_KEYS <= set(js) and js["model"] == []
+    assert len(js["effects"]) == 11 and {e["name"] for e in js["effects"]} == set(EFFECT_NAMES)
+    for e in js["effects"]:
+        assert EFFECT_KEYS <= set(e), e["name"]
+        assert len(e["estimate"]) == len(e["sigma"]) == e["dof"]
+        assert isinstance(e["observable"], bool) and e["explanation"]
+    assert (out / "report.html").is_file()
+    for f in js["figures"].values():
+        assert (out / f).is_file() and f in (out / "report.html").read_text()
+    assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
+
+
+def test_hidden_time_offset_is_ranked_first_and_its_estimate_is_true(hidden_td):
+    _, js = hidden_td
+    first = js["effects"][0]
+    assert first["name"] == "time_offset" and first["observable"] and first["finding"]
+    assert first["p_value"] < 1e-3 and not js["consistent"]
+    assert abs(first["estimate"][0] - 0.010) < 3 * first["sigma"][0]
+    a = js["after"]
+    assert a["added"] == "time_offset" and a["chi2_per_dof"] < js["chi2_per_dof"]
+    assert 0.9 <= a["chi2_per_dof"] <= 1.1
+    assert a["ate_m"] < js["ate_m"]
+    assert a["truth"] == [0.010]
+
+
+# ------------------------------------------------------------------------------ clean data (library)
+@pytest.fixture(scope="module")
+def clean():
+    sim = simulate(SimConfig(duration=DURATION, seed=5))
+    return sim, run_effect_tests(sim.dataset, model_for(sim.dataset))
+
+
+def test_clean_data_is_consistent(clean):
+    _, c = clean
+    lo, hi = c.band
+    assert lo <= c.base.chi2_per_dof_ungated <= hi
+    assert not any(t.finding for t in c.tests), [(t.name, t.p_value) for t in c.tests if t.finding]
+    assert c.consistent
+
+
+def test_recording_filter_is_the_square_root_filter(clean):
+    sim, c = clean
+    plain = run_estimator("filter", sim.dataset, model_for(sim.dataset))
+    assert c.base.result.chi2 == pytest.approx(plain.chi2, rel=1e-9) and c.base.result.dof == plain.dof
+    np.testing.assert_allclose(c.base.result.p_G_I, plain.p_G_I, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_demo_runs(tmp_path):
+    r = _rvio2("demo", "--out", tmp_path / "demo", timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert s["found_hidden"] and s["chi2_per_dof_after"] < s["chi2_per_dof_before"]
+    assert (tmp_path / "demo" / "diagnosis" / "report.html").is_file()
