@@ -16,8 +16,9 @@ from factors.effects import EFFECT_NAMES
 from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, log10_chi2_sf, rank,
                                                 run_effect_tests)
 from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
+from rvio2_gtsam.diagnosis.recording import RecordingFilter
 from rvio2_gtsam.estimator.model import model_for
-from rvio2_gtsam.estimator.run import run_estimator
+from rvio2_gtsam.filter.srf import SquareRootFilter
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
 
 SECTION6_KEYS = {"model", "chi2_per_dof", "consistent", "effects"}
@@ -82,6 +83,7 @@ def hidden_td(tmp_path_factory):
     return root / "out", json.loads((root / "out" / "diagnosis.json").read_text())
 
 
+@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_diagnosis_json_has_the_section6_keys(hidden_td):
     out, js = hidden_td
     assert SECTION6_KEYS <= set(js) and js["model"] == []
@@ -96,6 +98,7 @@ def test_diagnosis_json_has_the_section6_keys(hidden_td):
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
 
 
+@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_hidden_time_offset_is_ranked_first_and_its_estimate_is_true(hidden_td):
     _, js = hidden_td
     first = js["effects"][0]
@@ -116,6 +119,7 @@ def clean():
     return sim, run_effect_tests(sim.dataset, model_for(sim.dataset))
 
 
+@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_clean_data_is_consistent(clean):
     _, c = clean
     lo, hi = c.band
@@ -124,11 +128,17 @@ def test_clean_data_is_consistent(clean):
     assert c.consistent
 
 
+@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_recording_filter_is_the_square_root_filter(clean):
-    sim, c = clean
-    plain = run_estimator("filter", sim.dataset, model_for(sim.dataset))
-    assert c.base.result.chi2 == pytest.approx(plain.chi2, rel=1e-9) and c.base.result.dof == plain.dof
-    np.testing.assert_allclose(c.base.result.p_G_I, plain.p_G_I, atol=1e-9)
+    sim, _ = clean  # the first 60 steps of both filters, with an effect held (the estimate must not change)
+    model = model_for(sim.dataset, ["time_offset"])
+    plain = SquareRootFilter(sim.dataset, model).run(max_steps=60)
+    rec = RecordingFilter(sim.dataset, model)
+    mine = rec.run(max_steps=60)
+    assert mine.chi2 == pytest.approx(plain.chi2, rel=1e-12) and mine.dof == plain.dof and mine.dof > 0
+    np.testing.assert_allclose(mine.p_G_I, plain.p_G_I, atol=1e-12)
+    np.testing.assert_allclose(mine.effects["time_offset"], plain.effects["time_offset"], atol=1e-15)
+    assert mine.skipped == plain.skipped and len(rec._lm) >= mine.skipped["chi2_gate"]
 
 
 @pytest.mark.slow

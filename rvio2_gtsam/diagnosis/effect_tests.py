@@ -44,6 +44,7 @@ refit's ungated χ²/dof (the effect that explains the data better first).
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -109,6 +110,7 @@ class EffectTest:
     gated_fraction: float = float("nan")
     ate_m: float | None = None
     finding: bool = False
+    explains_data: bool = False  # the refit's ungated χ²/dof is inside the consistency band
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
     error: str | None = None
     seconds: float = float("nan")
@@ -160,7 +162,10 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     if workers == 1:
         return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=not progress)]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
+    # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
+    # factors/_threads.py) is inherited.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=not progress))
 
 
@@ -239,6 +244,8 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     for t in tests:
         t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
     band = consistency_band(base.chi2_ungated[1])
+    for t in tests:
+        t.explains_data = bool(t.error is None and not t.diverged and band[0] <= t.chi2_per_dof_ungated <= band[1])
     c = base.chi2_per_dof_ungated
     consistent = (not any(t.finding for t in tests)) and bool(band[0] <= c <= band[1])
     return Candidates(model, base, refits, rank(tests), alpha, threshold, band, consistent, skipped,

@@ -12,7 +12,7 @@ top level ``chi2_per_dof_gated`` (the filter's own, landmarks the 95 % gate acce
 ``dof``, ``gated_fraction``, ``ate_m``, ``alpha``, ``per_test_threshold``, ``chi2_band``,
 ``observable_ratio``, ``skipped`` (effects not applicable), ``signature`` (residual summary
 numbers, residuals.signature), ``after`` (the refit with the first-ranked finding), ``figures``,
-``seconds``; per effect ``log10_p``, ``nominal``, ``sigma_ratio``, ``finding``, ``diverged``,
+``seconds``; per effect ``log10_p``, ``nominal``, ``sigma_ratio``, ``finding``, ``explains_data`` (the refit's χ²/dof is inside the band), ``diverged``,
 ``refit`` (its χ²/dof ungated and gated, gated fraction, ATE), ``truth`` (with a truth.json), ``error``.
 ``chi2_per_dof`` is the **ungated** camera innovation χ²/dof of the base fit (every landmark that
 triangulated), the honest comparison of model and measurements (recording.py).
@@ -109,7 +109,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                  "explanation": explanation(t.name, t.observable, t.finding),
                  "log10_p": _f(t.log10_p), "nominal": list(map(float, t.nominal)),
                  "sigma_ratio": list(map(float, t.sigma_ratio)), "finding": bool(t.finding),
-                 "diverged": bool(t.diverged),
+                 "explains_data": bool(t.explains_data), "diverged": bool(t.diverged),
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
                            "gated_fraction": _f(t.gated_fraction), "ate_m": _f(t.ate_m), "seconds": _f(t.seconds)},
                  "error": t.error}
@@ -225,7 +225,7 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
         rows.append(f"<tr class='{flag}'><td>{i}</td><td><b>{esc(e['name'])}</b></td><td>{e['statistic'] or 0:.4g}</td>"
                     f"<td>{e['dof']}</td><td>{ptxt}</td><td>{'yes' if e['observable'] else 'no'}</td><td>{flag}</td>"
                     f"<td>{esc(est)}</td><td>{esc(truth)}</td>"
-                    f"<td>{(e['refit']['chi2_per_dof'] or float('nan')):.3f}</td></tr>")
+                    f"<td>{(e['refit']['chi2_per_dof'] or float('nan')):.3f}{' ✓' if e['explains_data'] else ''}</td></tr>")
     expl = "".join(f"<li><b>{esc(e['name'])}</b>: {esc(e['explanation'])}</li>" for e in js["effects"])
     before_after = ""
     if "after" in js:
@@ -260,7 +260,7 @@ test of the final estimate against the nominal value with the refit's posterior 
 A finding needs p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates) and an observable
 parameter (posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component). Files: <a href='diagnosis.json'>diagnosis.json</a>.</p>
 <h2>Effect tests (most evident first)</h2><table><tr><th>#</th><th>effect</th><th>Wald χ²</th><th>dof</th><th>p</th>
-<th>observable</th><th></th><th>estimate ± σ</th><th>truth</th><th>χ²/dof after</th></tr>{''.join(rows)}</table>
+<th>observable</th><th></th><th>estimate ± σ</th><th>truth</th><th>χ²/dof of the refit (✓ inside the band)</th></tr>{''.join(rows)}</table>
 {before_after}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
 
 
