@@ -148,3 +148,29 @@ def test_demo_runs(tmp_path):
     s = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert s["found_hidden"] and s["chi2_per_dof_after"] < s["chi2_per_dof_before"]
     assert (tmp_path / "demo" / "diagnosis" / "report.html").is_file()
+
+
+@pytest.mark.slow
+def test_planar_motion_reproduces_the_degenerate_motions_of_tables_2_and_3():
+    """Self-calibration paper Tables 2–3 on planar motion (yaw only: one rotation axis k, constant
+    specific force along k, which is IMU x here): D_w entries not on k's row, T_g's column of k and the
+    lever arm along k are unobservable; t_d and the extrinsic rotation stay observable."""
+    from rvio2_gtsam.diagnosis.effect_tests import run_fits, wald_test
+
+    sim = simulate(SimConfig(trajectory="planar", duration=DURATION, seed=0))
+    ds, model = sim.dataset, model_for(sim.dataset)
+    k = int(np.argmax(ds.imu.gyro.std(axis=0)))  # the rotation axis in I
+    names = ["gyro_intrinsics", "gyro_g_sensitivity", "extrinsic_translation", "time_offset", "extrinsic_rotation"]
+    fits = run_fits(ds, [model.with_effect(n) for n in names])
+    t = {n: wald_test(n, model, f) for n, f in zip(names, fits)}
+    ratio = {n: np.array(x.sigma_ratio) for n, x in t.items()}
+    # D_w = [[d1, d2, d4], [0, d3, d5], [0, 0, d6]], ω = D_w ω_m with ω_m non-zero on axis k only:
+    # only column k of D_w is informed (Table 2: constant ω_j makes the entries that multiply it unobservable)
+    informed = {0: [0], 1: [1, 2], 2: [3, 4, 5]}[k]
+    assert np.all(ratio["gyro_intrinsics"][informed] < 0.5)
+    assert np.all(np.delete(ratio["gyro_intrinsics"], informed) > 0.5)
+    assert np.all(ratio["gyro_g_sensitivity"][3 * k:3 * k + 3] > 0.5)  # T_g column k (constant a_k = g)
+    assert ratio["extrinsic_translation"][k] > 0.5 and np.all(np.delete(ratio["extrinsic_translation"], k) < 0.5)
+    assert not t["gyro_intrinsics"].observable and not t["gyro_g_sensitivity"].observable
+    assert not t["extrinsic_translation"].observable
+    assert t["time_offset"].observable and t["extrinsic_rotation"].observable

@@ -69,11 +69,13 @@ def consistency_band(dof: int) -> tuple[float, float]:
     """Accepted range of the base fit's ungated χ²/dof.
 
     Under a correct model the ungated innovations are χ²(dof) up to the filter's linearization;
-    the sampling spread of χ²/dof (√(2/dof) ≈ 0.007 at 40 000 dof) is far below the modelling
-    spread measured on clean simulated data (0.95–1.10 over seeds, tests/test_diagnosis.py and
-    docs), so the band is [0.85, 1.15] widened by 4 sampling σ. A hidden effect at the magnitudes
-    of docs/simulator.md moves it to 1.3–20; an effect test is the sharper detector, the band
-    catches what no §5 effect explains (wrong noise densities, outliers)."""
+    the sampling spread of χ²/dof (√(2/dof) ≈ 0.008 at 30 000 dof) is below the spread from the
+    filter's linearization, which grows with the motion and the data length. Measured on clean
+    simulated handheld data: 0.989–1.003 (5 seeds of 8 s, docs/results/diagnosis_clean.md), 0.996
+    (10 s). The band is [0.85, 1.15] widened by 4 sampling σ: loose on purpose, because the effect
+    tests are the sharper detector (hidden effects at the magnitudes of docs/simulator.md give
+    1.01–6.3 here, several inside the band, all found by their test); the band catches a misfit
+    no §5 effect explains (wrong noise densities, outliers)."""
     s = 4.0 * math.sqrt(2.0 / max(dof, 1))
     return 0.85 - s, 1.15 + s
 
