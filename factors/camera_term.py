@@ -102,6 +102,9 @@ class LandmarkResidual(NamedTuple):
 # --------------------------------------------------------------------------- bearing
 def bearing(phi, psi) -> np.ndarray:
     """``u(φ, ψ) = [cosφ sinψ, sinφ, cosφ cosψ]`` (eq. 28): shape (...) -> (..., 3)."""
+    if np.ndim(phi) == 0 and np.ndim(psi) == 0:  # one landmark: the common case, without stacking
+        cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
+        return np.array([cf * sp, sf, cf * cp], dtype=float)
     phi, psi = np.asarray(phi, dtype=float), np.asarray(psi, dtype=float)
     cf = np.cos(phi)
     return np.stack([cf * np.sin(psi), np.sin(phi) * np.ones_like(psi), cf * np.cos(psi)], -1)
@@ -109,6 +112,9 @@ def bearing(phi, psi) -> np.ndarray:
 
 def bearing_jacobian(phi, psi) -> np.ndarray:
     """``∂u/∂[φ, ψ]`` of eq. 28 (the 3×2 block of eq. 53): shape (...) -> (..., 3, 2)."""
+    if np.ndim(phi) == 0 and np.ndim(psi) == 0:
+        cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
+        return np.array([[-sf * sp, cf * cp], [cf, 0.0], [-sf * cp, -cf * sp]], dtype=float)
     phi, psi = np.broadcast_arrays(np.asarray(phi, dtype=float), np.asarray(psi, dtype=float))
     cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
     z = np.zeros_like(phi)
@@ -195,13 +201,6 @@ def _chain(uv, frames, R_rel, p_rel, K, calib: Calibration, rs: bool, frame_dt):
     return a, Ra, pa, Rs, ps, rsd
 
 
-def _observation_poses(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt):
-    """IMU pose ``(R_ao, p_ao)`` of every observation in ``I_a`` (chain · row motion)."""
-    a, Ra, pa, Rs, ps, _ = _chain(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt)
-    Rf = Ra[frames]
-    return Rf @ Rs, pa[frames] + np.einsum("oij,oj->oi", Rf, ps)
-
-
 # --------------------------------------------------------------------------- residual
 def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal: Calibration,
                       sigma_px, effects=(), frame_dt=None, jacobians: bool = True, check_in_front: bool = True,
@@ -217,6 +216,30 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     # check_in_front=False (an optimizer's trial step) only if a point is exactly in a camera plane,
     # so that a step through a camera gets a large residual with valid Jacobians and is refused.
     # lambda_only: only r and J_lam (J_R, J_p None, J_eff empty): what triangulation needs.
+    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, effects, frame_dt)
+    return _evaluate(geo, lam, calib, nominal, jacobians, check_in_front, lambda_only)
+
+
+class _Geometry(NamedTuple):
+    """What :func:`landmark_residual` computes once per window, independent of ``λ``."""
+
+    uv: np.ndarray
+    frames: np.ndarray
+    R_rel: np.ndarray
+    K: int
+    effects: tuple
+    sigma: float
+    rs: bool
+    a: int
+    Ra: np.ndarray
+    pa: np.ndarray
+    Rs: np.ndarray
+    ps: np.ndarray
+    rsd: dict | None
+
+
+def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, frame_dt) -> _Geometry:
+    """Input checks and the chain of poses (eq. 25–26) of :func:`landmark_residual`."""
     uv, frames, R_rel, p_rel, K = _check_inputs(uv, frames, R_rel, p_rel)
     effects = tuple(effects)
     for name in effects:
@@ -230,20 +253,29 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     sigma = float(sigma_px)
     if not sigma > 0:
         raise ValueError(f"sigma_px must be positive, got {sigma_px}")
+    if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(R_rel)) and np.all(np.isfinite(p_rel))):
+        raise LandmarkRejected("non-finite λ, pixels or poses")
+    rs = calib.t_r != 0 or "rolling_shutter" in effects
+    a, Ra, pa, Rs, ps, rsd = _chain(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt)
+    return _Geometry(uv, frames, R_rel, K, effects, sigma, rs, a, Ra, pa, Rs, ps, rsd)
+
+
+def _evaluate(geo: _Geometry, lam, calib: Calibration, nominal: Calibration, jacobians: bool = True,
+              check_in_front: bool = True, lambda_only: bool = False):
+    """:func:`landmark_residual` at ``λ`` on a prepared geometry (eq. 29–31, 51–56)."""
+    uv, frames, R_rel, K, effects, sigma, rs = geo.uv, geo.frames, geo.R_rel, geo.K, geo.effects, geo.sigma, geo.rs
+    a, Ra, pa, Rs, ps, rsd = geo.a, geo.Ra, geo.pa, geo.Rs, geo.ps, geo.rsd
     lam = np.asarray(lam, dtype=float).reshape(3)
-    if not (np.all(np.isfinite(lam)) and np.all(np.isfinite(uv))
-            and np.all(np.isfinite(R_rel)) and np.all(np.isfinite(p_rel))):
+    if not np.all(np.isfinite(lam)):
         raise LandmarkRejected("non-finite λ, pixels or poses")
     phi, psi, rho = lam
     if rho < 0 and check_in_front:
         raise LandmarkRejected(f"inverse depth ρ = {rho:.3g} < 0: landmark behind the anchor camera")
-    rs = calib.t_r != 0 or "rolling_shutter" in effects
     cam = calib.camera
     R_IC = np.asarray(calib.R_IC, dtype=float)
     p_IC = np.asarray(calib.p_I_C, dtype=float)
     M = frames.size
 
-    a, Ra, pa, Rs, ps, rsd = _chain(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt)
     u = bearing(phi, psi)
     Xa = R_IC @ u + rho * p_IC  # ρ · landmark in I_a
     X = np.einsum("nji,nj->ni", Ra, Xa - rho * pa)  # ρ · landmark in I_n, n = a..max(frames)
@@ -335,12 +367,13 @@ def project_out_landmark(r, J_lam, J_x):
 
 # --------------------------------------------------------------------------- triangulation
 def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, frame_dt=None,
-                         max_iterations: int = 20) -> np.ndarray:
+                         max_iterations: int = 20, x_n=None) -> np.ndarray:
     """Initial ``λ`` (eq. 27–28): linear triangulation in ``C_a``, then Gauss–Newton on (30)."""
-    # Undistorted rays (camera_model.undistort), midpoint least squares in C_a, then Gauss–Newton
-    # on landmark_residual. LandmarkRejected for: < 2 observations, non-finite input, a pixel
-    # without undistorted ray, parallax (largest angle between rotation-compensated rays) below
-    # MIN_PARALLAX_DEG, the point behind a camera or ρ ≤ 0, or no convergence in max_iterations.
+    # Undistorted rays (camera_model.undistort, or x_n (M,2) when the caller undistorted a whole
+    # batch at once), midpoint least squares in C_a, then Gauss–Newton on landmark_residual.
+    # LandmarkRejected for: < 2 observations, non-finite input, a pixel without undistorted ray,
+    # parallax (largest angle between rotation-compensated rays) below MIN_PARALLAX_DEG, the point
+    # behind a camera or ρ ≤ 0, or no convergence in max_iterations.
     # Rolling shutter is modelled when calib.t_r != 0 (then frame_dt (K,) is needed).
     uv, frames, R_rel, p_rel, K = _check_inputs(uv, frames, R_rel, p_rel)
     M = frames.size
@@ -349,13 +382,14 @@ def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px,
     if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(R_rel)) and np.all(np.isfinite(p_rel))):
         raise LandmarkRejected("non-finite pixels or poses")
     cam = calib.camera
-    x_n = camera_model.undistort(cam, uv)
+    x_n = camera_model.undistort(cam, uv) if x_n is None else np.asarray(x_n, dtype=float).reshape(M, 2)
     if not np.all(np.isfinite(x_n)):
         raise LandmarkRejected("a pixel has no undistorted ray (outside the distortion model's valid region)")
-    rs = calib.t_r != 0
+    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, (), frame_dt)
     R_IC = np.asarray(calib.R_IC, dtype=float)
     p_IC = np.asarray(calib.p_I_C, dtype=float)
-    R_ao, p_ao = _observation_poses(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt)
+    Rf = geo.Ra[frames]
+    R_ao, p_ao = Rf @ geo.Rs, geo.pa[frames] + np.einsum("oij,oj->oi", Rf, geo.ps)
     R_CaCo = R_IC.T @ R_ao @ R_IC  # camera of observation o in C_a
     p_CaCo = (np.einsum("oij,j->oi", R_ao, p_IC) + p_ao - p_IC) @ R_IC
     d = np.einsum("oij,oj->oi", R_CaCo, np.c_[x_n, np.ones(M)])
@@ -377,23 +411,24 @@ def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px,
         raise LandmarkRejected("triangulated point behind a camera")
     lam = lambda_from_point(P)
 
-    def cost_of(l):
+    def evaluate(l, check_in_front=True):
+        """(r, J_λ) at l, None where the trial point is rejected (through a camera)."""
         try:
-            rr = landmark_residual(uv, frames, R_rel, p_rel, l, calib, calib, sigma_px,
-                                   frame_dt=frame_dt, jacobians=False)
+            return _evaluate(geo, l, calib, calib, check_in_front=check_in_front, lambda_only=True)
         except LandmarkRejected:
-            return np.inf
-        return float(rr @ rr)
+            return None
 
+    try:
+        res = _evaluate(geo, lam, calib, calib, lambda_only=True)
+    except LandmarkRejected as e:
+        raise LandmarkRejected(f"refinement: {e.reason}") from None
     converged = False
     for _ in range(max_iterations):
-        try:
-            res = landmark_residual(uv, frames, R_rel, p_rel, lam, calib, calib, sigma_px,
-                                    frame_dt=frame_dt, lambda_only=True)
-        except LandmarkRejected as e:
-            raise LandmarkRejected(f"refinement: {e.reason}") from None
         cost = float(res.r @ res.r)
-        step = -np.linalg.lstsq(res.J_lam, res.r, rcond=None)[0]
+        try:  # normal equations of the 3-parameter problem; least squares if they are singular
+            step = -np.linalg.solve(res.J_lam.T @ res.J_lam, res.J_lam.T @ res.r)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(res.J_lam, res.r, rcond=None)[0]
         if not np.all(np.isfinite(step)):
             break
         if np.max(np.abs(step)) <= 1e-8 * (1.0 + np.max(np.abs(lam))):  # GN converges quadratically
@@ -405,20 +440,20 @@ def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px,
         # (near the minimum the decrease |J step|² falls below the cost's own rounding)
         allowed = cost + 1e-9 * (1.0 + cost)
         for _ in range(30):
-            if cost_of(lam + t * step) <= allowed:
+            trial = evaluate(lam + t * step)
+            if trial is not None and float(trial.r @ trial.r) <= allowed:
                 break
             t *= 0.5
         else:  # no descent possible: at the minimum up to round-off, or stuck
             converged = np.max(np.abs(step)) <= 1e-6 * (1.0 + np.max(np.abs(lam)))
             break
-        lam = lam + t * step
+        lam, res = lam + t * step, trial
     if not converged:
         raise LandmarkRejected(f"Gauss-Newton on λ did not converge in {max_iterations} iterations")
     if not lam[2] > 0:
         raise LandmarkRejected(f"inverse depth ρ = {lam[2]:.3g} ≤ 0 after refinement")
     try:  # h_o[2] > 0 and ρ > 0: in front of every camera
-        landmark_residual(uv, frames, R_rel, p_rel, lam, calib, calib, sigma_px, frame_dt=frame_dt,
-                          jacobians=False)
+        _evaluate(geo, lam, calib, calib, jacobians=False)
     except LandmarkRejected as e:
         raise LandmarkRejected(f"after refinement: {e.reason}") from None
     return lam

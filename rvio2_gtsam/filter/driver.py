@@ -5,11 +5,13 @@ Subclasses supply the algebra in information or covariance form."""
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import chi2
 from tqdm import tqdm
 
+from factors.camera_model import undistort
 from factors.camera_term import LandmarkRejected
 from factors.effects import get_effect
 
@@ -22,7 +24,15 @@ from ..types import Dataset
 from . import terms
 from .state import FilterState
 
+
 GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
+
+
+@lru_cache(maxsize=None)
+def _gate(dof: int) -> float:
+    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile)."""
+    return float(chi2.ppf(GATE_PROBABILITY, dof))
+
 
 
 class RobocentricFilter:
@@ -90,15 +100,24 @@ class RobocentricFilter:
     def _landmark_linearizer(self, tracks) -> "LandmarkBatch":
         """The landmarks of this step that pass triangulation and the gate, as rows at any state."""
         batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns)
+        usable = []
         for track in tracks:
             if len(track.images) < 2:
                 self.skipped["single_observation"] += 1
-                continue
-            if track.images[0] < self.state.window_frames()[0]:
+            elif track.images[0] < self.state.window_frames()[0]:
                 self.skipped["outside_window"] += 1
-                continue
+            else:
+                usable.append(track)
+        if not usable:
+            return batch
+        # one undistortion of every pixel of the step (the rays that start each triangulation)
+        x_n = undistort(terms.current_calibration(self.state, self.model).camera,
+                        np.concatenate([t.uv for t in usable]))
+        splits = np.cumsum([len(t.uv) for t in usable])[:-1]
+        for track, x_track in zip(usable, np.split(x_n, splits)):
             try:
-                r2, J2, lam, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns)
+                r2, J2, lam, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns,
+                                                      x_n=x_track)
             except LandmarkRejected as err:
                 self.skipped[skip_reason(err)] += 1
                 continue
@@ -106,7 +125,7 @@ class RobocentricFilter:
                 continue
             S = self.innovation_covariance(J2)
             d2 = float(r2 @ np.linalg.solve(S, r2))
-            if d2 > chi2.ppf(GATE_PROBABILITY, len(r2)):
+            if d2 > _gate(len(r2)):
                 self.skipped["chi2_gate"] += 1
                 continue
             self.nis += d2

@@ -56,9 +56,10 @@ def imu_rows(state: FilterState, model: Model, pre, k: int):
     return rw, state.scatter(15, blocks)
 
 
-def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None):
+def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None, x_n=None):
     """One landmark's camera term with λ eliminated (R-VIO2 eq. 34–37): ``(r2, J2, λ, r, J_lam, J_x)``.
-    λ is triangulated at the current window unless given; LandmarkRejected if it cannot be."""
+    λ is triangulated at the current window unless given (from the undistorted ``x_n`` when the
+    caller has them); LandmarkRejected if it cannot be."""
     idx = track.images
     x = state.values
     R_rel = np.array([x[("R_rel", i)] for i in idx[1:]])
@@ -67,7 +68,8 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None)
     frames = idx - idx[0]
     calib = current_calibration(state, model)
     if lam is None:
-        lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt)
+        lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
+                                   x_n=x_n)
     names = model.effects_of(CAMERA_EFFECTS)
     r, J_lam, J_R, J_p, J_eff = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal,
                                                   model.pixel_noise, effects=names, frame_dt=frame_dt)
