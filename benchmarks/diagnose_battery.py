@@ -24,22 +24,11 @@ import numpy as np
 from factors.effects import get_effect
 from rvio2_gtsam.diagnosis.report import diagnose
 from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.sim.defaults import HIDDEN_EFFECT_VALUES
 from rvio2_gtsam.sim.simulate import SimConfig, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-HIDDEN = {
-    "time_offset": [0.01],
-    "rolling_shutter": [0.03],
-    "extrinsic_rotation": [0.02, -0.02, 0.02],
-    "extrinsic_translation": [0.05, -0.05, 0.05],
-    "focal_length": [467.8, 448.1],
-    "principal_point": [375.0, 240.0],
-    "radial_distortion": [-0.25, 0.06],
-    "tangential_distortion": [0.004, -0.004],
-    "gyro_intrinsics": [1.01, 0.004, 0.99, -0.003, 0.005, 1.012],
-    "accel_intrinsics": [0.99, 0.003, 1.01, 0.004, -0.003, 1.008],
-    "gyro_g_sensitivity": [0.002, -0.001, 0.0015, 0.001, 0.002, -0.001, -0.0015, 0.001, 0.002],
-}
+HIDDEN = HIDDEN_EFFECT_VALUES
 
 
 def _truth(sim):

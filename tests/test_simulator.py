@@ -10,24 +10,13 @@ import pytest
 
 from physics_checks import gt_rotations, imu_residuals, track_reprojection_rms
 from rvio2_gtsam.io.euroc import read_dataset
+from factors.effects import get_effect
+from rvio2_gtsam.sim.defaults import HIDDEN_EFFECT_VALUES
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
 
 # Magnitudes at which each effect is hidden here (docs/simulator.md gives the reasons).
-CAMERA_EFFECTS = {
-    "time_offset": [0.01],
-    "rolling_shutter": [0.03],
-    "extrinsic_rotation": [0.02, -0.02, 0.02],
-    "extrinsic_translation": [0.05, -0.05, 0.05],
-    "focal_length": [467.8, 448.1],
-    "principal_point": [375.0, 240.0],
-    "radial_distortion": [-0.25, 0.06],
-    "tangential_distortion": [0.004, -0.004],
-}
-IMU_EFFECTS = {
-    "gyro_intrinsics": [1.01, 0.004, 0.99, -0.003, 0.005, 1.012],
-    "accel_intrinsics": [0.99, 0.003, 1.01, 0.004, -0.003, 1.008],
-    "gyro_g_sensitivity": [0.002, -0.001, 0.0015, 0.001, 0.002, -0.001, -0.0015, 0.001, 0.002],
-}
+CAMERA_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "camera"}
+IMU_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "imu"}
 DURATION = 12.0
 
 

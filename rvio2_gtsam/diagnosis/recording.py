@@ -29,15 +29,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
-from factors.camera_term import LandmarkRejected
 
 from ..estimator.result import EstimatorResult
 from ..filter import terms
-from ..filter.driver import GATE_PROBABILITY, LandmarkBatch
 from ..filter.srf import SquareRootFilter
-from ..smoother.oracle import skip_reason
 
 
 @dataclass
@@ -127,39 +123,13 @@ class RecordingFilter(SquareRootFilter):
             sigmas[cols] = np.hypot(sigmas[cols], at_rest)
         super().init_prior(sigmas)
 
-    def _landmark_linearizer(self, tracks) -> LandmarkBatch:  # mirrors RobocentricFilter's
-        batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns)
-        t_img = self.ds.images.t_ns
-        for track in tracks:
-            if len(track.images) < 2:
-                self.skipped["single_observation"] += 1
-                continue
-            if track.images[0] < self.state.window_frames()[0]:
-                self.skipped["outside_window"] += 1
-                continue
-            try:
-                r2, J2, lam, r, *_ = terms.landmark_rows(self.state, self.model, track, t_img)
-            except LandmarkRejected as err:
-                self.skipped[skip_reason(err)] += 1
-                continue
-            if len(r2) == 0:
-                continue
-            S = self.innovation_covariance(J2)
-            d2 = float(r2 @ np.linalg.solve(S, r2))
-            ok = d2 <= chi2.ppf(GATE_PROBABILITY, len(r2))
-            n = len(self._lm)
-            self._lm.append((d2, len(r2), ok, int(self.state.newest)))
-            t = t_img[track.images] * 1e-9
-            vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
-            self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
-                              r.reshape(-1, 2) * self.model.pixel_noise, vel))
-            if not ok:
-                self.skipped["chi2_gate"] += 1
-                continue
-            self.nis += d2
-            self.nis_dof += len(r2)
-            batch.accepted.append((track, lam, r2, J2))
-        return batch
+    def _landmark_tested(self, track, r, d2, dof, accepted) -> None:
+        n = len(self._lm)
+        self._lm.append((d2, dof, accepted, int(self.state.newest)))
+        t = self.ds.images.t_ns[track.images] * 1e-9
+        vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
+        self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
+                          r.reshape(-1, 2) * self.model.pixel_noise, vel))
 
     def update(self, linearize) -> None:
         super().update(linearize)

@@ -91,6 +91,38 @@ def _plt():
     return plt
 
 
+def _components_figure(fits, labels, split, names, xlabel, title, path) -> str:
+    """Residuals split along/across a direction, binned against a scalar, per fit: ``split(uv, r,
+    v)`` gives (scalar x, direction (N,2), bin edges). Left: mean components; right: RMS."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for lab in labels:
+        uv, r, v = _obs(fits[lab])
+        x, d, edges = split(uv, r, v)
+        if len(x) == 0:
+            continue
+        e = d / np.maximum(np.linalg.norm(d, axis=1), 1e-9)[:, None]
+        along = np.sum(r * e, axis=1)
+        across = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
+        c, m, _ = _binned(x, along, edges, np.mean)
+        ax[0].plot(c, m, "o-", label=f"{lab} {names[0]}")
+        c, m, _ = _binned(x, across, edges, np.mean)
+        ax[0].plot(c, m, "x--", label=f"{lab} {names[1]}")
+        c, m, _ = _binned(x, np.linalg.norm(r, axis=1), edges, lambda a: np.sqrt(np.mean(a**2) / 2))
+        ax[1].plot(c, m, "o-", label=lab)
+    ax[0].axhline(0, color="k", lw=0.5)
+    ax[0].set_ylabel("mean residual component [px]")
+    ax[0].set_title(title, fontsize=8)
+    ax[1].set_ylabel("RMS residual per coordinate [px]")
+    for a in ax:
+        a.set_xlabel(xlabel)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path).name
+
+
 def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "") -> dict[str, str]:
     """Write the residual figures of each fit (``{label: fit}``, drawn side by side) under
     ``out_dir``; returns ``{figure name: file name}``."""
@@ -164,64 +196,24 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
     plt.close(fig)
 
     # 3. radial residual vs radius
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     rmax = float(np.hypot(max(camera.cu, W - camera.cu), max(camera.cv, H - camera.cv)))
-    edges = np.linspace(0, rmax, 13)
-    for lab in labels:
-        uv, r, _ = _obs(fits[lab])
+
+    def by_radius(uv, r, v):
         d = uv - np.array([camera.cu, camera.cv])
-        rad = np.linalg.norm(d, axis=1)
-        e = d / np.maximum(rad, 1e-9)[:, None]
-        radial = np.sum(r * e, axis=1)
-        tang = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
-        c, m, _ = _binned(rad, radial, edges, np.mean)
-        ax[0].plot(c, m, "o-", label=f"{lab} radial")
-        c, m, _ = _binned(rad, tang, edges, np.mean)
-        ax[0].plot(c, m, "x--", label=f"{lab} tangential")
-        c, m, _ = _binned(rad, np.linalg.norm(r, axis=1), edges, lambda a: np.sqrt(np.mean(a**2) / 2))
-        ax[1].plot(c, m, "o-", label=lab)
-    ax[0].axhline(0, color="k", lw=0.5)
-    ax[0].set_xlabel("distance from the principal point [px]")
-    ax[0].set_ylabel("mean residual component [px]")
-    ax[0].set_title("focal length / distortion: radial residual grows with the radius", fontsize=8)
-    ax[1].set_xlabel("distance from the principal point [px]")
-    ax[1].set_ylabel("RMS residual per coordinate [px]")
-    for a in ax:
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    files["residual_vs_radius"] = f"{prefix}residual_vs_radius.png"
-    fig.savefig(out_dir / files["residual_vs_radius"], dpi=110)
-    plt.close(fig)
+        return np.linalg.norm(d, axis=1), d, np.linspace(0, rmax, 13)
+
+    files["residual_vs_radius"] = _components_figure(
+        fits, labels, by_radius, ("radial", "tangential"), "distance from the principal point [px]",
+        "focal length / distortion: radial residual grows with the radius", out_dir / f"{prefix}residual_vs_radius.png")
 
     # 4. along-flow residual vs image speed
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    for lab in labels:
-        uv, r, v = _obs(fits[lab])
+    def by_speed(uv, r, v):
         s = np.linalg.norm(v, axis=1)
-        if len(s) == 0:
-            continue
-        e = v / np.maximum(s, 1e-9)[:, None]
-        along = np.sum(r * e, axis=1)
-        across = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
-        edges = np.quantile(s, np.linspace(0, 1, 13))
-        c, m, _ = _binned(s, along, edges, np.mean)
-        ax[0].plot(c, m, "o-", label=f"{lab} along the motion")
-        c, m, _ = _binned(s, across, edges, np.mean)
-        ax[0].plot(c, m, "x--", label=f"{lab} across")
-        c, m, _ = _binned(s, np.linalg.norm(r, axis=1), edges, lambda a: np.sqrt(np.mean(a**2) / 2))
-        ax[1].plot(c, m, "o-", label=lab)
-    ax[0].axhline(0, color="k", lw=0.5)
-    ax[0].set_xlabel("image speed of the feature [px/s]")
-    ax[0].set_ylabel("mean residual component [px]")
-    ax[0].set_title("time offset: along-motion residual grows with the speed", fontsize=8)
-    ax[1].set_xlabel("image speed [px/s]")
-    ax[1].set_ylabel("RMS residual per coordinate [px]")
-    for a in ax:
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    files["residual_vs_speed"] = f"{prefix}residual_vs_speed.png"
-    fig.savefig(out_dir / files["residual_vs_speed"], dpi=110)
-    plt.close(fig)
+        return s, v, np.quantile(s, np.linspace(0, 1, 13)) if len(s) else None
+
+    files["residual_vs_speed"] = _components_figure(
+        fits, labels, by_speed, ("along the motion", "across"), "image speed of the feature [px/s]",
+        "time offset: along-motion residual grows with the speed", out_dir / f"{prefix}residual_vs_speed.png")
 
     # 5. IMU residuals vs angular rate and specific force, per axis
     fig, axes = plt.subplots(2, 3, figsize=(11, 5.6), sharey="row")

@@ -116,8 +116,8 @@ class RobocentricFilter:
         splits = np.cumsum([len(t.uv) for t in usable])[:-1]
         for track, x_track in zip(usable, np.split(x_n, splits)):
             try:
-                r2, J2, lam, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns,
-                                                      x_n=x_track)
+                r2, J2, lam, r, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns,
+                                                         x_n=x_track)
             except LandmarkRejected as err:
                 self.skipped[skip_reason(err)] += 1
                 continue
@@ -125,13 +125,20 @@ class RobocentricFilter:
                 continue
             S = self.innovation_covariance(J2)
             d2 = float(r2 @ np.linalg.solve(S, r2))
-            if d2 > _gate(len(r2)):
+            accepted = d2 <= _gate(len(r2))
+            self._landmark_tested(track, r, d2, len(r2), accepted)
+            if not accepted:
                 self.skipped["chi2_gate"] += 1
                 continue
             self.nis += d2
             self.nis_dof += len(r2)
             batch.accepted.append((track, lam, r2, J2))
         return batch
+
+    def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool) -> None:
+        """Called with every landmark that reached the χ² gate: its whitened residual ``r`` (before
+        λ is eliminated), its projected ``d²`` with ``dof`` and the gate's verdict. Nothing here;
+        the diagnosis records them (diagnosis/recording.py)."""
 
     def _step(self, k: int) -> None:
         st, model = self.state, self.model
