@@ -1,5 +1,6 @@
-"""The oracle (issue 3): a GTSAM ``BatchFixedLagSmoother`` over the robocentric variables of the
-last ``window`` images, on the terms of ``factors`` (IMU, inverse-depth camera with λ kept as a
+"""The oracle (issue 3): a fixed-lag smoother (GTSAM's Levenberg-Marquardt and elimination,
+:mod:`.fixed_lag`, which unlike ``gtsam.BatchFixedLagSmoother`` relinearizes every variable) over
+the robocentric variables of the last ``window`` images, on the terms of ``factors`` (IMU, inverse-depth camera with λ kept as a
 variable, priors), with composition as a tight factor between per-step global states (the
 smoother keeps one global state per image; R-VIO2's filter composes in place instead).
 It relinearizes the whole window at every step (Levenberg-Marquardt to convergence)."""
@@ -21,6 +22,7 @@ from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
 from ..estimator.schedule import landmark_schedule
+from .fixed_lag import FixedLagSmoother
 from ..types import Dataset
 from . import keys as K
 
@@ -60,7 +62,7 @@ class OracleSmoother:
         params.setAbsoluteErrorTol(1e-9)
         dt = float(np.median(np.diff(dataset.images.t_ns))) * 1e-9
         self.lag = (window - 1) * dt + 0.5 * dt
-        self.smoother = gtsam.BatchFixedLagSmoother(self.lag, params)
+        self.smoother = FixedLagSmoother(self.lag, params)
         self.skipped = {k: 0 for k in SKIP_REASONS}
         self.key_time: dict[int, float] = {}
         self.pending: list[tuple[str, gtsam.NonlinearFactor]] = []  # factors not yet scored
@@ -101,10 +103,7 @@ class OracleSmoother:
 
     def _update(self, graph, values, stamps):
         self.key_time.update(stamps)
-        ts = gtsam.FixedLagSmootherKeyTimestampMap()
-        for key, t in stamps.items():
-            ts.insert((key, t))
-        self.smoother.update(graph, values, ts)
+        self.smoother.update(graph, values, stamps)
 
     # ------------------------------------------------------------------ one step
     def _step(self, k: int, est: gtsam.Values):
