@@ -85,19 +85,25 @@ def main() -> None:
     period = 50.0
     sim = simulate(SimConfig(duration=args.duration, seed=0, features=200))
     ds = sim.dataset
-    rows = ["| estimator | ms/step | × real time (20 Hz) | ATE m |", "|---|---:|---:|---:|"]
-    for est, kw in (("filter", {}), ("filter", {"dtype": np.float32}), ("ekf", {}), ("smoother", {})):
+    cases = (("smoother", {}), ("filter", {}), ("filter", {"dtype": np.float32}), ("filter", {"iterations": 2}),
+             ("ekf", {}))
+    timings = []
+    for est, kw in cases:
         res, _ = timed(est, ds, **kw)
-        name = est + (" float32" if kw else "")
-        rows.append(f"| {name} | {res.ms_per_step:.1f} | {res.ms_per_step / period:.2f} | "
-                    f"{ate_against_groundtruth(res, ds).rmse_m:.4f} |")
-        print(rows[-1], flush=True)
+        name = est + "".join(f" float32" if k == "dtype" else f" ({v} it.)" for k, v in kw.items())
+        timings.append((name, res.ms_per_step, ate_against_groundtruth(res, ds).rmse_m))
+        print(timings[-1], flush=True)
+    smoother_ms = timings[0][1]
+    rows = ["| estimator | ms/step | fraction of the 50 ms image period (< 1: faster than real time) | "
+            "speed-up against the smoother | ATE m |", "|---|---:|---:|---:|---:|"]
+    for name, ms, a in timings:
+        rows.append(f"| {name} | {ms:.1f} | {ms / period:.2f} | {smoother_ms / ms:.1f}× | {a:.4f} |")
     win = ["| window | ms/step |", "|---:|---:|"]
     for w in (5, 10, 15, 20, 30):
         res, _ = timed("filter", ds, window=w)
         win.append(f"| {w} | {res.ms_per_step:.1f} |")
         print(win[-1], flush=True)
-    feat = ["| features per image | ms/step | × real time |", "|---:|---:|---:|"]
+    feat = ["| features per image | ms/step | fraction of the image period |", "|---:|---:|---:|"]
     for nf in (50, 100, 200, 400):
         d = simulate(SimConfig(duration=args.duration, seed=0, features=nf)).dataset
         res, _ = timed("filter", d)
