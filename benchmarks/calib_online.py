@@ -11,7 +11,7 @@ Reports each parameter's estimate ± 3σ over time against the truth.
     python benchmarks/calib_online.py [--estimator smoother|filter|ekf] [--scenario hidden|paper_start]
                                         [--duration 30] [--seed 0]
 
-Writes docs/results/calib_<estimator>_<scenario>.md and .png.
+Writes docs/results/calib_<estimator>_<scenario>[_seed<N>].md and .png (no suffix for seed 0).
 """
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     res, sim, rows = calibration_run(args.duration, args.seed, args.estimator, scenario=args.scenario)
-    tag = f"{args.estimator}_{args.scenario}"
+    tag = f"{args.estimator}_{args.scenario}" + (f"_seed{args.seed}" if args.seed else "")
     wall = time.perf_counter() - t0
     a = ate_against_groundtruth(res, sim.dataset)
     what = ("Hidden in the data (sensor.yaml keeps the nominal EuRoC calibration, the estimator starts there): "
