@@ -57,7 +57,7 @@ def main() -> None:
         f"Simulated `handheld`, {args.duration:g} s, true calibration; both estimators start from the exact "
         "ground-truth state. Baseline: `rvio2_gtsam.baseline.run_worldcentric` (ImuFactor + "
         "BetweenFactorConstantBias + SmartProjectionPoseFactorCal3DS2 in an ISAM2 fixed-lag smoother, "
-        "midpoint IMU integration); oracle: the robocentric terms of `factors/` in a BatchFixedLagSmoother.", "",
+        "midpoint IMU integration); oracle: the robocentric terms of `factors/` in the relinearizing fixed-lag smoother (rvio2_gtsam/smoother/fixed_lag.py).", "",
         *rows, "",
         f"Mean ATE: smoother {s_m:.4f} m / {s_d:.3f}°, baseline {b_m:.4f} m / {b_d:.3f}°; "
         f"ratio smoother/baseline {s_m / b_m:.2f} (position), {s_d / b_d:.2f} (orientation).", ""])

@@ -49,7 +49,7 @@ def main() -> None:
         f"{len(ds.tracks)} observations (150 features per image).", "",
         "| estimator | ms per step | × real time (20 Hz) | total s | ATE m | ATE deg | χ²/dof |",
         "|---|---:|---:|---:|---:|---:|---:|",
-        f"| oracle smoother (BatchFixedLagSmoother, Python terms, LM to convergence) | {res.ms_per_step:.1f} | "
+        f"| oracle smoother (fixed_lag.py: GTSAM LM + elimination, Python terms, LM to convergence) | {res.ms_per_step:.1f} | "
         f"{res.ms_per_step / period_ms:.2f} | {t_smoother:.0f} | {a.rmse_m:.4f} | {a.rmse_deg:.3f} | {res.chi2_per_dof:.3f} |",
         f"| world-centric baseline (ISAM2, GTSAM C++ factors) | {base.ms_per_step:.1f} | {base.ms_per_step / period_ms:.2f} | "
         f"{t_base:.0f} | {b.rmse_m:.4f} | {b.rmse_deg:.3f} | |",

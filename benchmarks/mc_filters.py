@@ -27,8 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def label(spec: RunSpec) -> str:
-    it = spec.options.get("iterations", 0)
-    return spec.estimator if spec.estimator == "smoother" or it == 0 else f"{spec.estimator} ({it} it.)"
+    if spec.estimator == "smoother":
+        return "smoother (oracle)"
+    if "iterations" not in spec.options:
+        return f"{spec.estimator} (default: adaptive)"
+    return f"{spec.estimator} ({spec.options['iterations']} it., as in the paper)" if spec.options["iterations"] == 0 \
+        else f"{spec.estimator} ({spec.options['iterations']} it.)"
 
 
 def main() -> None:
@@ -45,9 +49,12 @@ def main() -> None:
     args = ap.parse_args()
     specs = []
     for est in args.estimators:
-        its = args.iterations if est == "filter" else [0]
-        for it in its:
-            opts = {} if est == "smoother" else {"iterations": it}
+        # the filters' default (0 iterations + adaptive relinearization of large updates), then, for
+        # the square-root filter, the fixed iteration counts of the study without the adaptive rule
+        variants = [{}]
+        if est == "filter":
+            variants += [{"iterations": it, "relinearize_above": None} for it in args.iterations]
+        for opts in variants:
             specs += [RunSpec(seed=s, estimator=est, duration=args.duration, window=args.window, options=opts)
                       for s in range(args.runs)]
     t0 = time.perf_counter()

@@ -50,7 +50,7 @@ def main() -> None:
         f" ({wall:.0f} s wall).",
         "",
         f"Simulated `handheld`, {args.duration:g} s each, true calibration, 150 features, 1 px noise; the smoother "
-        "(BatchFixedLagSmoother over the robocentric terms, window "
+        "(relinearizing fixed-lag smoother, smoother/fixed_lag.py, over the robocentric terms, window "
         f"{args.window}) starts from the true state plus one draw from its prior. NEES of orientation and position "
         "(3 DoF each) at every image, "
         f"averaged over the {args.runs} runs and then over time.",

@@ -45,7 +45,8 @@ def one_run(args) -> dict:
 
     ds = simulate(SimConfig(duration=duration, seed=seed)).dataset
     out = {}
-    runs = [("smoother", {})] + [("filter", {"iterations": it}) for it in iterations]
+    runs = ([("smoother", {})] + [("filter", {"iterations": it, "relinearize_above": None}) for it in iterations]
+            + [("filter", {})])  # the default: 0 iterations, adaptive relinearization of large updates
     oracle = None
     for est, opts in runs:
         res = run_estimator(est, ds, model_for(ds), window=window, init="sampled", init_seed=seed, **opts)
@@ -58,7 +59,7 @@ def one_run(args) -> dict:
         else:
             cc = crosscheck(oracle, res.trajectory(), max_diff_ns=0)
             rec.update(d2_orientation=cc.d2_orientation, d2_position=cc.d2_position, t_s=(cc.t_ns - cc.t_ns[0]) * 1e-9)
-        out["smoother" if est == "smoother" else opts["iterations"]] = rec
+        out["smoother" if est == "smoother" else opts.get("iterations", "adaptive")] = rec
     return out
 
 
@@ -78,7 +79,7 @@ def table(records, iterations) -> list[str]:
     rows = ["| estimator | mean d² orientation vs smoother | mean d² position vs smoother | median d² position "
             "| ATE m | mean NEES orientation | mean NEES position | χ²/dof | ms/step |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for key in ["smoother"] + list(iterations):
+    for key in ["smoother"] + list(iterations) + ["adaptive"]:
         rs = [r[key] for r in records]
         n_ori = np.mean([np.mean(r["nees_orientation"][1:]) for r in rs])
         n_pos = np.mean([np.mean(r["nees_position"][1:]) for r in rs])
@@ -89,7 +90,8 @@ def table(records, iterations) -> list[str]:
         else:
             d_o = np.concatenate([r["d2_orientation"][1:] for r in rs])
             d_p = np.concatenate([r["d2_position"][1:] for r in rs])
-            rows.append(f"| filter, {key} it. | {d_o.mean():.3f} | {d_p.mean():.3f} | {np.median(d_p):.3f} | {common}")
+            name = "filter, adaptive (default)" if key == "adaptive" else f"filter, {key} it."
+            rows.append(f"| {name} | {d_o.mean():.3f} | {d_p.mean():.3f} | {np.median(d_p):.3f} | {common}")
     return rows + ["", f"NEES bounds (two-sided 95 %, mean over {len(records)} runs, 3 DoF): [{lo:.2f}, {hi:.2f}]."]
 
 

@@ -67,9 +67,12 @@ class Calibration:
     - ``D_w``, ``D_a``, ``T_g``, ``R_aI``: IMU intrinsics of the self-calibration paper
       eqs. 12–15 (§3): ``ω_m = D_w⁻¹ ω + T_g a + b_g``, ``a_m = D_a⁻¹ R_aI a + b_a``.
     - ``gravity`` [m/s²]: ``g_G``.
+    - ``p_I_P`` [m], ``t_p`` [s]: a position sensor (factors.position_term): the measured point's lever
+      arm in ``I`` and its time offset (the measurement stamped ``t`` is at IMU time ``t + t_p``).
+    ``camera`` is ``None`` for a data set without a camera (IMU + position).
     """
 
-    camera: CameraIntrinsics
+    camera: CameraIntrinsics | None = None
     R_IC: np.ndarray = field(default_factory=lambda: np.eye(3))
     p_I_C: np.ndarray = field(default_factory=lambda: np.zeros(3))
     t_d: float = 0.0
@@ -79,6 +82,8 @@ class Calibration:
     T_g: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     R_aI: np.ndarray = field(default_factory=lambda: np.eye(3))
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
+    p_I_P: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    t_p: float = 0.0
 
     def copy(self) -> "Calibration":
         return copy.deepcopy(self)

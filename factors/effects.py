@@ -44,7 +44,7 @@ class Effect:
     name: str
     params: tuple[str, ...]
     units: str
-    sensor: str  # "camera" or "imu"
+    sensor: str  # "camera", "imu" or "position"
     meaning: str
     get: Callable[[Calibration, Calibration], np.ndarray]  # (calib, nominal) -> value
     set: Callable[[Calibration, Calibration, np.ndarray], None]  # in place
@@ -151,6 +151,14 @@ EFFECTS: dict[str, Effect] = {
         Effect("gyro_g_sensitivity", tuple(f"t{i}" for i in range(1, 10)), "rad/s per m/s²", "imu",
                "gravity sensitivity of the gyroscope T_g (column-major)",
                lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg, prior_sigma=0.005),
+        # a position sensor (factors.position_term, docs/adding_a_sensor.md): an extension of §5
+        Effect("position_lever_arm", ("l_x", "l_y", "l_z"), "m", "position",
+               "lever arm l of the measured point in I: z = p_G_I(t) + R_GI(t) l (absolute; nominal 0 "
+               "unless the position sensor's T_BS is used)",
+               lambda c, n: c.p_I_P, lambda c, n, v: setattr(c, "p_I_P", np.array(v, dtype=float)), prior_sigma=0.1),
+        Effect("position_time_offset", ("t_p",), "s", "position",
+               "position-IMU time offset: the measurement stamped t is at IMU time t + t_p",
+               lambda c, n: [c.t_p], _set_attr("t_p"), prior_sigma=0.1),
     ]
 }
 

@@ -119,3 +119,22 @@ def diagonal_prior(keys: Sequence[int], kinds: Sequence[str], means: Sequence[np
     dims = [3 if k == ROT else np.asarray(m).size for k, m in zip(kinds, means)]
     R = np.diag(np.concatenate([np.full(d, 1.0 / s) for d, s in zip(dims, sigmas)]))
     return prior_factor(R, np.zeros(R.shape[0]), keys, kinds, means)
+
+
+def position_factor(meas, imu, keys: dict[str, int], effect_keys: dict[str, int], model) -> gtsam.CustomFactor:
+    """The position-sensor term (factors.position_term) of one measurement on the global state of its
+    step (R_G, p_G, g), that step's v, b_g, b_a, the frame T_WG ([ψ, t]) and the position effects held;
+    noise σ_p per axis (``model.position_noise``); ``imu`` = (t_ns, gyro, accel)."""
+    from .position_term import position_residual
+
+    names = ["R_G", "p_G", "g", "v", "b_g", "b_a", "frame"]
+    kinds = [ROT] + [VEC] * 6 + [VEC] * len(effect_keys)
+    effects = list(effect_keys)
+
+    def fn(x, want):
+        calib = model.calibration(dict(zip(effects, x[7:])))
+        r, J = position_residual(meas, imu, *x[:7], calib, effects=effects, jacobians=want)
+        return r, ([J[n] for n in names] + [J[e] for e in effects]) if want else None
+
+    return custom_factor([keys[n] for n in names] + list(effect_keys.values()), kinds,
+                         gtsam.noiseModel.Isotropic.Sigma(3, float(model.position_noise)), fn)

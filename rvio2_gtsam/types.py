@@ -93,6 +93,31 @@ class GroundTruth:
 
 
 @dataclass
+class PositionSensor:
+    """leica0/sensor.yaml (EuRoC ``sensor_type: position``): ``T_BS`` (the measured point in the body
+    frame; its translation is the lever arm) and the optional extension ``position_noise`` (σ per
+    axis [m], default :data:`DEFAULT_POSITION_NOISE`, see docs/adding_a_sensor.md)."""
+
+    T_BS: np.ndarray = field(default_factory=lambda: np.eye(4))
+    position_noise: float | None = None
+
+
+DEFAULT_POSITION_NOISE = 0.005  # m: the EuRoC Leica MS50 on MH_01 (docs/adding_a_sensor.md, docs/results/real_mh01.md)
+
+
+@dataclass
+class PositionMeasurements:
+    """leica0/data.csv: ``t_ns`` (N,) int64 stamps (the sensor's clock, ``t_imu = t + t_p``) and ``p`` (N,3)
+    the measured point in the sensor's world frame [m]."""
+
+    t_ns: np.ndarray
+    p: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
 class Dataset:
     """A data set folder in the layout of CONVENTIONS §4; camera parts are ``None`` when absent."""
 
@@ -103,3 +128,15 @@ class Dataset:
     images: ImageStamps | None = None
     tracks: Tracks | None = None
     groundtruth: GroundTruth | None = None
+    position_sensor: PositionSensor | None = None  # leica0 (IMU + position data sets)
+    position: PositionMeasurements | None = None
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The sensors this data set holds: "imu", and "camera" (with tracks) and/or "position"."""
+        out = ["imu"]
+        if self.camera_sensor is not None:
+            out.append("camera")
+        if self.position is not None:
+            out.append("position")
+        return tuple(out)

@@ -43,6 +43,7 @@ def _bare_ekf(state, P, compress=True, iterations=0, dtype=np.float64) -> Roboce
     ekf = object.__new__(RobocentricEKF)
     ekf.state, ekf.P = state, np.array(P, dtype=dtype)
     ekf.compress, ekf.iterations, ekf.dtype = compress, iterations, np.dtype(dtype)
+    ekf.relinearize_above, ekf.relinearized_steps = None, 0  # the algebra as written: no adaptive iterations
     return ekf
 
 

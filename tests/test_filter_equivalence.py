@@ -19,7 +19,8 @@ from rvio2_gtsam.sim.simulate import SimConfig, simulate
 def filter_mid_run():
     """A filter 45 images into a run (moving, window full), about to process image k."""
     sim = simulate(SimConfig(duration=4.0, seed=2))
-    f = SquareRootFilter(sim.dataset, model_for(sim.dataset, ("time_offset",)), window=10, init="groundtruth")
+    f = SquareRootFilter(sim.dataset, model_for(sim.dataset, ("time_offset",)), window=10, init="groundtruth",
+                         relinearize_above=None)
     f._initial_state()
     for k in range(1, 45):
         f._step(k)
@@ -170,7 +171,8 @@ def test_iterated_update_converges_to_the_gtsam_optimum_of_the_step():
     sim = simulate(SimConfig(duration=4.0, seed=2))
     results = {}
     for iterations in (0, 6):
-        f = SquareRootFilter(sim.dataset, model_for(sim.dataset), window=10, init="groundtruth", iterations=iterations)
+        f = SquareRootFilter(sim.dataset, model_for(sim.dataset), window=10, init="groundtruth", iterations=iterations,
+                             relinearize_above=None)
         f._initial_state()
         for k in range(1, 45):
             f._step(k)

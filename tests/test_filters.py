@@ -29,7 +29,9 @@ def oracle(sim):
 @pytest.fixture(scope="module")
 def runs(sim):
     ds, model = sim.dataset, model_for(sim.dataset)
-    return {it: run_estimator("filter", ds, model, init="groundtruth", iterations=it) for it in (0, 2)}
+    fixed = {it: run_estimator("filter", ds, model, init="groundtruth", iterations=it, relinearize_above=None)
+             for it in (0, 2)}
+    return fixed | {"adaptive": run_estimator("filter", ds, model, init="groundtruth")}
 
 
 def test_filter_tracks_the_truth_and_the_oracle(sim, oracle, runs):
@@ -46,8 +48,17 @@ def test_difference_to_the_oracle_is_small(oracle, runs):
         assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, (it, s)
 
 
+def test_adaptive_relinearization_iterates_only_the_large_updates(oracle, runs):
+    ad = runs["adaptive"]
+    steps = len(ad.t_ns)
+    assert 0 <= ad.extra["relinearized_steps"] <= 0.1 * steps  # a few updates, not every one
+    s = crosscheck(oracle, ad.trajectory()).summary()
+    assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, s
+
+
 def test_float32_filter_stays_close_to_float64(sim, runs):
-    r32 = run_estimator("filter", sim.dataset, model_for(sim.dataset), init="groundtruth", dtype=np.float32)
+    r32 = run_estimator("filter", sim.dataset, model_for(sim.dataset), init="groundtruth", dtype=np.float32,
+                        relinearize_above=None)
     a64 = ate_against_groundtruth(runs[0], sim.dataset).rmse_m
     a32 = ate_against_groundtruth(r32, sim.dataset).rmse_m
     assert abs(a32 - a64) < 0.02 * a64 + 1e-3

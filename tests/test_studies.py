@@ -21,7 +21,9 @@ def test_mc_filters_small(tmp_path):
     out = _script("mc_filters.py", "--runs", 2, "--duration", 4, "--estimators", "filter", "ekf",
                   "--iterations", 0, 1, "--workers", 2, tmp=tmp_path)
     text = (tmp_path / "mc_filters.md").read_text()
-    assert "| filter |" in text and "| filter (1 it.) |" in text and "| ekf |" in text
+    for label in ("| filter (default: adaptive) |", "| filter (0 it., as in the paper) |", "| filter (1 it.) |",
+                  "| ekf (default: adaptive) |"):
+        assert label in text
     assert (tmp_path / "mc_filters_nees.png").is_file() and "nan" not in text.lower()
 
 
@@ -40,3 +42,16 @@ def test_mc_smoother_small(tmp_path):
 @pytest.mark.slow
 def test_bench_filters_small(tmp_path):
     _script("bench_filters.py", "--duration", 4, tmp=tmp_path / "bench.md")
+
+
+def test_relinearization_study_small(tmp_path):
+    _script("relinearization.py", "--runs", 1, "--duration", 4, "--iterations", 0, 2, "--workers", 1, tmp=tmp_path)
+    text = (tmp_path / "relinearization.md").read_text()
+    assert "| filter, 0 it. |" in text and "| filter, 2 it. |" in text and "adaptive (default)" in text
+    assert (tmp_path / "relinearization.png").is_file() and "nan" not in text.lower()
+
+
+def test_float32_study_small(tmp_path):
+    _script("float32.py", "--runs", 1, "--duration", 4, "--workers", 1, tmp=tmp_path / "f32.md")
+    text = (tmp_path / "f32.md").read_text()
+    assert "filter float32" in text and "ekf float32" in text and "Largest |ATE change|" in text

@@ -24,6 +24,15 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--window", type=int, default=15, help="image steps in the window (default 15)")
     p.add_argument("--init", choices=["rest", "groundtruth", "sampled"], default="rest",
                    help="rest: R-VIO §II-F; groundtruth: the true state; sampled: truth + a draw from the prior")
+    p.add_argument("--groundtruth", type=Path, metavar="FILE.tum",
+                   help="ground truth as a TUM trajectory (IMU poses, IMU clock), replacing state_groundtruth_estimate0")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="use the data from S seconds after the first IMU sample (e.g. a rest period)")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="... up to S seconds after it")
+    p.add_argument("--position-noise", type=float, default=None, metavar="M",
+                   help="σ per axis of the position sensor [m] (default: leica0/sensor.yaml position_noise, else 0.005)")
+    p.add_argument("--position-lever-arm-from-yaml", action="store_true",
+                   help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
     p.add_argument("--out", required=True, type=Path)
 
 
@@ -36,7 +45,19 @@ def load(args):
         cam, imu = read_kalibr(args.calib, args.imu_calib, rate_hz=ds.camera_sensor.rate_hz if ds.camera_sensor else 0.0)
         ds.camera_sensor = cam
         ds.imu_sensor = imu or ds.imu_sensor
-    return ds, model_for(ds, args.effects)
+    if getattr(args, "groundtruth", None) is not None:
+        from ..io.tum import read_tum
+
+        ds.groundtruth = read_tum(args.groundtruth)
+    if getattr(args, "start", None) is not None or getattr(args, "end", None) is not None:
+        from ..estimator.steps import slice_dataset
+
+        ds = slice_dataset(ds, args.start, args.end)
+    noise = getattr(args, "position_noise", None)
+    if noise is not None and not noise > 0:
+        raise ValueError(f"--position-noise {noise}: must be positive")
+    return ds, model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
+                         position_noise=noise)
 
 
 def add_parser(sub) -> None:
@@ -44,7 +65,10 @@ def add_parser(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", choices=ESTIMATORS, default="smoother")
     p.add_argument("--iterations", type=int, default=0,
-                   help="filter/ekf: re-linearizations per update (0 = the papers' filters)")
+                   help="filter/ekf: re-linearizations of every update (default 0)")
+    p.add_argument("--no-adaptive", action="store_true",
+                   help="filter/ekf: never iterate large updates (with --iterations 0: exactly the papers' filters; "
+                        "docs/estimators.md 'Adaptive relinearization')")
     p.add_argument("--float32", action="store_true", help="filter/ekf: float32 linear algebra (as R-VIO2 runs)")
     add_dataset_arguments(p)
 
@@ -56,8 +80,10 @@ def run(args) -> int:
         import numpy as np
 
         options = {"iterations": args.iterations, "dtype": np.float32 if args.float32 else np.float64}
-    elif args.iterations or args.float32:
-        raise ValueError("--iterations and --float32 apply to --estimator filter|ekf only")
+        if args.no_adaptive:
+            options["relinearize_above"] = None
+    elif args.iterations or args.float32 or args.no_adaptive:
+        raise ValueError("--iterations, --no-adaptive and --float32 apply to --estimator filter|ekf only")
     result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
     summary = write_run(args.out, result, ds)
     print(json.dumps({k: summary[k] for k in ("estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step")}))

@@ -140,6 +140,10 @@ def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
     for name in EFFECT_NAMES:
         if name in model.effects:
             continue
+        sensor = get_effect(name).sensor
+        if sensor not in getattr(model, "sensors", ("imu", "camera")):  # a sensor the data set does not hold
+            skipped[name] = f"no {sensor} sensor in the data set"
+            continue
         if name in RADTAN_ONLY and model.nominal.camera.distortion_model != RADTAN:
             skipped[name] = f"defined for the radial-tangential model only (camera: {model.nominal.camera.distortion_model})"
             continue

@@ -76,11 +76,13 @@ class FitRecord:
     @property
     def chi2_gated(self) -> tuple[float, int]:
         a = self.landmarks.accepted
-        return float(self.landmarks.d2[a].sum()), int(self.landmarks.dof[a].sum())
+        c, d = self.result.chi2_by_term.get("position", (0.0, 0))  # position innovations: never gated
+        return float(self.landmarks.d2[a].sum()) + float(c), int(self.landmarks.dof[a].sum()) + int(d)
 
     @property
     def chi2_ungated(self) -> tuple[float, int]:
-        return float(self.landmarks.d2.sum()), int(self.landmarks.dof.sum())
+        c, d = self.result.chi2_by_term.get("position", (0.0, 0))
+        return float(self.landmarks.d2.sum()) + float(c), int(self.landmarks.dof.sum()) + int(d)
 
     @property
     def chi2_per_dof_ungated(self) -> float:

@@ -239,8 +239,8 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
                         f"<tr><td>χ²/dof (ungated)</td><td>{js['chi2_per_dof']:.3f}</td><td>{a['chi2_per_dof']:.3f}</td></tr>"
                         f"<tr><td>χ²/dof (gated, the filter's)</td><td>{js['chi2_per_dof_gated']:.3f}</td>"
                         f"<td>{a['chi2_per_dof_gated']:.3f}</td></tr>"
-                        f"<tr><td>landmarks rejected by the gate</td><td>{100 * js['gated_fraction']:.1f} %</td>"
-                        f"<td>{100 * a['gated_fraction']:.1f} %</td></tr>"
+                        f"<tr><td>landmarks rejected by the gate</td><td>{100 * (js['gated_fraction'] or 0.0):.1f} %</td>"
+                        f"<td>{100 * (a['gated_fraction'] or 0.0):.1f} %</td></tr>"
                         f"<tr><td>ATE</td><td>{ate(js['ate_m'])}</td><td>{ate(a['ate_m'])}</td></tr>"
                         f"<tr><td>estimate</td><td>nominal</td><td>{esc(est)} (truth: {esc(truth)})</td></tr></table>")
     fig_html = "".join(f"<h3>{esc(k)}</h3><a href='{esc(v)}'><img src='{esc(v)}' style='max-width:100%'></a>"
@@ -253,7 +253,7 @@ td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px}}tr.finding{{backgro
 </head><body><h1>Diagnosis of {esc(d.dataset_root)}</h1>
 <p>Model: {esc(str(js['model']) if js['model'] else 'nominal (no effect estimated)')}; square-root filter.
 χ²/dof of the camera innovations (every landmark that triangulated) {js['chi2_per_dof']:.3f} over {js['dof']} dof
-(accepted band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * js['gated_fraction']:.1f} % of the landmarks fail the 95 % gate.
+(accepted band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * (js['gated_fraction'] or 0.0):.1f} % of the landmarks fail the 95 % gate.
 <b>Verdict: {verdict}.</b></p>
 <p>Each candidate effect of CONVENTIONS §5 not in the model was added and the data refitted; the statistic is the Wald
 test of the final estimate against the nominal value with the refit's posterior covariance (χ², dof = dimension).
@@ -272,7 +272,11 @@ def write_diagnosis(out_dir, d: Diagnosis, camera) -> dict:
         fits = {"before": d.base}
         if d.after is not None:
             fits[f"after (+{d.after_name})"] = d.after
-        figs = residual_figures(fits, camera, tmp)
+        figs = residual_figures(fits, camera, tmp) if camera is not None else {}  # camera-less: IMU + position
+        if any("position_residuals" in f.result.extra for f in fits.values()):
+            from .position_figures import position_figures
+
+            figs.update(position_figures(fits, tmp))
         effect_figure(d, tmp / "effect_tests.png")
         figs = {"effect_tests": "effect_tests.png", **figs}
         if d.after is not None:
@@ -287,7 +291,7 @@ def write_diagnosis(out_dir, d: Diagnosis, camera) -> dict:
 def summary_lines(js: dict) -> list[str]:
     """A short text summary for the terminal."""
     lines = [f"model {js['model'] or '(nominal)'}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
-             f"{100 * js['gated_fraction']:.0f}% gated, consistent: {js['consistent']}"]
+             f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
     for i, e in enumerate(js["effects"], 1):
         lp = e.get("log10_p")
         mark = "FINDING" if e["finding"] else ("unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")

@@ -25,6 +25,8 @@ class Model:
     pixel_noise: float = 1.0
     effects: tuple[str, ...] = ()
     initial_values: dict = field(default_factory=dict)  # effect -> starting value (default: nominal)
+    position_noise: float = 0.005  # σ per axis [m] of a position sensor (types.DEFAULT_POSITION_NOISE)
+    sensors: tuple[str, ...] = ("imu", "camera")  # the sensors of the data set (Dataset.sensors)
 
     def with_effect(self, name: str, initial=None) -> "Model":
         """This model with effect ``name`` added as a variable (``UnknownEffect`` on a bad name)."""
@@ -57,16 +59,32 @@ class Model:
         return tuple(e for e in self.effects if e in kind)
 
 
-def model_for(dataset: Dataset, effects=(), initial_values=None) -> Model:
-    """The nominal model of a data set (its sensor.yaml files), holding ``effects``."""
-    if dataset.camera_sensor is None:
-        raise ValueError(f"{dataset.root}: no cam0 in this data set")
+def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_arm_from_yaml: bool = False,
+              position_noise: float | None = None) -> Model:
+    """The nominal model of a data set (its sensor.yaml files), holding ``effects``. Without a camera
+    (IMU + position) the calibration has no camera part. The position sensor's nominal lever arm is
+    zero unless ``position_lever_arm_from_yaml`` (then its sensor.yaml T_BS, in the IMU frame)."""
+    from factors.calibration import Calibration
+
+    from ..types import DEFAULT_POSITION_NOISE
+
+    if dataset.camera_sensor is None and dataset.position is None:
+        raise ValueError(f"{dataset.root}: no cam0 and no leica0 in this data set (nothing to fuse with the IMU)")
     s = dataset.imu_sensor
+    nominal = (calibration_from_sensors(dataset.camera_sensor, s) if dataset.camera_sensor is not None
+               else Calibration())
+    if dataset.position is not None and position_lever_arm_from_yaml and dataset.position_sensor is not None:
+        T_IP = np.linalg.inv(np.asarray(s.T_BS, dtype=float)) @ np.asarray(dataset.position_sensor.T_BS, dtype=float)
+        nominal.p_I_P = T_IP[:3, 3].copy()
+    if position_noise is None:
+        position_noise = (dataset.position_sensor.position_noise if dataset.position_sensor is not None else None)
     model = Model(
-        nominal=calibration_from_sensors(dataset.camera_sensor, s),
+        nominal=nominal,
         imu_noise=ImuNoise(s.gyroscope_noise_density, s.gyroscope_random_walk,
                            s.accelerometer_noise_density, s.accelerometer_random_walk),
-        pixel_noise=float(dataset.camera_sensor.pixel_noise),
+        pixel_noise=float(dataset.camera_sensor.pixel_noise) if dataset.camera_sensor is not None else 1.0,
+        position_noise=float(position_noise if position_noise is not None else DEFAULT_POSITION_NOISE),
+        sensors=dataset.sensors,
     )
     for name in effects:
         model = model.with_effect(name, (initial_values or {}).get(name))

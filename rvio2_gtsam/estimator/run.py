@@ -31,18 +31,31 @@ def run_estimator(name: str, dataset: Dataset, model: Model, window: int = 15, i
     raise ValueError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
 
 
-def ate_against_groundtruth(result: EstimatorResult, dataset: Dataset):
-    """ATE after position-and-yaw alignment, or None without ground truth."""
+def ate_against_groundtruth(result: EstimatorResult, dataset: Dataset, frame: str = "world"):
+    """ATE after position-and-yaw alignment, or None without ground truth. With a position sensor
+    the estimate is taken in its world frame W, step by step (EstimatorResult.world_trajectory);
+    ``frame="estimator"`` takes the poses in the estimator's own G of each step instead."""
     if dataset.groundtruth is None:
         return None
     truth = interpolate(dataset.groundtruth, result.t_ns)
     if len(truth) < 3:
         return None
-    return ate(result.trajectory(), truth, alignment="posyaw", max_diff_ns=0)
+    traj = result.world_trajectory() if frame == "world" else result.trajectory()
+    return ate(traj, truth, alignment="posyaw", max_diff_ns=0)
+
+
+def _ate_in_G(result: EstimatorResult, dataset: Dataset):
+    """``{"m", "deg"}``: the ATE of the poses in the estimator's own G of each step (with a position
+    sensor G drifts against W; ate_m/ate_deg are in W), or None without ground truth."""
+    a = ate_against_groundtruth(result, dataset, frame="estimator")
+    return None if a is None else {"m": float(a.rmse_m), "deg": float(a.rmse_deg)}
 
 
 def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
-    """``summary.json`` of CONVENTIONS §6, plus ``dof``, ``chi2_by_term``, ``skipped``, ``steps``."""
+    """``summary.json`` of CONVENTIONS §6, plus ``dof``, ``chi2_by_term``, ``skipped``, ``steps``,
+    ``residual_rms`` (per term, in its units: px, m; RMS over the residual coordinates at the estimate),
+    ``innovation_rms`` (the same at the filters' predictions) and, with a position sensor,
+    ``position_frame`` (T_WG, factors.position_term)."""
     a = ate_against_groundtruth(result, dataset)
     finite = lambda x: None if x is None or not np.isfinite(x) else float(x)  # noqa: E731
     return {
@@ -58,17 +71,25 @@ def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
         "chi2_by_term": {k: {"chi2": float(c), "dim": int(d)} for k, (c, d) in result.chi2_by_term.items()},
         "skipped": result.skipped,
         "steps": int(len(result.t_ns)),
+        "residual_rms": {k: finite(v) for k, v in result.residual_rms.items()},
+        "innovation_rms": {k: finite(v) for k, v in result.innovation_rms.items()},
+        **({"position_frame": result.extra["position_frame"]} if "position_frame" in result.extra else {}),
+        **({"ate_in_G": _ate_in_G(result, dataset)} if "position_frame_per_step" in result.extra else {}),
+        **({"relinearized_steps": result.extra["relinearized_steps"]} if "relinearized_steps" in result.extra else {}),
     }
 
 
 def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset) -> dict:
-    """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``), written atomically."""
+    """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``; with a position sensor also
+    ``trajectory_world.tum``, the poses in its world frame W), written atomically."""
     from ..io.tum import write_tum
     from ..outputs import atomic_output_dir
 
     summary = summary_json(result, dataset)
     with atomic_output_dir(out_dir) as tmp:
         write_tum(tmp / "trajectory.tum", result.trajectory())
+        if "position_frame_per_step" in result.extra:  # the same poses in the position sensor's world W
+            write_tum(tmp / "trajectory_world.tum", result.world_trajectory())
         cov = np.concatenate([result.cov_theta.reshape(-1, 9), result.cov_p.reshape(-1, 9)], axis=1)
         header = "#timestamp [ns], cov_theta (3x3 row-major, rad^2), cov_p (3x3 row-major, m^2)"
         rows = [f"{t}," + ",".join(repr(float(x)) for x in c) for t, c in zip(result.t_ns, cov)]

@@ -14,6 +14,7 @@ from tqdm import tqdm
 from factors.camera_model import undistort
 from factors.camera_term import LandmarkRejected
 from factors.effects import get_effect
+from factors.position_term import PositionOutsideImu
 
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
@@ -26,6 +27,7 @@ from .state import FilterState
 
 
 GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
+NO_CAMERA_WINDOW = 2  # relative poses kept without a camera (no term reaches older ones)
 
 
 @lru_cache(maxsize=None)
@@ -35,20 +37,58 @@ def _gate(dof: int) -> float:
 
 
 
+# Adaptive relinearization (not in R-VIO2): when an update moves the state by more than this
+# (squared, whitened by the prior: δxᵀ P⁻¹ δx), the prediction it was linearized at was far from
+# the posterior and the update is iterated (ADAPTIVE_ITERATIONS Gauss-Newton steps, as with
+# ``iterations``). On simulated handheld runs started from a draw of the prior the median
+# correction is 0.1–0.3; the first visual updates after the initial rest reach 3–13, and they left
+# the 0-iteration filter with a mean position NEES of 5.99 (20 runs × 6 s, bounds [2.02, 4.16]).
+# Iterating above 3: NEES 3.18 / 3.56 (orientation / position) at 27 ms/step (26 without);
+# above 1: 3.21 / 3.23 at 60 ms/step (docs/estimators.md, docs/results/mc_filters.md).
+RELINEARIZE_ABOVE = 3.0
+ADAPTIVE_ITERATIONS = 3
+
+
 class RobocentricFilter:
     """Common driver; ``name`` is reported in summary.json."""
 
     name = "filter"
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
-                 iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0):
+                 iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
+                 relinearize_above: float | None = RELINEARIZE_ABOVE):
+        from ..estimator.steps import position_schedule, with_steps
+
+        dataset = with_steps(dataset)  # IMU + position only: one step per position measurement
         self.ds, self.model, self.window = dataset, model, window
         self.init_seed = init_seed
         self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)
+        self.relinearize_above = None if relinearize_above is None else float(relinearize_above)
+        self.relinearized_steps = 0  # steps at which the adaptive rule iterated
         self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
         self.max_features = max_features
         self.skipped = {k: 0 for k in SKIP_REASONS}
         self.nis, self.nis_dof = 0.0, 0
+        # the position sensor (docs/adding_a_sensor.md): measurements per step, innovations, residuals
+        self.use_position = dataset.position is not None and "position" in model.sensors
+        c0 = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
+        self.positions = position_schedule(dataset, c0.t_p, c0.t_d) if self.use_position else {}
+        if len(dataset.tracks) == 0:  # no term touches an older relative pose: marginalizing it at once is exact
+            self.window = min(self.window, NO_CAMERA_WINDOW)
+        self.pos_nis, self.pos_dof = 0.0, 0
+        self.pos_innovation: list[np.ndarray] = []  # ẑ − z [m] at the prediction
+        self.pos_residual: list[np.ndarray] = []  # ẑ − z [m] at the updated state
+        self.pos_t_ns: list[int] = []
+        self.cam_sq, self.cam_n = 0.0, 0  # pixel residuals of the accepted landmarks at the prediction
+        self.skipped["position_outside_imu"] = 0
+
+    def iterations_after(self, correction: float) -> int:
+        """Relinearizations of this update: ``iterations``, or ADAPTIVE_ITERATIONS when the first
+        correction ``δxᵀ P⁻¹ δx`` exceeds ``relinearize_above`` (None: never)."""
+        if self.relinearize_above is not None and correction > self.relinearize_above:
+            self.relinearized_steps += 1
+            return max(self.iterations, ADAPTIVE_ITERATIONS)
+        return self.iterations
 
     # ------------------------------------------------------------------ algebra (subclasses)
     def init_prior(self, sigmas: np.ndarray) -> None:
@@ -86,6 +126,12 @@ class RobocentricFilter:
                              (("g",), init.g_R0, s["g"])]:
             st.add(key, val)
             sig += [sg] * 3
+        if self.use_position:  # T_WG after the global state (composition leaves it unchanged)
+            from ..estimator.steps import initialize_position_frame
+
+            frame, fsig = initialize_position_frame(self.ds, init, calib)
+            st.add(terms.POSITION_FRAME, frame)
+            sig += list(fsig)
         for n in model.effects:
             st.add(("effect", n), model.initial_effect_value(n))
             sig += [get_effect(n).prior_sigma] * get_effect(n).dim
@@ -132,6 +178,8 @@ class RobocentricFilter:
                 continue
             self.nis += d2
             self.nis_dof += len(r2)
+            self.cam_sq += float(np.sum((r * self.model.pixel_noise) ** 2))
+            self.cam_n += len(r)
             batch.accepted.append((track, lam, r2, J2))
         return batch
 
@@ -148,13 +196,57 @@ class RobocentricFilter:
         tracks = self.schedule.get(k, [])
         if self.max_features is not None:
             tracks = tracks[: self.max_features]
-        self.update(self._landmark_linearizer(tracks))
+        batch = self._landmark_linearizer(tracks)
+        positions = self._position_linearizer(k)
+        self.update(batch if positions is None else CombinedRows(batch, positions))
+        if positions is not None:
+            self._position_posterior(positions)
         V, G, W, _, _ = terms.compose(self.state, k)
         self.compose(V, G, W)
         keys = terms.keys_to_marginalize(self.state, k, self.window)
         cols = self.state.columns(keys)
         self.marginalize(cols)
         self.state.remove(keys)
+
+    def _position_linearizer(self, k: int) -> "PositionBatch | None":
+        """The position measurements of step k as rows; their innovation χ² (never gated)."""
+        meas = self.positions.get(k, []) if self.use_position and k > self.k0 else []
+        if not meas:
+            return None
+        batch = PositionBatch(self.state, self.model, self.ds, k)
+        for m in meas:
+            try:
+                r, J = terms.position_rows(self.state, self.model, self.ds, m, k)
+            except PositionOutsideImu:
+                self.skipped["position_outside_imu"] += 1
+                continue
+            S = self.innovation_covariance(J)
+            self.pos_nis += float(r @ np.linalg.solve(S, r))
+            self.pos_dof += len(r)
+            self.pos_innovation.append(r * self.model.position_noise)
+            batch.accepted.append((m, r, J))
+        return batch if batch.accepted else None
+
+    def _position_posterior(self, batch: "PositionBatch") -> None:
+        for m, _, _ in batch.accepted:
+            try:
+                r, _ = terms.position_rows(self.state, self.model, self.ds, m, batch.k, whitened=False)
+            except PositionOutsideImu:
+                continue
+            self.pos_residual.append(r)
+            self.pos_t_ns.append(int(m.t_ns))
+
+    def _residual_summary(self) -> tuple[dict, dict]:
+        """``residual_rms`` (at the updated state) and ``innovation_rms`` (at the prediction) per term, in
+        the term's units: RMS over the residual's coordinates (px; m)."""
+        rms = lambda a: float(np.sqrt(np.mean(np.square(a)))) if len(a) else None  # noqa: E731
+        res, inn = {}, {}
+        if self.cam_n:
+            inn["camera"] = float(np.sqrt(self.cam_sq / self.cam_n))
+        if self.pos_residual:
+            res["position"] = rms(np.array(self.pos_residual))
+            inn["position"] = rms(np.array(self.pos_innovation))
+        return res, inn
 
     def _record(self, k: int) -> dict:
         st = self.state
@@ -166,8 +258,9 @@ class RobocentricFilter:
             eff[n] = st.values[("effect", n)].copy()
             sig[n] = np.sqrt(np.diag(self.covariance(st.columns([("effect", n)]))))
         t_d = self.model.calibration(eff).t_d
+        frame = st.values[terms.POSITION_FRAME].copy() if self.use_position else None
         return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G.copy(), p=-R_G @ p_G,
-                    cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig)
+                    cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig, frame=frame)
 
     def run(self, progress: bool = False, max_steps: int | None = None) -> EstimatorResult:
         self._initial_state()
@@ -185,6 +278,20 @@ class RobocentricFilter:
             times.append(time.perf_counter() - t0)
             rows.append(self._record(k))
         effects = self.model.effects
+        by_term = {"camera": (self.nis, self.nis_dof)}
+        if self.use_position:
+            by_term["position"] = (self.pos_nis, self.pos_dof)
+        res_rms, inn_rms = self._residual_summary()
+        extra = {}
+        if self.use_position:
+            cov = self.covariance(self.state.columns([terms.POSITION_FRAME]))
+            extra["position_frame"] = {"value": self.state.values[terms.POSITION_FRAME].tolist(),
+                                       "sigma": np.sqrt(np.diag(cov)).tolist(),
+                                       "meaning": "T_WG: z_W = R_z(psi) z_G + t, [psi (rad), t_x, t_y, t_z (m)]"}
+            extra["position_frame_per_step"] = np.array([r["frame"] for r in rows])  # T_WG at each recorded step
+            extra["position_residuals"] = {"t_ns": np.array(self.pos_t_ns, dtype=np.int64),
+                                           "residual_m": np.array(self.pos_residual).reshape(-1, 3),
+                                           "innovation_m": np.array(self.pos_innovation).reshape(-1, 3)}
         return EstimatorResult(
             estimator=self.name, model_effects=effects,
             t_ns=np.array([r["t_ns"] for r in rows], dtype=np.int64),
@@ -192,8 +299,9 @@ class RobocentricFilter:
             cov_theta=np.array([r["cov_theta"] for r in rows]), cov_p=np.array([r["cov_p"] for r in rows]),
             effects={n: np.array([r["eff"][n] for r in rows]) for n in effects},
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
-            chi2=self.nis, dof=self.nis_dof, chi2_by_term={"camera": (self.nis, self.nis_dof)},
-            ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=dict(self.skipped))
+            chi2=self.nis + self.pos_nis, dof=self.nis_dof + self.pos_dof, chi2_by_term=by_term,
+            ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=dict(self.skipped),
+            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps})
 
 
 class LandmarkBatch:
@@ -216,3 +324,33 @@ class LandmarkBatch:
                 continue
             rows.append((r2, J2))
         return rows
+
+
+class PositionBatch:
+    """The position measurements accepted at one step: rows at the origin state, or re-linearized
+    at another (the iterations of the update)."""
+
+    def __init__(self, origin: FilterState, model: Model, dataset, k: int):
+        self.origin, self.model, self.ds, self.k = origin, model, dataset, k
+        self.accepted: list[tuple] = []  # (measurement, r, J) at the origin
+
+    def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
+        if state is self.origin:
+            return [(r, J) for _, r, J in self.accepted]
+        rows = []
+        for m, _, _ in self.accepted:
+            try:
+                rows.append(terms.position_rows(state, self.model, self.ds, m, self.k))
+            except PositionOutsideImu:
+                continue
+        return rows
+
+
+class CombinedRows:
+    """Several row sources of one update (landmarks, positions) as one ``linearize(state)``."""
+
+    def __init__(self, *parts):
+        self.parts = parts
+
+    def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [row for part in self.parts for row in part(state)]

@@ -80,9 +80,10 @@ class RobocentricEKF(RobocentricFilter):
     name = "ekf"
 
     def __init__(self, dataset, model, window: int = 15, init: str = "rest", iterations: int = 0,
-                 dtype=np.float64, max_features: int | None = None, compress: bool = True, init_seed: int = 0):
+                 dtype=np.float64, max_features: int | None = None, compress: bool = True, init_seed: int = 0,
+                 **options):
         super().__init__(dataset, model, window=window, init=init, iterations=iterations, dtype=dtype,
-                         max_features=max_features, init_seed=init_seed)
+                         max_features=max_features, init_seed=init_seed, **options)
         self.compress = bool(compress)
 
     # ------------------------------------------------------------------ prior, propagation
@@ -156,7 +157,9 @@ class RobocentricEKF(RobocentricFilter):
         U, S, K = self._gain(J)
         mu = -(K @ r).astype(float)
         x = x_bar.retract(mu)
-        for _ in range(self.iterations):
+        correction = float(mu @ np.linalg.solve(self.P.astype(float), mu))  # δxᵀ P⁻¹ δx
+        iterations = self.iterations_after(correction)
+        for _ in range(iterations):
             rows = linearize(x)
             if not rows:
                 break
@@ -172,7 +175,7 @@ class RobocentricEKF(RobocentricFilter):
             if step < 1e-10:
                 break
         P = self._joseph(U, S, K)
-        D = self._rot_jacobian(mu) if self.iterations > 0 else None
+        D = self._rot_jacobian(mu) if iterations > 0 else None
         if D is not None:  # covariance of μ at x̄ → of the right perturbation at x = x̄ ⊞ μ
             P = _sym(D @ P @ D.T)
         self.P = P.astype(self.dtype, copy=False)

@@ -68,13 +68,16 @@ class SquareRootFilter(RobocentricFilter):
         x0 = self.prediction
         rows = linearize(self.state)
         R, c = self.R, self.c
+        R_prior = self.R
         if rows:
             r = np.concatenate([r for r, _ in rows])
             J = np.vstack([J for _, J in rows])
             R, c = triangularize(np.vstack([R, J.astype(self.dtype)]), np.concatenate([c, -r]).astype(self.dtype))
-        self.state = self.state.retract(sla.solve_triangular(R, c).astype(float))
+        delta = sla.solve_triangular(R, c).astype(float)
+        self.state = self.state.retract(delta)
         self.R = R
-        for _ in range(self.iterations):
+        correction = float(np.sum((R_prior.astype(float) @ delta) ** 2))  # δxᵀ P⁻¹ δx
+        for _ in range(self.iterations_after(correction) if rows else self.iterations):
             xi = self.state
             r_I, J_I = terms.imu_rows(xi, self.model, self.pre, self.k_new)
             rows = linearize(xi)

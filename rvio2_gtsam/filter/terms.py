@@ -108,3 +108,41 @@ def keys_to_marginalize(state: FilterState, k: int, window: int) -> list[tuple]:
         oldest = frames[1]
         out = [("R_rel", oldest), ("p_rel", oldest)] + out
     return out
+
+
+# --- the position sensor (factors.position_term, docs/adding_a_sensor.md) ----------------------
+POSITION_FRAME = ("position_frame",)  # T_WG = [ψ, t]: the position sensor's world frame
+
+
+def position_calibration(state: FilterState, model: Model):
+    """The calibration the position term sees: nominal + the estimated position (and time) effects."""
+    from factors.position_term import POSITION_EFFECTS
+
+    return model.calibration({n: state.values[("effect", n)] for n in model.effects_of(POSITION_EFFECTS)})
+
+
+def position_rows(state: FilterState, model: Model, dataset, meas, k: int, whitened: bool = True):
+    """One position measurement of step k as rows over the state: ``(r, J)`` (whitened by σ_p).
+
+    At the update of step k the global state is still in ``R_{k−1}`` (composition follows the
+    update): the term is written on the global state in ``R_k`` (factors.position_term) and reaches
+    the state's columns through composition's Jacobians, ``δx_G,k = V_G δx_G,k−1 + V_w δ(R_rel, p_rel)_k``
+    (R-VIO2 eq. 47–48). PositionOutsideImu when the IMU does not reach the measurement's time."""
+    from factors.position_term import POSITION_EFFECTS, position_residual
+
+    x = state.values
+    R_G, p_G, g = compose_global(x[("theta_G",)], x[("p_G",)], x[("g",)], x[("R_rel", k)], x[("p_rel", k)])
+    V_G, V_w = composition_jacobians(x[("R_rel", k)], p_G, g)
+    names = model.effects_of(POSITION_EFFECTS)
+    imu = (dataset.imu.t_ns, dataset.imu.gyro, dataset.imu.accel)
+    r, J = position_residual(meas, imu, R_G, p_G, g, x[("v", k)], x[("b_g", k)], x[("b_a", k)], x[POSITION_FRAME],
+                             position_calibration(state, model), effects=names)
+    s = model.position_noise if whitened else 1.0
+    J_G = np.hstack([J["R_G"], J["p_G"], J["g"]]) / s
+    JGV = J_G @ V_G
+    JW = J_G @ V_w
+    blocks = {("theta_G",): JGV[:, 0:3], ("p_G",): JGV[:, 3:6], ("g",): JGV[:, 6:9],
+              ("R_rel", k): JW[:, 0:3], ("p_rel", k): JW[:, 3:6],
+              ("v", k): J["v"] / s, ("b_g", k): J["b_g"] / s, ("b_a", k): J["b_a"] / s, POSITION_FRAME: J["frame"] / s}
+    blocks.update({("effect", n): J[n] / s for n in names})
+    return r / s, state.scatter(3, blocks)

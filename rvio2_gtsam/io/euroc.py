@@ -243,8 +243,8 @@ def mav0_folder(root: str | Path) -> Path:
 
 
 def read_dataset(root: str | Path, max_imu_gap_s: float | None = 0.02) -> Dataset:
-    """A data set in the layout of §4: imu0 required; cam0 (sensor.yaml + data.csv, optional tracks.csv)
-    and state_groundtruth_estimate0 optional."""
+    """A data set in the layout of §4: imu0 required; cam0 (sensor.yaml + data.csv, optional tracks.csv),
+    leica0 (a position sensor, rvio2_gtsam.io.position) and state_groundtruth_estimate0 optional."""
     mav0 = mav0_folder(root)
     imu = read_imu(mav0 / "imu0" / "data.csv", max_gap_s=max_imu_gap_s)
     imu_sensor = read_imu_sensor(mav0 / "imu0" / "sensor.yaml")
@@ -258,9 +258,12 @@ def read_dataset(root: str | Path, max_imu_gap_s: float | None = 0.02) -> Datase
     gt_path = mav0 / "state_groundtruth_estimate0" / "data.csv"
     if gt_path.exists():
         groundtruth = read_groundtruth(gt_path)
+    from .position import read_position_folder  # leica0: a position sensor (docs/adding_a_sensor.md)
+
+    position_sensor, position = read_position_folder(mav0)
     dataset_root = mav0.parent if mav0.name == "mav0" else mav0
     return Dataset(root=dataset_root, imu=imu, imu_sensor=imu_sensor, camera_sensor=camera, images=images,
-                   tracks=tracks, groundtruth=groundtruth)
+                   tracks=tracks, groundtruth=groundtruth, position_sensor=position_sensor, position=position)
 
 
 def write_dataset(root: str | Path, dataset: Dataset, *, omit: Iterable[str] = (),
@@ -282,4 +285,10 @@ def write_dataset(root: str | Path, dataset: Dataset, *, omit: Iterable[str] = (
         raise ValueError("image stamps or tracks without a camera_sensor")
     if dataset.groundtruth is not None:
         write_groundtruth(mav0 / "state_groundtruth_estimate0" / "data.csv", dataset.groundtruth)
+    if dataset.position is not None:
+        from .position import write_position, write_position_sensor
+        from ..types import PositionSensor
+
+        write_position(mav0 / "leica0" / "data.csv", dataset.position)
+        write_position_sensor(mav0 / "leica0" / "sensor.yaml", dataset.position_sensor or PositionSensor())
     return mav0

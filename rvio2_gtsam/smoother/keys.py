@@ -16,3 +16,4 @@ def p_G(k): return gtsam.symbol("x", k)  # position of G in R_k
 def g(k): return gtsam.symbol("g", k)  # gravity in R_k
 def lam(j): return gtsam.symbol("l", j)  # inverse-depth landmark
 def effect(name): return gtsam.symbol("e", EFFECT_NAMES.index(name))  # an effect's parameter block
+def position_frame(): return gtsam.symbol("y", 0)  # T_WG = [ψ, t] of a position sensor (factors.position_term)

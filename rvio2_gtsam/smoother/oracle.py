@@ -53,8 +53,14 @@ class OracleSmoother:
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
                  lm_iterations: int = 10, init_seed: int = 0):
+        from ..estimator.steps import position_schedule, with_steps
+
+        dataset = with_steps(dataset)  # IMU + position only: one step per position measurement
         self.ds, self.model, self.window = dataset, model, window
         self.init_mode, self.init_seed = init, init_seed
+        self.use_position = dataset.position is not None and "position" in model.sensors
+        c0 = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
+        self.positions = position_schedule(dataset, c0.t_p, c0.t_d) if self.use_position else {}
         self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(lm_iterations)
@@ -94,6 +100,14 @@ class OracleSmoother:
                   (K.b_g(k), gf.VEC, init.b_g, s["b_g"]), (K.b_a(k), gf.VEC, init.b_a, s["b_a"])]
         for name in self.model.effects:
             blocks.append((K.effect(name), gf.VEC, self.model.initial_effect_value(name), get_effect(name).prior_sigma))
+        if self.use_position:  # T_WG, with its own σ per component
+            from ..estimator.steps import initialize_position_frame
+
+            frame, fsig = initialize_position_frame(self.ds, init, calib)
+            values.insert(K.position_frame(), np.asarray(frame, dtype=float))
+            stamps[K.position_frame()] = 0.0
+            self._add(graph, "prior", gf.prior_factor(np.diag(1.0 / np.asarray(fsig)), np.zeros(4),
+                                                      [K.position_frame()], [gf.VEC], [np.asarray(frame, dtype=float)]))
         for key, kind, mean, sigma in blocks:
             values.insert(key, gtsam.Rot3(mean) if kind == gf.ROT else np.asarray(mean, dtype=float))
             stamps[key] = 0.0
@@ -134,6 +148,16 @@ class OracleSmoother:
                                                               COMPOSITION_SIGMA))
         for key in (K.effect(n) for n in model.effects):
             stamps[key] = t  # calibration never leaves the window
+        if self.use_position:
+            from factors.position_term import POSITION_EFFECTS
+
+            stamps[K.position_frame()] = t  # nor does the position sensor's frame
+            imu = (ds.imu.t_ns, ds.imu.gyro, ds.imu.accel)
+            pkeys = {"R_G": K.R_G(k), "p_G": K.p_G(k), "g": K.g(k), "v": K.v(k), "b_g": K.b_g(k), "b_a": K.b_a(k),
+                     "frame": K.position_frame()}
+            peff = {n: K.effect(n) for n in model.effects_of(POSITION_EFFECTS)}
+            for meas in self.positions.get(k, []):
+                self._add(graph, "position", gf.position_factor(meas, imu, pkeys, peff, model))
         # landmarks whose tracks end (or fill the window) at image k
         merged = gtsam.Values(est)
         merged.insert(values)
@@ -213,8 +237,9 @@ class OracleSmoother:
             eff[n] = est.atVector(K.effect(n))
             sig[n] = np.sqrt(np.diag(marg.marginalCovariance(K.effect(n))))
         t_d = self.model.calibration(eff).t_d
+        frame = est.atVector(K.position_frame()).copy() if self.use_position else None
         return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G, p=-R_G @ p_G,
-                    cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig)
+                    cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig, frame=frame)
 
     def _score_leaving(self, est: gtsam.Values, cutoff: float):
         """χ² of each factor at the last estimate in which all its variables are still jointly
@@ -230,6 +255,17 @@ class OracleSmoother:
 
     def _result(self, rows, times) -> EstimatorResult:
         chi2, dof, by_term = _chi2(self.chi2_terms, self.chi2_keys, self.k0, self.model)
+        residual_rms, extra = {}, {}  # isotropic terms: σ √(χ²/dim) is the RMS residual in the term's units
+        for term, sigma in (("camera", self.model.pixel_noise), ("position", self.model.position_noise)):
+            if by_term.get(term, (0, 0))[1]:
+                residual_rms[term] = float(sigma * np.sqrt(by_term[term][0] / by_term[term][1]))
+        if self.use_position:
+            est = self.smoother.calculateEstimate()
+            marg = gtsam.Marginals(self.smoother.getFactors(), est)
+            extra["position_frame"] = {"value": est.atVector(K.position_frame()).tolist(),
+                                       "sigma": np.sqrt(np.diag(marg.marginalCovariance(K.position_frame()))).tolist(),
+                                       "meaning": "T_WG: z_W = R_z(psi) z_G + t, [psi (rad), t_x, t_y, t_z (m)]"}
+            extra["position_frame_per_step"] = np.array([r["frame"] for r in rows])  # T_WG at each recorded step
         return EstimatorResult(
             estimator="smoother", model_effects=self.model.effects,
             t_ns=np.array([r["t_ns"] for r in rows], dtype=np.int64),
@@ -239,12 +275,14 @@ class OracleSmoother:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in self.model.effects},
             chi2=chi2, dof=dof, chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"),
-            skipped=dict(self.skipped))
+            skipped=dict(self.skipped), residual_rms=residual_rms, extra=extra)
 
 
 def _chi2(terms, keys, k0, model):
-    """Total χ², dof = scored residual dims − dims of the free variables they touch (the gravity
-    of later steps is fixed by composition and not free), and (χ², dim) per term."""
+    """Total χ², dof = scored residual dims − dims of the free variables they touch (the global
+    state of later steps, R_G, p_G and g, is fixed by composition and not free: counting R_G, p_G,
+    which the position factors touch, made the dof of IMU + position data negative), and (χ², dim)
+    per term."""
     from factors.effects import EFFECT_NAMES
 
     total = sum(c for _, c, _ in terms)
@@ -256,9 +294,9 @@ def _chi2(terms, keys, k0, model):
     for key in keys:
         sym = gtsam.Symbol(key)
         ch, idx = chr(sym.chr()), sym.index()
-        if ch == "g" and idx > k0:
+        if ch in ("g", "o", "x") and idx > k0:  # the global state after k0 is fixed by composition
             continue
-        n_var += get_effect(EFFECT_NAMES[idx]).dim if ch == "e" else 3
+        n_var += get_effect(EFFECT_NAMES[idx]).dim if ch == "e" else 4 if ch == "y" else 3
     return total, sum(d for _, _, d in terms) - n_var, by
 
 

@@ -1,0 +1,250 @@
+"""EuRoC MH_01, real ADIS16448 IMU + real Leica MS50 positions (no images): the diagnosis loop on
+real measurements with the position-sensor term (docs/adding_a_sensor.md).
+
+1. diagnose the base model (lever arm 0, time offset 0) from the rest period (22 s) to the end;
+2. add the position effects, run the square-root filter: lever arm vs leica0/sensor.yaml T_BS,
+   position residual RMS, χ²/dof over a sweep of the position noise σ_p;
+3. orientation and position error against the ground-truth pose, before and after;
+4. whitened IMU residuals over the run (the recorded "after" fit);
+5. the diagnosis with the position effects in the model: the IMU intrinsic effects (observable or
+   not, estimates ± σ), compared with the self-calibration paper §12.1.
+
+One command: ``python benchmarks/real_mh01.py`` (≈ 5 min on 2 cores) writes docs/results/real_mh01.md,
+its PNG figures and the two diagnosis.json files under docs/results/real_mh01/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "euroc_mh01"
+OUT = ROOT / "docs" / "results"
+POSITION = ("position_lever_arm", "position_time_offset")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def load(start, end):
+    from rvio2_gtsam.estimator.steps import slice_dataset
+    from rvio2_gtsam.io import read_dataset
+    from rvio2_gtsam.io.tum import read_tum
+
+    ds = read_dataset(DATA)
+    ds.groundtruth = read_tum(DATA / "groundtruth_pose.txt")
+    return slice_dataset(ds, start, end)
+
+
+def diag_table(js) -> list[str]:
+    rows = ["| rank | effect | Wald χ² | dof | log10 p | observable | finding | estimate ± σ | σ_post/σ_prior (max) | refit χ²/dof |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for i, e in enumerate(js["effects"], 1):
+        est = ", ".join(f"{v:.4g} ± {s:.2g}" for v, s in zip(e["estimate"], e["sigma"]))
+        rows.append(f"| {i} | `{e['name']}` | {e['statistic']:.4g} | {e['dof']} | {e['log10_p']:.1f} | "
+                    f"{'yes' if e['observable'] else 'no'} | {'**yes**' if e['finding'] else 'no'} | {est} | "
+                    f"{max(e['sigma_ratio']):.2f} | {e['refit']['chi2_per_dof']:.3f} |")
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--start", type=float, default=22.0)
+    ap.add_argument("--end", type=float, default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--sigmas", default="0.003,0.004,0.005,0.006,0.008", help="position noise sweep [m]")
+    args = ap.parse_args(argv)
+    from dataclasses import replace
+
+    from rvio2_gtsam.diagnosis.recording import fit
+    from rvio2_gtsam.diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from rvio2_gtsam.estimator.model import model_for
+    from rvio2_gtsam.estimator.run import ate_against_groundtruth, summary_json
+    from rvio2_gtsam.io.euroc import read_T_BS
+
+    t_all = time.perf_counter()
+    ds = load(args.start, args.end)
+    base = model_for(ds)
+    lines = []
+    # 1. diagnose the base model
+    t0 = time.perf_counter()
+    d0 = diagnose(ds, base, workers=args.workers)
+    js0 = write_diagnosis(OUT / "real_mh01" / "base", d0, None)
+    (OUT / "real_mh01" / "base" / "report.html").unlink(missing_ok=True)
+    print("\n".join(summary_lines(js0)), f"({time.perf_counter() - t0:.0f} s)")
+    # 1b. the loop: add the first finding, diagnose again
+    added = js0["after"]["added"] if "after" in js0 else None
+    js0b = None
+    if added is not None:
+        t0 = time.perf_counter()
+        d0b = diagnose(ds, base.with_effect(added), workers=args.workers)
+        js0b = write_diagnosis(OUT / "real_mh01" / f"with_{added}", d0b, None)
+        (OUT / "real_mh01" / f"with_{added}" / "report.html").unlink(missing_ok=True)
+        print("\n".join(summary_lines(js0b)), f"({time.perf_counter() - t0:.0f} s)")
+    # 2. the model with the position effects (its recorded fit: the same estimate as `rvio2 run --estimator filter`)
+    full = model_for(ds, POSITION)
+    after = fit(ds, full)
+    before = d0.base
+    s_after, s_before = summary_json(after.result, ds), summary_json(before.result, ds)
+    T_BS = read_T_BS(DATA / "mav0" / "leica0" / "sensor.yaml")
+    lever = np.asarray(s_after["effects"]["position_lever_arm"]["value"])
+    lever_sig = np.asarray(s_after["effects"]["position_lever_arm"]["sigma"])
+    tp = s_after["effects"]["position_time_offset"]
+    sweep = []
+    for sig in [float(x) for x in args.sigmas.split(",")]:
+        r = fit(ds, replace(full, position_noise=sig)).result
+        sweep.append((sig, r.chi2_per_dof, r.residual_rms["position"], r.innovation_rms["position"],
+                      r.effects["position_lever_arm"][-1], r.effects["position_time_offset"][-1][0]))
+        print(f"sigma_p {sig}: chi2/dof {r.chi2_per_dof:.3f}")
+    # 3. errors against the ground truth, before and after
+    a0, a1 = ate_against_groundtruth(before.result, ds), ate_against_groundtruth(after.result, ds)
+    g1 = ate_against_groundtruth(after.result, ds, frame="estimator")
+    late = (a1.t_ns - a1.t_ns[0]) * 1e-9 > 40.0
+    late_m = float(np.sqrt(np.mean(a1.position_errors_m[late] ** 2)))
+    late_deg = float(np.sqrt(np.mean(a1.angle_errors_deg[late] ** 2)))
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    for a, lab in ((a0, "before (base model)"), (a1, "after (+ lever arm, + time offset)")):
+        t = (a.t_ns - a.t_ns[0]) * 1e-9
+        axes[0].plot(t, a.position_errors_m * 100, lw=0.7, label=f"{lab}: RMS {a.rmse_m * 100:.1f} cm")
+        axes[1].plot(t, a.angle_errors_deg, lw=0.7, label=f"{lab}: RMS {a.rmse_deg:.2f}°")
+    axes[0].set_ylabel("position error [cm]")
+    axes[1].set_ylabel("orientation error [deg]")
+    axes[1].set_xlabel(f"time since {args.start:g} s into the recording [s]")
+    for ax in axes:
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title("IMU pose vs ground truth (position-and-yaw alignment), square-root filter", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(OUT / "real_mh01_errors.png", dpi=110)
+    plt.close(fig)
+    # 4. whitened IMU residuals and position residuals over the run
+    from rvio2_gtsam.diagnosis.position_figures import position_figures
+
+    figs = position_figures({"before": before, "after": after}, OUT, prefix="real_mh01_")
+    w = after.imu.residual
+    imu_rms = {k: float(np.sqrt(np.mean(w[:, sl] ** 2))) for k, sl in
+               (("rotation", slice(0, 3)), ("position", slice(3, 6)), ("velocity", slice(6, 9)),
+                ("b_g", slice(9, 12)), ("b_a", slice(12, 15)))}
+    # 5. the diagnosis with the position effects in the model: the IMU intrinsics
+    t0 = time.perf_counter()
+    d1 = diagnose(ds, full, workers=args.workers)
+    js1 = write_diagnosis(OUT / "real_mh01" / "with_position", d1, None)
+    (OUT / "real_mh01" / "with_position" / "report.html").unlink(missing_ok=True)
+    print("\n".join(summary_lines(js1)), f"({time.perf_counter() - t0:.0f} s)")
+
+    # ---------------------------------------------------------------- report
+    first2 = [e["name"] for e in js0["effects"][:2]]
+    lines += [
+        "# EuRoC MH_01: real IMU + Leica positions, the position-sensor term and the diagnosis",
+        "",
+        f"`python benchmarks/real_mh01.py` ({time.perf_counter() - t_all:.0f} s on this 2-core machine). Data: "
+        f"../shared/data/euroc_mh01 from {args.start:g} s into the recording (the rest period, 22–44 s) to the end "
+        f"({len(before.result.t_ns)} steps, one per Leica measurement, ~17 Hz with gaps); ground truth "
+        "`groundtruth_pose.txt` (`--groundtruth`). Square-root filter (R-VIO2), σ_p = "
+        f"{full.position_noise * 1000:.0f} mm per axis unless stated. Model and frames: docs/adding_a_sensor.md.",
+        "",
+        "Command-line equivalent of step 2: `rvio2 run ../shared/data/euroc_mh01 --estimator filter --with position_lever_arm "
+        "--with position_time_offset --groundtruth ../shared/data/euroc_mh01/groundtruth_pose.txt --start 22 --out DIR`.",
+        "",
+        "## 1. Diagnosis of the base model (lever arm 0, time offset 0)",
+        "",
+        f"`rvio2 diagnose` → consistent: **{js0['consistent']}**, χ²/dof of the position innovations "
+        f"{js0['chi2_per_dof']:.2f} over {js0['dof']} dof (band {js0['chi2_band'][0]:.3f}–{js0['chi2_band'][1]:.3f}). "
+        f"Ranked first: {', '.join(f'`{n}`' for n in first2)}. Candidates are the effects of the sensors present "
+        f"(camera effects skipped: no camera).",
+        "",
+        *diag_table(js0),
+        "",
+        *([f"The loop: `{added}` added (the first finding), diagnosed again → consistent: **{js0b['consistent']}**, "
+           f"χ²/dof {js0b['chi2_per_dof']:.3f}; ranked first: `{js0b['effects'][0]['name']}`.", "",
+           *diag_table(js0b), ""] if js0b is not None else []),
+        "## 2. Adding the two position effects",
+        "",
+        "| | value | σ | leica0/sensor.yaml T_BS | error |",
+        "|---|---|---|---|---|",
+    ]
+    for i, c in enumerate("xyz"):
+        lines.append(f"| lever arm {c} [cm] | {lever[i] * 100:.2f} | {lever_sig[i] * 100:.2f} | {T_BS[i, 3] * 100:.2f} | "
+                     f"{(lever[i] - T_BS[i, 3]) * 100:+.2f} |")
+    lines += [
+        f"| time offset t_p [ms] | {tp['value'][0] * 1e3:.1f} | {tp['sigma'][0] * 1e3:.2f} | – (the Leica lags the IMU) | |",
+        "",
+        f"Lever-arm error norm **{np.linalg.norm(lever - T_BS[:3, 3]) * 100:.2f} cm**. Position residual at the estimate "
+        f"(RMS per coordinate) **{s_after['residual_rms']['position'] * 100:.2f} cm** "
+        f"(3-D: {np.sqrt(3) * s_after['residual_rms']['position'] * 100:.2f} cm), innovation "
+        f"{s_after['innovation_rms']['position'] * 100:.2f} cm; χ²/dof **{s_after['chi2_per_dof']:.3f}** "
+        f"(base model: residual {s_before['residual_rms']['position'] * 100:.2f} cm, χ²/dof {s_before['chi2_per_dof']:.2f}). "
+        f"T_WG (ψ, t): {np.round(s_after['position_frame']['value'], 4).tolist()} ± "
+        f"{np.round(s_after['position_frame']['sigma'], 4).tolist()}.",
+        "",
+        "Position noise sweep (same data, same model):",
+        "",
+        "| σ_p [mm] | χ²/dof | residual RMS [mm] | innovation RMS [mm] | lever arm [cm] | t_p [ms] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for sig, c, rr, ri, la, t_p in sweep:
+        lines.append(f"| {sig * 1e3:.0f} | {c:.3f} | {rr * 1e3:.2f} | {ri * 1e3:.2f} | "
+                     f"{', '.join(f'{x * 100:.2f}' for x in la)} | {t_p * 1e3:.1f} |")
+    lines += [
+        "",
+        "## 3. Against the ground-truth pose, before and after",
+        "",
+        "| model | ATE position [m] | ATE orientation [deg] |",
+        "|---|---|---|",
+        f"| base | {a0.rmse_m:.3f} | {a0.rmse_deg:.2f} |",
+        f"| + lever arm + time offset | {a1.rmse_m:.3f} | {a1.rmse_deg:.2f} |",
+        f"| + lever arm + time offset, poses in the filter's own G (the earlier, wrong comparison) | "
+        f"{g1.rmse_m:.3f} | {g1.rmse_deg:.2f} |",
+        f"| + lever arm + time offset, after the first 40 s (rest + convergence) | {late_m:.3f} | {late_deg:.2f} |",
+        "",
+        "The poses are compared in the Leica's world W, each step's pose mapped with the T_WG estimated at "
+        "that step (`EstimatorResult.world_trajectory`). The filter's own G is anchored only by its prior: "
+        f"its yaw against W moved by {np.ptp(after.result.extra['position_frame_per_step'][:, 0]):.2f} rad over "
+        "the run, so the poses recorded in G(k) do not share one frame and no single position-and-yaw "
+        "alignment can map them onto the ground truth.",
+        "",
+        "![errors](real_mh01_errors.png)",
+        "",
+        f"![position residuals]({figs['position_residuals']})",
+        "",
+        "## 4. The real IMU: whitened IMU residuals over the run (the fit with the position effects)",
+        "",
+        "RMS of the whitened IMU term at the updated state, per block (σ units; 1 = as the noise model says): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in imu_rms.items()) + ". Without a camera the IMU term is the "
+        "only constraint between consecutive poses, so this is ≈ 0 by construction (and exactly 0 at the "
+        "prediction, which *is* the IMU integration): it does not test imu0/sensor.yaml's noise model. "
+        "That test is in the position innovations, whose predicted covariance carries the IMU noise "
+        "propagated over each step (§2: χ²/dof at σ_p equal to the Leica's own level).",
+        "",
+        f"![imu residuals]({figs['imu_residuals_time']})",
+        "",
+        "## 5. The IMU's intrinsic effects on this motion (diagnosis with the position effects in the model)",
+        "",
+        f"consistent: **{js1['consistent']}**, χ²/dof {js1['chi2_per_dof']:.3f}.",
+        "",
+        *diag_table(js1),
+        "",
+    ]
+    (OUT / "real_mh01.md").write_text("\n".join(lines) + "\n")
+    (OUT / "real_mh01" / "numbers.json").write_text(json.dumps({
+        "base": {k: s_before[k] for k in ("chi2_per_dof", "ate_m", "ate_deg", "residual_rms")},
+        "after": {k: s_after[k] for k in ("chi2_per_dof", "ate_m", "ate_deg", "residual_rms", "innovation_rms", "effects",
+                                          "position_frame")},
+        "lever_arm_error_m": (lever - T_BS[:3, 3]).tolist(), "imu_whitened_rms": imu_rms,
+        "sigma_sweep": [{"sigma": s, "chi2_per_dof": c, "residual_rms": rr} for s, c, rr, *_ in sweep]}, indent=1))
+    print(f"wrote {OUT / 'real_mh01.md'}")
+
+
+if __name__ == "__main__":
+    main()
