@@ -19,7 +19,7 @@ from factors.position_term import PositionOutsideImu
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
-from ..estimator.schedule import landmark_schedule
+from ..estimator.schedule import landmark_schedule, rolling_shutter_delay
 from ..smoother.oracle import SKIP_REASONS, skip_reason
 from ..types import Dataset
 from . import terms
@@ -65,7 +65,7 @@ class RobocentricFilter:
         self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)
         self.relinearize_above = None if relinearize_above is None else float(relinearize_above)
         self.relinearized_steps = 0  # steps at which the adaptive rule iterated
-        self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
+        self.schedule = landmark_schedule(dataset.tracks, dataset.images, window, rolling_shutter_delay(model))
         self.max_features = max_features
         self.skipped = {k: 0 for k in SKIP_REASONS}
         self.nis, self.nis_dof = 0.0, 0

@@ -60,11 +60,11 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None,
     """One landmark's camera term with λ eliminated (R-VIO2 eq. 34–37): ``(r2, J2, λ, r, J_lam, J_x)``.
     λ is triangulated at the current window unless given (from the undistorted ``x_n`` when the
     caller has them); LandmarkRejected if it cannot be."""
-    idx = track.images
+    idx, chain = track.images, track.chain
     x = state.values
-    R_rel = np.array([x[("R_rel", i)] for i in idx[1:]])
-    p_rel = np.array([x[("p_rel", i)] for i in idx[1:]])
-    frame_dt = np.diff(image_t_ns[idx]) * 1e-9
+    R_rel = np.array([x[("R_rel", i)] for i in chain[1:]])
+    p_rel = np.array([x[("p_rel", i)] for i in chain[1:]])
+    frame_dt = np.diff(image_t_ns[chain]) * 1e-9
     frames = idx - idx[0]
     calib = current_calibration(state, model)
     if lam is None:
@@ -74,7 +74,7 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None,
     r, J_lam, J_R, J_p, J_eff = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal,
                                                   model.pixel_noise, effects=names, frame_dt=frame_dt)
     blocks = {}
-    for n, i in enumerate(idx[1:]):
+    for n, i in enumerate(chain[1:]):
         blocks[("R_rel", i)] = J_R[:, n, :]
         blocks[("p_rel", i)] = J_p[:, n, :]
     blocks.update({("effect", n): J_eff[n] for n in names})

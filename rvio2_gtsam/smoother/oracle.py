@@ -21,7 +21,7 @@ from factors.camera_term import CAMERA_EFFECTS
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
-from ..estimator.schedule import landmark_schedule
+from ..estimator.schedule import landmark_schedule, rolling_shutter_delay
 from .fixed_lag import FixedLagSmoother
 from ..types import Dataset
 from . import keys as K
@@ -61,7 +61,7 @@ class OracleSmoother:
         self.use_position = dataset.position is not None and "position" in model.sensors
         c0 = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
         self.positions = position_schedule(dataset, c0.t_p, c0.t_d) if self.use_position else {}
-        self.schedule = landmark_schedule(dataset.tracks, dataset.images, window)
+        self.schedule = landmark_schedule(dataset.tracks, dataset.images, window, rolling_shutter_delay(model))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(lm_iterations)
         params.setRelativeErrorTol(1e-6)
@@ -173,13 +173,13 @@ class OracleSmoother:
         if track.images[0] < self.k0:
             self.skipped["outside_window"] += 1
             return
-        idx = track.images
-        R_rel = np.array([est.atRot3(K.R_rel(i)).matrix() for i in idx[1:]])
-        p_rel = np.array([est.atVector(K.p_rel(i)) for i in idx[1:]])
-        frame_dt = np.diff(self.ds.images.t_ns[idx]) * 1e-9
+        idx, chain = track.images, track.chain
+        R_rel = np.array([est.atRot3(K.R_rel(i)).matrix() for i in chain[1:]])
+        p_rel = np.array([est.atVector(K.p_rel(i)) for i in chain[1:]])
+        frame_dt = np.diff(self.ds.images.t_ns[chain]) * 1e-9
         frames = idx - idx[0]
         try:
-            lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise)
+            lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt)
             r = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
                                   frame_dt=frame_dt, jacobians=False)
         except LandmarkRejected as err:
@@ -194,7 +194,7 @@ class OracleSmoother:
         self.n_landmarks += 1
         values.insert(K.lam(j), np.asarray(lam, dtype=float))
         stamps[K.lam(j)] = t
-        rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in idx[1:]]
+        rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in chain[1:]]
         cam_eff = {n: K.effect(n) for n in model.effects_of(CAMERA_EFFECTS)}
         self._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model))
         R = np.zeros((1, 3))
