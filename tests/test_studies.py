@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,3 +56,17 @@ def test_float32_study_small(tmp_path):
     _script("float32.py", "--runs", 1, "--duration", 4, "--workers", 1, tmp=tmp_path / "f32.md")
     text = (tmp_path / "f32.md").read_text()
     assert "filter float32" in text and "ekf float32" in text and "Largest |ATE change|" in text
+
+
+def test_monte_carlo_runs_on_a_dask_cluster_and_matches_the_local_runner():
+    distributed = pytest.importorskip("distributed")
+    from rvio2_gtsam.studies.montecarlo import RunSpec, run_many
+
+    specs = [RunSpec(seed=s, estimator="filter", duration=3.0) for s in (0, 1)]
+    local = run_many(specs, workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = run_many(specs, dask_address=cluster.scheduler_address, progress=False)
+    by_seed = {r.spec.seed: r for r in remote}
+    for r in local:  # the same runs, bit for bit, wherever they ran
+        np.testing.assert_array_equal(r.nees_position, by_seed[r.spec.seed].nees_position)
+        assert r.ate_m == by_seed[r.spec.seed].ate_m
