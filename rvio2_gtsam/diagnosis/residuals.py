@@ -277,4 +277,54 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
     files["innovations"] = f"{prefix}innovations.png"
     fig.savefig(out_dir / files["innovations"], dpi=110)
     plt.close(fig)
+
+    # 7. whitened χ² per term over time against its two-sided 95% bounds (camera per second, IMU per step)
+    files["chi2_per_term"] = _chi2_over_time(fits, labels, out_dir / f"{prefix}chi2_per_term.png")
     return files
+
+
+def _chi2_over_time(fits, labels, path) -> str:
+    """Camera: Σd²/Σdof of the landmarks of each second (ungated) with the χ² bounds of that dof;
+    IMU: the whitened 15-dof residual of each step (at the updated state: an upper bound is not a
+    test, the band shows the noise model's scale)."""
+    from scipy.stats import chi2
+
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    for lab in labels:
+        rec = fits[lab]
+        L, t_img = rec.landmarks, rec.result.t_ns
+        if len(L.step):
+            k0 = int(np.min(L.step))
+            sec = np.floor((L.step - k0) / max(1.0, (len(t_img) - 1) / max((t_img[-1] - t_img[0]) * 1e-9, 1e-9)))
+            ts, ratio, lo, hi = [], [], [], []
+            for b in np.unique(sec):
+                sel = sec == b
+                d = int(L.dof[sel].sum())
+                if d == 0:
+                    continue
+                ts.append(b + 0.5)
+                ratio.append(L.d2[sel].sum() / d)
+                lo.append(chi2.ppf(0.025, d) / d)
+                hi.append(chi2.ppf(0.975, d) / d)
+            line, = ax[0].plot(ts, ratio, "o-", ms=3, label=lab)
+            ax[0].fill_between(ts, lo, hi, color=line.get_color(), alpha=0.15)
+        imu = rec.imu
+        if len(imu.step):
+            ax[1].semilogy(np.arange(len(imu.step)), np.maximum(np.sum(imu.residual**2, axis=1), 1e-6), ".", ms=2,
+                           label=lab)
+    ax[0].axhline(1.0, color="k", lw=0.5)
+    ax[0].set_xlabel("time [s]")
+    ax[0].set_ylabel("camera χ²/dof per second (ungated)")
+    ax[0].set_title("shaded: two-sided 95% bounds for that second's dof", fontsize=8)
+    ax[1].axhline(chi2.ppf(0.975, 15), color="k", lw=0.6, ls="--")
+    ax[1].set_xlabel("step")
+    ax[1].set_ylabel("IMU whitened χ² (15 dof) at the update")
+    ax[1].set_title("dashed: 97.5% quantile of χ²(15). ≈ 0 in a filter (the new state absorbs the IMU term);\n"
+                    "the smoother's IMU χ² is in summary.json chi2_by_term (floor 1e-6)", fontsize=7)
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path).name
