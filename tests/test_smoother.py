@@ -93,3 +93,18 @@ def test_bad_data_is_counted_not_crashed(sim, tmp_path):
     traj = np.loadtxt(out / "trajectory.tum", comments="#")
     assert np.all(np.isfinite(traj)) and len(traj) == len(ds.images.t_ns) - 0  # every image has a pose
     assert set(summary) >= {"estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step", "effects"}
+
+
+def test_per_term_chi2_over_time_is_recorded_and_consistent(result, tmp_path):
+    """The oracle's residual analysis: every scored factor with its time, the camera term's
+    χ²/dim near 1 on clean data, and the figure of rvio2 run."""
+    from rvio2_gtsam.diagnosis.residuals import smoother_chi2_figure
+
+    terms = result.extra["chi2_terms"]
+    assert len(terms["t_s"]) == len(terms["chi2"]) == len(terms["term"]) > 0
+    assert np.all(np.diff(np.sort(terms["t_s"])) >= 0) and terms["t_s"].min() >= 0
+    ratio = {n: terms["chi2"][terms["term"] == n].sum() / terms["dim"][terms["term"] == n].sum() for n in ("camera", "imu")}
+    assert 0.8 < ratio["camera"] < 1.2, ratio  # 2M rows for 3 unknowns of λ: nearly all dof are left
+    # each IMU factor's 15 rows meet 15 new variables: most of its residual is absorbed by them
+    assert ratio["imu"] < 0.2, ratio
+    assert smoother_chi2_figure(terms, tmp_path / "c.png") == "c.png" and (tmp_path / "c.png").stat().st_size > 0

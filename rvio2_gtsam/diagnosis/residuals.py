@@ -328,3 +328,42 @@ def _chi2_over_time(fits, labels, path) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path).name
+
+
+def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
+    """The oracle's residual analysis: each term's whitened χ²/dim per ``bin_s`` seconds (every
+    factor scored at the last estimate in which all its variables were still in the window,
+    smoother/oracle.py), with the two-sided 95% bounds of the bin's dimension. ``terms``: the
+    smoother result's ``extra["chi2_terms"]`` (t_s, term, chi2, dim per factor)."""
+    from scipy.stats import chi2
+
+    plt = _plt()
+    t, kind, c, d = (np.asarray(terms[k]) for k in ("t_s", "term", "chi2", "dim"))
+    names = [n for n in ("camera", "imu", "composition", "position", "prior") if np.any(kind == n)]
+    fig, axes = plt.subplots(1, len(names), figsize=(4.0 * len(names), 3.4), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        sel = kind == name
+        b = np.floor(t[sel] / bin_s)
+        ts, ratio, lo, hi = [], [], [], []
+        for v in np.unique(b):
+            m = b == v
+            dim = int(d[sel][m].sum())
+            if dim == 0:
+                continue
+            ts.append((v + 0.5) * bin_s)
+            ratio.append(c[sel][m].sum() / dim)
+            lo.append(chi2.ppf(0.025, dim) / dim)
+            hi.append(chi2.ppf(0.975, dim) / dim)
+        ax.plot(ts, ratio, "o-", ms=3)
+        ax.fill_between(ts, lo, hi, alpha=0.2)
+        ax.axhline(1.0, color="k", lw=0.5)
+        ax.set_title(f"{name}: χ²/dim {c[sel].sum() / max(d[sel].sum(), 1):.3f} over {int(d[sel].sum())}", fontsize=8)
+        ax.set_xlabel("time [s]")
+    axes[0, 0].set_ylabel(f"whitened χ²/dim per {bin_s:g} s\n(shaded: two-sided 95% bounds)")
+    fig.suptitle("per term, dim = its rows; the variables that absorb part of a term's residual are "
+                 "subtracted only for the whole graph (summary.json dof): an IMU factor meets as many new "
+                 "variables as it has rows, so its χ²/dim sits far below 1", fontsize=7)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path).name

@@ -80,7 +80,8 @@ def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
 
 
 def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset) -> dict:
-    """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``; with a position sensor also
+    """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``; for the smoother
+    ``chi2_per_term.png``, each term's χ²/dim over time; with a position sensor also
     ``trajectory_world.tum``, the poses in its world frame W), written atomically."""
     from ..io.tum import write_tum
     from ..outputs import atomic_output_dir
@@ -95,4 +96,8 @@ def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset) -> dict:
         rows = [f"{t}," + ",".join(repr(float(x)) for x in c) for t, c in zip(result.t_ns, cov)]
         (tmp / "covariance.csv").write_text(header + "\n" + "\n".join(rows) + "\n")
         (tmp / "summary.json").write_text(json.dumps(summary, indent=1))
+        if "chi2_terms" in result.extra:  # the smoother: per-term χ² over time with its bounds
+            from ..diagnosis.residuals import smoother_chi2_figure
+
+            smoother_chi2_figure(result.extra["chi2_terms"], tmp / "chi2_per_term.png")
     return summary

@@ -73,6 +73,7 @@ class OracleSmoother:
         self.key_time: dict[int, float] = {}
         self.pending: list[tuple[str, gtsam.NonlinearFactor]] = []  # factors not yet scored
         self.chi2_terms: list[tuple[str, float, int]] = []  # (term, χ², dim) of each factor, frozen
+        self.chi2_times: list[float] = []  # the time [s] of each scored factor's oldest variable
         self.chi2_keys: set[int] = set()
         self.n_landmarks = 0
 
@@ -248,6 +249,7 @@ class OracleSmoother:
         for kind, f in self.pending:
             if min(self.key_time[key] for key in f.keys()) < cutoff:
                 self.chi2_terms.append((kind, 2.0 * f.error(est), f.dim()))
+                self.chi2_times.append(min(self.key_time[key] for key in f.keys()))
                 self.chi2_keys.update(f.keys())
             else:
                 keep.append((kind, f))
@@ -255,6 +257,10 @@ class OracleSmoother:
 
     def _result(self, rows, times) -> EstimatorResult:
         chi2, dof, by_term = _chi2(self.chi2_terms, self.chi2_keys, self.k0, self.model)
+        terms_over_time = {"t_s": np.asarray(self.chi2_times, dtype=float),
+                           "term": np.array([k for k, _, _ in self.chi2_terms], dtype=object),
+                           "chi2": np.array([c for _, c, _ in self.chi2_terms], dtype=float),
+                           "dim": np.array([d for _, _, d in self.chi2_terms], dtype=int)}
         residual_rms, extra = {}, {}  # isotropic terms: σ √(χ²/dim) is the RMS residual in the term's units
         for term, sigma in (("camera", self.model.pixel_noise), ("position", self.model.position_noise)):
             if by_term.get(term, (0, 0))[1]:
@@ -275,7 +281,7 @@ class OracleSmoother:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in self.model.effects},
             chi2=chi2, dof=dof, chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"),
-            skipped=dict(self.skipped), residual_rms=residual_rms, extra=extra)
+            skipped=dict(self.skipped), residual_rms=residual_rms, extra=extra | {"chi2_terms": terms_over_time})
 
 
 def _chi2(terms, keys, k0, model):
