@@ -57,6 +57,29 @@ def diag_table(js) -> list[str]:
     return rows
 
 
+IMU_TS = (0.05, 0.1, 0.2, 0.5, 1.0)  # interval lengths of the IMU-vs-ground-truth test [s]
+ACCEL_SCALES = (2.0, 3.0, 5.0)  # accel white-noise scales tried at σ_p = 5 mm
+CHOSEN_IMU_SCALE = (1.0, 3.0)  # (gyro, accel): §4
+
+
+def imu_vs_truth(ds, noise, start_ns, bias_knot_s=20.0):
+    """§4: the IMU term at the ground-truth states (rvio2_gtsam.diagnosis.imu_truth), real and simulated."""
+    from rvio2_gtsam.diagnosis import imu_truth as it
+
+    gt = ds.groundtruth
+    truth = it.TruthSpline.from_groundtruth(gt)
+    end_ns = int(gt.t_ns[-1]) - int(0.2e9)
+    st = it.interval_stamps(ds.imu.t_ns, 0.5, start_ns, end_ns)
+    out = {}
+    for label, imu in (("real", ds.imu), ("simulated", None)):
+        if imu is None:
+            imu = it.simulated_imu(ds.imu, truth, noise, out["real"]["bias"], out["real"]["tilt"])
+        bias, tilt, knots, c = it.fit_biases(imu, truth, st, noise, bias_knot_s)
+        runs = {T: it.interval_residuals(imu, truth, T, start_ns, end_ns, noise, bias, tilt) for T in IMU_TS}
+        out[label] = {"bias": bias, "tilt": tilt, "knots": knots, "coef": c, "runs": runs}
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--start", type=float, default=22.0)
@@ -106,15 +129,33 @@ def main(argv=None):
         sweep.append((sig, r.chi2_per_dof, r.residual_rms["position"], r.innovation_rms["position"],
                       r.effects["position_lever_arm"][-1], r.effects["position_time_offset"][-1][0]))
         print(f"sigma_p {sig}: chi2/dof {r.chi2_per_dof:.3f}")
+    # 2b. the IMU noise inflation (§4): accel white-noise scales at σ_p = 5 mm
+    scaled = []
+    for k_a in ACCEL_SCALES:
+        r = fit(ds, model_for(ds, POSITION, imu_noise_scale=(1.0, k_a))).result
+        la = r.effects["position_lever_arm"][-1]
+        scaled.append((k_a, r.chi2_per_dof, r.residual_rms["position"], r.innovation_rms["position"], la,
+                       float(np.linalg.norm(la - T_BS[:3, 3])), r.effects["position_time_offset"][-1][0]))
+        print(f"accel noise x{k_a}: chi2/dof {r.chi2_per_dof:.3f}")
+    chosen = model_for(ds, POSITION, imu_noise_scale=CHOSEN_IMU_SCALE)
+    after_s = fit(ds, chosen)
+    s_after_s = summary_json(after_s.result, ds)
+    # 4a. the real IMU against the ground truth
+    t0 = time.perf_counter()
+    start_ns = int(ds.imu.t_ns[0])
+    ivt = imu_vs_truth(ds, base.imu_noise, start_ns)
+    print(f"IMU vs ground truth ({time.perf_counter() - t0:.0f} s)")
     # 3. errors against the ground truth, before and after
     a0, a1 = ate_against_groundtruth(before.result, ds), ate_against_groundtruth(after.result, ds)
+    a2 = ate_against_groundtruth(after_s.result, ds)
     g1 = ate_against_groundtruth(after.result, ds, frame="estimator")
     late = (a1.t_ns - a1.t_ns[0]) * 1e-9 > 40.0
     late_m = float(np.sqrt(np.mean(a1.position_errors_m[late] ** 2)))
     late_deg = float(np.sqrt(np.mean(a1.angle_errors_deg[late] ** 2)))
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    for a, lab in ((a0, "before (base model)"), (a1, "after (+ lever arm, + time offset)")):
+    for a, lab in ((a0, "before (base model)"), (a1, "after (+ lever arm, + time offset)"),
+                   (a2, f"after, accel noise x{CHOSEN_IMU_SCALE[1]:g}")):
         t = (a.t_ns - a.t_ns[0]) * 1e-9
         axes[0].plot(t, a.position_errors_m * 100, lw=0.7, label=f"{lab}: RMS {a.rmse_m * 100:.1f} cm")
         axes[1].plot(t, a.angle_errors_deg, lw=0.7, label=f"{lab}: RMS {a.rmse_deg:.2f}°")
@@ -136,6 +177,24 @@ def main(argv=None):
     imu_rms = {k: float(np.sqrt(np.mean(w[:, sl] ** 2))) for k, sl in
                (("rotation", slice(0, 3)), ("position", slice(3, 6)), ("velocity", slice(6, 9)),
                 ("b_g", slice(9, 12)), ("b_a", slice(12, 15)))}
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7), sharex=True, sharey="row")
+    for c, T in enumerate((0.05, 0.5)):
+        for lab, style in (("real", "-"), ("simulated", ":")):
+            rr = ivt[lab]["runs"][T]
+            t = (rr.t_ns - rr.t_ns[0]) * 1e-9
+            n = max(1, int(round(5.0 / T)))  # 5 s running mean
+            for i, (name, _) in enumerate((("rotation", 0), ("position", 1), ("velocity", 2))):
+                y = np.convolve(rr.chi2_block[:, i] / 3.0, np.ones(n) / n, mode="same")
+                axes[i, c].semilogy(t, y, style, lw=0.8, label=f"{lab} (mean {np.mean(rr.chi2_block[:, i]) / 3:.2f})")
+                axes[i, c].set_ylabel(f"{name} χ²/dof", fontsize=8)
+                axes[i, c].grid(alpha=0.3)
+                axes[i, c].legend(fontsize=7)
+        axes[0, c].set_title(f"IMU term at the ground truth, {T * 1000:.0f} ms intervals, 5 s running mean, "
+                             "imu0/sensor.yaml noise", fontsize=8)
+        axes[-1, c].set_xlabel(f"time since {args.start:g} s [s]")
+    fig.tight_layout()
+    fig.savefig(OUT / "real_mh01_imu_vs_groundtruth.png", dpi=110)
+    plt.close(fig)
     # 5. the diagnosis with the position effects in the model: the IMU intrinsics
     t0 = time.perf_counter()
     d1 = diagnose(ds, full, workers=args.workers)
@@ -198,12 +257,29 @@ def main(argv=None):
                      f"{', '.join(f'{x * 100:.2f}' for x in la)} | {t_p * 1e3:.1f} |")
     lines += [
         "",
+        f"IMU noise inflation (§4): accelerometer white-noise density × k_a (gyro × 1, random walks kept), σ_p = "
+        f"{full.position_noise * 1000:.0f} mm (`--imu-noise-scale 1,K_A` on `rvio2 run` / `rvio2 diagnose`; "
+        "`model_for(..., imu_noise_scale=(1, k_a))`):",
+        "",
+        "| k_a | χ²/dof | residual RMS [mm] | innovation RMS [mm] | lever arm [cm] | lever-arm error [cm] | t_p [ms] |",
+        "|---|---|---|---|---|---|---|",
+        "| 1 (sensor.yaml) | " + f"{s_after['chi2_per_dof']:.3f} | {s_after['residual_rms']['position'] * 1e3:.2f} | "
+        f"{s_after['innovation_rms']['position'] * 1e3:.2f} | {', '.join(f'{x * 100:.2f}' for x in lever)} | "
+        f"{np.linalg.norm(lever - T_BS[:3, 3]) * 100:.2f} | {tp['value'][0] * 1e3:.1f} |",
+        *[f"| {k_a:g} | {c:.3f} | {rr * 1e3:.2f} | {ri * 1e3:.2f} | {', '.join(f'{x * 100:.2f}' for x in la)} | "
+          f"{err * 100:.2f} | {t_p * 1e3:.1f} |" for k_a, c, rr, ri, la, err, t_p in scaled],
+        "",
+        f"Chosen: k_a = {CHOSEN_IMU_SCALE[1]:g} (§4 and the reading below): χ²/dof **{s_after_s['chi2_per_dof']:.3f}**, "
+        f"position residual RMS {s_after_s['residual_rms']['position'] * 100:.2f} cm, ATE {a2.rmse_m:.3f} m / "
+        f"{a2.rmse_deg:.2f}°.",
+        "",
         "## 3. Against the ground-truth pose, before and after",
         "",
         "| model | ATE position [m] | ATE orientation [deg] |",
         "|---|---|---|",
         f"| base | {a0.rmse_m:.3f} | {a0.rmse_deg:.2f} |",
         f"| + lever arm + time offset | {a1.rmse_m:.3f} | {a1.rmse_deg:.2f} |",
+        f"| + lever arm + time offset, accel noise × {CHOSEN_IMU_SCALE[1]:g} | {a2.rmse_m:.3f} | {a2.rmse_deg:.2f} |",
         f"| + lever arm + time offset, poses in the filter's own G (the earlier, wrong comparison) | "
         f"{g1.rmse_m:.3f} | {g1.rmse_deg:.2f} |",
         f"| + lever arm + time offset, after the first 40 s (rest + convergence) | {late_m:.3f} | {late_deg:.2f} |",
@@ -218,14 +294,37 @@ def main(argv=None):
         "",
         f"![position residuals]({figs['position_residuals']})",
         "",
-        "## 4. The real IMU: whitened IMU residuals over the run (the fit with the position effects)",
+        "## 4. The real IMU: whitened IMU residuals against the ground truth over the run",
         "",
-        "RMS of the whitened IMU term at the updated state, per block (σ units; 1 = as the noise model says): "
-        + ", ".join(f"{k} {v:.2f}" for k, v in imu_rms.items()) + ". Without a camera the IMU term is the "
-        "only constraint between consecutive poses, so this is ≈ 0 by construction (and exactly 0 at the "
-        "prediction, which *is* the IMU integration): it does not test imu0/sensor.yaml's noise model. "
-        "That test is in the position innovations, whose predicted covariance carries the IMU noise "
-        "propagated over each step (§2: χ²/dof at σ_p equal to the Leica's own level).",
+        "Inside the filter the IMU term's residual is ≈ 0 by construction without a camera (RMS at the updated "
+        "state, σ units: " + ", ".join(f"{k} {v:.2f}" for k, v in imu_rms.items()) + "; figure at the end of this "
+        "section): it is the only constraint between consecutive poses. So the same term "
+        "(`factors.imu_term.preintegrate`, `imu_residual`, `whiten`: the estimators' code) is evaluated at the "
+        "ground-truth states instead (`rvio2_gtsam/diagnosis/imu_truth.py`): the run (from "
+        f"{args.start:g} s, rest included, to the end) cut into intervals of T = "
+        + ", ".join(f"{T * 1000:.0f}" for T in IMU_TS) + " ms ending on IMU stamps; poses from a cubic spline "
+        "(positions) and scipy's RotationSpline through `groundtruth_pose.txt`, velocity = the position "
+        "spline's derivative (the file has no velocities); biases estimated from the same data: weighted "
+        "least squares on the 0.5 s intervals, piecewise linear in time with knots every 20 s, jointly with the "
+        "tilt of the ground truth's world against gravity (2 angles), every interval re-preintegrated at the "
+        "fit; whitened by the preintegrated covariance of imu0/sensor.yaml's densities. Fitted biases "
+        f"(first knot): b_g {np.round(ivt['real']['coef'][0, :3], 4).tolist()} rad/s, b_a "
+        f"{np.round(ivt['real']['coef'][0, 3:], 3).tolist()} m/s²; tilt {np.round(ivt['real']['tilt'] * 1e3, 2).tolist()} mrad. "
+        "`simulated`: an IMU written on the same spline at the same stamps with sensor.yaml's white noise "
+        "and the fitted biases, evaluated the same way (its truth is exact: what the method itself gives).",
+        "",
+        "Marginal χ²/dof per block (3 dof per interval; 1 = as imu0/sensor.yaml says), whitened RMS of the "
+        "9-residual in brackets:",
+        "",
+        "| T [ms] | intervals | rotation | position | velocity | all 9 | simulated: rotation | position | velocity |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *[f"| {T * 1000:.0f} | {len(ivt['real']['runs'][T].t_ns)} | "
+          + " | ".join(f"{ivt['real']['runs'][T].chi2_per_dof()[b]:.2f}" for b in ("rotation", "position", "velocity"))
+          + f" | {ivt['real']['runs'][T].chi2_per_dof()['all']:.1f} ({np.sqrt(ivt['real']['runs'][T].chi2_per_dof()['all']):.1f}) | "
+          + " | ".join(f"{ivt['simulated']['runs'][T].chi2_per_dof()[b]:.2f}" for b in ("rotation", "position", "velocity"))
+          + " |" for T in IMU_TS],
+        "",
+        "![imu vs ground truth](real_mh01_imu_vs_groundtruth.png)",
         "",
         f"![imu residuals]({figs['imu_residuals_time']})",
         "",
@@ -242,6 +341,11 @@ def main(argv=None):
         "after": {k: s_after[k] for k in ("chi2_per_dof", "ate_m", "ate_deg", "residual_rms", "innovation_rms", "effects",
                                           "position_frame")},
         "lever_arm_error_m": (lever - T_BS[:3, 3]).tolist(), "imu_whitened_rms": imu_rms,
+        "imu_vs_groundtruth": {lab: {f"{T:g}": ivt[lab]["runs"][T].chi2_per_dof() for T in IMU_TS} for lab in ivt},
+        "accel_noise_scale_sweep": [{"k_a": k, "chi2_per_dof": c, "residual_rms": rr, "lever_arm_error_m": e}
+                                    for k, c, rr, _, _, e, _ in scaled],
+        "chosen_imu_noise_scale": list(CHOSEN_IMU_SCALE),
+        "after_scaled": {k: s_after_s[k] for k in ("chi2_per_dof", "ate_m", "ate_deg", "residual_rms", "effects")},
         "sigma_sweep": [{"sigma": s, "chi2_per_dof": c, "residual_rms": rr} for s, c, rr, *_ in sweep]}, indent=1))
     print(f"wrote {OUT / 'real_mh01.md'}")
 

@@ -31,6 +31,9 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--end", type=float, default=None, metavar="S", help="... up to S seconds after it")
     p.add_argument("--position-noise", type=float, default=None, metavar="M",
                    help="σ per axis of the position sensor [m] (default: leica0/sensor.yaml position_noise, else 0.005)")
+    p.add_argument("--imu-noise-scale", default=None, metavar="K[,K_A]",
+                   help="multiply imu0/sensor.yaml's white-noise densities by K (gyro and accel), or by K (gyro) and "
+                        "K_A (accel); random walks kept (default 1)")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
     p.add_argument("--out", required=True, type=Path)
@@ -57,7 +60,7 @@ def load(args):
     if noise is not None and not noise > 0:
         raise ValueError(f"--position-noise {noise}: must be positive")
     return ds, model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
-                         position_noise=noise)
+                         position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None))
 
 
 def add_parser(sub) -> None:

@@ -27,6 +27,9 @@ class Model:
     initial_values: dict = field(default_factory=dict)  # effect -> starting value (default: nominal)
     position_noise: float = 0.005  # σ per axis [m] of a position sensor (types.DEFAULT_POSITION_NOISE)
     sensors: tuple[str, ...] = ("imu", "camera")  # the sensors of the data set (Dataset.sensors)
+    # (gyro, accel) factors by which imu_noise's white-noise densities were scaled from imu0/sensor.yaml
+    # (model_for(imu_noise_scale=...); docs/results/real_mh01.md §4 measures them on EuRoC MH_01)
+    imu_noise_scale: tuple[float, float] = (1.0, 1.0)
 
     def with_effect(self, name: str, initial=None) -> "Model":
         """This model with effect ``name`` added as a variable (``UnknownEffect`` on a bad name)."""
@@ -59,11 +62,27 @@ class Model:
         return tuple(e for e in self.effects if e in kind)
 
 
+def imu_noise_scales(scale) -> tuple[float, float]:
+    """``(gyro, accel)`` white-noise scale factors from one number (both) or a pair; ValueError unless positive."""
+    if scale is None:
+        return (1.0, 1.0)
+    if isinstance(scale, str):
+        scale = [float(x) for x in scale.split(",")]
+    vals = [float(x) for x in np.atleast_1d(np.asarray(scale, dtype=float))]
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or not all(np.isfinite(v) and v > 0 for v in vals):
+        raise ValueError(f"IMU noise scale {scale!r}: one positive number (gyro and accel) or two (gyro, accel)")
+    return (vals[0], vals[1])
+
+
 def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_arm_from_yaml: bool = False,
-              position_noise: float | None = None) -> Model:
+              position_noise: float | None = None, imu_noise_scale=None) -> Model:
     """The nominal model of a data set (its sensor.yaml files), holding ``effects``. Without a camera
     (IMU + position) the calibration has no camera part. The position sensor's nominal lever arm is
-    zero unless ``position_lever_arm_from_yaml`` (then its sensor.yaml T_BS, in the IMU frame)."""
+    zero unless ``position_lever_arm_from_yaml`` (then its sensor.yaml T_BS, in the IMU frame).
+    ``imu_noise_scale`` (a number, or ``(gyro, accel)``) multiplies imu0/sensor.yaml's white-noise
+    densities (the random walks are kept): datasheet densities understate a vibrating vehicle's."""
     from factors.calibration import Calibration
 
     from ..types import DEFAULT_POSITION_NOISE
@@ -78,10 +97,12 @@ def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_
         nominal.p_I_P = T_IP[:3, 3].copy()
     if position_noise is None:
         position_noise = (dataset.position_sensor.position_noise if dataset.position_sensor is not None else None)
+    k_g, k_a = imu_noise_scales(imu_noise_scale)
     model = Model(
         nominal=nominal,
-        imu_noise=ImuNoise(s.gyroscope_noise_density, s.gyroscope_random_walk,
-                           s.accelerometer_noise_density, s.accelerometer_random_walk),
+        imu_noise=ImuNoise(k_g * s.gyroscope_noise_density, s.gyroscope_random_walk,
+                           k_a * s.accelerometer_noise_density, s.accelerometer_random_walk),
+        imu_noise_scale=(k_g, k_a),
         pixel_noise=float(dataset.camera_sensor.pixel_noise) if dataset.camera_sensor is not None else 1.0,
         position_noise=float(position_noise if position_noise is not None else DEFAULT_POSITION_NOISE),
         sensors=dataset.sensors,
