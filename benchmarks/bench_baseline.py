@@ -128,8 +128,8 @@ def main() -> None:
         "until the next sample lags the signal by half a sample (2.5 ms at 200 Hz), an error mostly in "
         "rotation that is several times the gyroscope noise on this motion. It dominates the baseline's "
         "error (compare the zero-order-hold and linear rows) and biases the gyro-bias estimate. The "
-        "project's model (docs/conventions.md, the robocentric IMU term) uses the same zero-order hold, "
-        "so the oracle comparison is like for like; the linear row is a diagnostic only.",
+        "project's robocentric IMU term interpolates the samples linearly (docs/conventions.md), so the "
+        "oracle-vs-baseline comparison (benchmarks/ate_vs_baseline.py) uses the linear baseline.",
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
