@@ -24,6 +24,7 @@ from rvio2_gtsam.baseline import run_worldcentric
 from rvio2_gtsam.baseline.worldcentric import _groundtruth_state, _imu_params, _integrate
 from rvio2_gtsam.evaluation import ate
 from rvio2_gtsam.sim.simulate import SimConfig, simulate
+from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,9 +133,7 @@ def main() -> None:
         "oracle-vs-baseline comparison (benchmarks/ate_vs_baseline.py) uses the linear baseline.",
         "",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":

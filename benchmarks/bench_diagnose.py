@@ -23,6 +23,7 @@ from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.estimator.run import run_estimator
 from rvio2_gtsam.io.euroc import read_dataset
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,9 +61,7 @@ def main() -> None:
              f"{t_diag / t_fit:.1f} |", "",
              f"First-ranked effect: `{js['effects'][0]['name']}` (finding: {js['effects'][0]['finding']}); "
              f"data duration {args.duration:g} s: the diagnosis takes {t_diag / args.duration:.1f}× the data's duration.", ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":

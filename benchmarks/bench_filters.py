@@ -20,6 +20,7 @@ import scipy.linalg as sla
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.estimator.run import ate_against_groundtruth, run_estimator
 from rvio2_gtsam.sim.simulate import SimConfig, simulate
+from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -117,9 +118,7 @@ def main() -> None:
              "## Square-root filter against features per image (window 15)", "", *feat, "",
              "## Hand-written structured steps against the generic product (n = 120 columns)", "",
              "| step | structured | generic | saving |", "|---|---:|---:|---:|", *micro(), ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":

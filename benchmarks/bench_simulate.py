@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,9 +62,7 @@ def main() -> None:
         f"| whole `rvio2 simulate` command (incl. start-up) | {med(cli_s):.2f} | {med(cli_s) / args.duration:.3f} |",
         "",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":

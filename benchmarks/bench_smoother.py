@@ -20,6 +20,7 @@ from rvio2_gtsam.evaluation import ate
 from rvio2_gtsam.evaluation.trajectory import interpolate
 from rvio2_gtsam.sim.simulate import SimConfig, simulate
 from rvio2_gtsam.smoother.oracle import OracleSmoother
+from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,9 +56,7 @@ def main() -> None:
         f"{t_base:.0f} | {b.rmse_m:.4f} | {b.rmse_deg:.3f} | |",
         "", f"Ratio oracle / baseline: {res.ms_per_step / base.ms_per_step:.1f}× per step. The oracle is a reference, "
         "not a real-time estimator: every step re-linearizes every Python term of the window.", ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rvio2_gtsam.studies.report import write_report
+
 ROOT = Path(__file__).resolve().parents[1]
 CASES = (("filter", np.float64), ("filter", np.float32), ("ekf", np.float64), ("ekf", np.float32))
 
@@ -93,9 +95,7 @@ def main() -> None:
     lines += ["", f"Largest |ATE change| of float32: square-root filter {100 * worst['filter']:.2f} %, "
               f"EKF {100 * worst['ekf']:.2f} %. Requirement for the square-root filter: ≤ 2 %: "
               f"{'met' if worst['filter'] <= 0.02 else 'NOT met'}.", ""]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_report(args.out, lines)
 
 
 if __name__ == "__main__":
