@@ -7,19 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import pyplot, save_figure
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, str]:
     """``position_residuals.png`` and ``imu_residuals_time.png``; returns ``{name: file}``."""
-    plt = _plt()
+    plt = pyplot()
     out_dir = Path(out_dir)
     labels = [k for k, f in fits.items() if "position_residuals" in f.result.extra]
     files = {}
@@ -37,10 +31,7 @@ def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, s
         rms = np.sqrt(np.mean(r**2))
         axes[0, c].set_title(f"{lab}: position residual ẑ − z at the estimate (RMS {rms:.2f} cm)", fontsize=9)
         axes[-1, c].set_xlabel("time [s]")
-    fig.tight_layout()
-    files["position_residuals"] = f"{prefix}position_residuals.png"
-    fig.savefig(out_dir / files["position_residuals"], dpi=110)
-    plt.close(fig)
+    files["position_residuals"] = save_figure(fig, out_dir / f"{prefix}position_residuals.png")
 
     fig, axes = plt.subplots(3, len(fits), figsize=(6.5 * len(fits), 6.5), squeeze=False, sharey="row")
     for c, (lab, f) in enumerate(fits.items()):
@@ -59,8 +50,5 @@ def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, s
                              fontsize=9)
         axes[0, c].legend(fontsize=7, loc="upper right")
         axes[-1, c].set_xlabel("time [s]")
-    fig.tight_layout()
-    files["imu_residuals_time"] = f"{prefix}imu_residuals_time.png"
-    fig.savefig(out_dir / files["imu_residuals_time"], dpi=110)
-    plt.close(fig)
+    files["imu_residuals_time"] = save_figure(fig, out_dir / f"{prefix}imu_residuals_time.png")
     return files

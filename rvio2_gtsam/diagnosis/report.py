@@ -32,6 +32,7 @@ from factors.effects import get_effect
 from ..estimator.model import Model
 from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests
 from .explanations import explanation
+from .figures import pyplot, save_figure
 from .recording import FitRecord
 from .residuals import figures as residual_figures
 from .residuals import signature
@@ -144,18 +145,10 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
     return out
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
 
 def effect_figure(d: Diagnosis, path: Path) -> None:
     """−log10 p of every candidate, observable or not, with the Bonferroni threshold."""
-    plt = _plt()
+    plt = pyplot()
     tests = d.candidates.tests
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(tests) + 1.4))
     names = [t.name for t in tests][::-1]
@@ -171,14 +164,12 @@ def effect_figure(d: Diagnosis, path: Path) -> None:
     ax.set_xlabel("−log10 p (Wald test of the refit's estimate; capped at 60); dashed: Bonferroni threshold")
     ax.set_title("effect tests: red = finding, blue = observable, gray = unobservable or diverged", fontsize=8)
     ax.tick_params(labelsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def estimate_figure(d: Diagnosis, path: Path) -> None:
     """The added parameter's estimate ± 3σ over time, with its truth when known (Fig. 4 style)."""
-    plt = _plt()
+    plt = pyplot()
     name = d.after_name
     e = get_effect(name)
     res = d.after.result
@@ -205,9 +196,7 @@ def estimate_figure(d: Diagnosis, path: Path) -> None:
             ax.legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"{name} added: estimate ± 3σ over time", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _html(d: Diagnosis, js: dict, figs: dict) -> str:

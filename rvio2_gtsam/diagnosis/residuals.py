@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import pyplot, save_figure
 from .recording import FitRecord
 
 OUTLIER_PX = 25.0  # observations with a larger residual are left out of the averages (bad tracks)
@@ -82,19 +83,11 @@ def _apparent_tau(r, v, sel):
     return -y.sum() / max(s2.sum(), 1e-12)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
 
 def _components_figure(fits, labels, split, names, xlabel, title, path) -> str:
     """Residuals split along/across a direction, binned against a scalar, per fit: ``split(uv, r,
     v)`` gives (scalar x, direction (N,2), bin edges). Left: mean components; right: RMS."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for lab in labels:
         uv, r, v = _obs(fits[lab])
@@ -117,16 +110,14 @@ def _components_figure(fits, labels, split, names, xlabel, title, path) -> str:
     for a in ax:
         a.set_xlabel(xlabel)
         a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return Path(path).name
 
 
 def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "") -> dict[str, str]:
     """Write the residual figures of each fit (``{label: fit}``, drawn side by side) under
     ``out_dir``; returns ``{figure name: file name}``."""
-    plt = _plt()
+    plt = pyplot()
     out_dir = Path(out_dir)
     labels = list(fits)
     n = len(labels)
@@ -162,10 +153,7 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
                      fontsize=8)
         ax.set_xlabel("u [px]")
         ax.set_ylabel("v [px]")
-    fig.tight_layout()
-    files["residual_field"] = f"{prefix}residual_field.png"
-    fig.savefig(out_dir / files["residual_field"], dpi=110)
-    plt.close(fig)
+    files["residual_field"] = save_figure(fig, out_dir / f"{prefix}residual_field.png")
 
     # 2. apparent time offset vs image row
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -190,10 +178,7 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
     ax[1].set_ylabel("RMS residual per coordinate [px]")
     for a in ax:
         a.legend(fontsize=7)
-    fig.tight_layout()
-    files["residual_vs_row"] = f"{prefix}residual_vs_row.png"
-    fig.savefig(out_dir / files["residual_vs_row"], dpi=110)
-    plt.close(fig)
+    files["residual_vs_row"] = save_figure(fig, out_dir / f"{prefix}residual_vs_row.png")
 
     # 3. radial residual vs radius
     rmax = float(np.hypot(max(camera.cu, W - camera.cu), max(camera.cv, H - camera.cv)))
@@ -240,10 +225,7 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
     axes[1, 0].set_ylabel("whitened IMU velocity residual")
     fig.suptitle("IMU residuals per axis (gyro intrinsics / g-sensitivity / accel intrinsics grow with these)",
                  fontsize=9)
-    fig.tight_layout()
-    files["imu_residuals"] = f"{prefix}imu_residuals.png"
-    fig.savefig(out_dir / files["imu_residuals"], dpi=110)
-    plt.close(fig)
+    files["imu_residuals"] = save_figure(fig, out_dir / f"{prefix}imu_residuals.png")
 
     # 6. innovations over time: χ²/dof of the landmarks processed per step, and the gated fraction
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -273,10 +255,7 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "")
     ax[1].axhline(0.05, color="k", lw=0.6, ls="--")
     for a in ax:
         a.legend(fontsize=7)
-    fig.tight_layout()
-    files["innovations"] = f"{prefix}innovations.png"
-    fig.savefig(out_dir / files["innovations"], dpi=110)
-    plt.close(fig)
+    files["innovations"] = save_figure(fig, out_dir / f"{prefix}innovations.png")
 
     # 7. whitened χ² per term over time against its two-sided 95% bounds (camera per second, IMU per step)
     files["chi2_per_term"] = _chi2_over_time(fits, labels, out_dir / f"{prefix}chi2_per_term.png")
@@ -289,7 +268,7 @@ def _chi2_over_time(fits, labels, path) -> str:
     test, the band shows the noise model's scale)."""
     from scipy.stats import chi2
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
     for lab in labels:
         rec = fits[lab]
@@ -324,9 +303,7 @@ def _chi2_over_time(fits, labels, path) -> str:
                     "the smoother's IMU χ² is in summary.json chi2_by_term (floor 1e-6)", fontsize=7)
     for a in ax:
         a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return Path(path).name
 
 
@@ -337,7 +314,7 @@ def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
     smoother result's ``extra["chi2_terms"]`` (t_s, term, chi2, dim per factor)."""
     from scipy.stats import chi2
 
-    plt = _plt()
+    plt = pyplot()
     t, kind, c, d = (np.asarray(terms[k]) for k in ("t_s", "term", "chi2", "dim"))
     names = [n for n in ("camera", "imu", "composition", "position", "prior") if np.any(kind == n)]
     fig, axes = plt.subplots(1, len(names), figsize=(4.0 * len(names), 3.4), squeeze=False)
@@ -363,7 +340,5 @@ def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
     fig.suptitle("per term, dim = its rows; the variables that absorb part of a term's residual are "
                  "subtracted only for the whole graph (summary.json dof): an IMU factor meets as many new "
                  "variables as it has rows, so its χ²/dim sits far below 1", fontsize=7)
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, rect=(0, 0, 1, 0.9))
     return Path(path).name
