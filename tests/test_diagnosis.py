@@ -13,10 +13,10 @@ import pytest
 from scipy.stats import chi2
 
 from factors.effects import EFFECT_NAMES
-from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, log10_chi2_sf, rank,
-                                                run_effect_tests)
+from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, likelihood_ratio, log10_chi2_sf,
+                                                rank, run_effect_tests)
 from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
-from rvio2_gtsam.diagnosis.recording import RecordingFilter
+from rvio2_gtsam.diagnosis.recording import FitRecord, LandmarkRecord, RecordingFilter
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.filter.srf import SquareRootFilter
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
@@ -32,6 +32,30 @@ def _rvio2(*args, timeout=600):
 
 
 # ------------------------------------------------------------------------------ fast unit tests
+def _record(keys, nll, positions=None):
+    """A FitRecord holding only landmark innovations ``keys`` with d² = ``nll`` (log det S = 0)."""
+    n = len(keys)
+    z = np.zeros(n)
+    lm = LandmarkRecord(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
+                        np.asarray(nll, float), np.full(n, 3), np.ones(n, bool), np.zeros(n, int), z,
+                        np.asarray(keys, int).reshape(n, 3))
+    return FitRecord(None, lm, None, position_nll=positions or {})
+
+
+def test_likelihood_ratio_uses_the_common_innovations_and_the_laplace_term():
+    base = _record([(1, 0, 4), (2, 0, 5), (3, 1, 6)], [10.0, 20.0, 30.0], {7: (4.0, 3, 1.0)})
+    refit = _record([(2, 0, 5), (3, 1, 6), (4, 2, 7)], [15.0, 5.0, 99.0], {7: (1.0, 3, 1.0)})
+    P0 = np.diag([4.0, 9.0])
+    # same posterior as prior and d = 0: the Laplace term vanishes; (1,0,4) and (4,2,7) are not common
+    lr, lp, frac = likelihood_ratio(base, refit, np.zeros(2), P0, P0)
+    assert lr == pytest.approx((20 + 30 + 5) - (15 + 5 + 2)) and frac == pytest.approx(3 / 4)
+    assert lp == pytest.approx(log10_chi2_sf(lr, 2))
+    # a tighter posterior and an estimate away from nominal: + log(det P0 / det P) + dᵀ P0⁻¹ d
+    d, P = np.array([1.0, -3.0]), np.diag([0.04, 0.09])
+    lr2, _, _ = likelihood_ratio(base, refit, d, P0, P)
+    assert lr2 == pytest.approx(lr + math.log(36.0 / 0.0036) + 1 / 4 + 9 / 9)
+
+
 def test_log10_p_is_accurate_and_finite_beyond_underflow():
     for x, k in [(3.0, 1), (30.0, 3), (400.0, 6), (1200.0, 9)]:
         assert log10_chi2_sf(x, k) == pytest.approx(chi2.logsf(x, k) / math.log(10), rel=1e-3)

@@ -70,3 +70,6 @@ def test_diagnosis_names_the_effect_in_foreign_data(tmp_path):
     assert first["name"] == "time_offset" and first["finding"] and first["p_value"] < 1e-3
     assert abs(first["estimate"][0] - 0.01) < 3 * first["sigma"][0]
     assert "truth" not in first  # nothing but the measurements was given
+    # the likelihood-ratio test of the same refit agrees that the offset is there
+    lr = first["likelihood_ratio"]
+    assert lr["log10_p"] < -10 and lr["common_fraction"] > 0.9

@@ -36,6 +36,12 @@ fit's ungated χ²/dof is inside ``CHI2_BAND`` (see ``consistency_band``).
 A refit that fits the data worse than the base fit has diverged (``diverged``: the models are
 nested, so this is a failure of the filter's linearization, not evidence); it is never a finding.
 
+A second test of the same refit, reported next to it: the **likelihood-ratio test**
+(``likelihood_ratio``), from the filter's prediction-error log-likelihood of the two fits on the
+measurements both used. Wald and LR are asymptotically equivalent under the null; the Wald test
+decides (it needs only the refit's marginal; the LR sum depends on which landmarks both fits
+triangulated), and a large gap between the two flags a refit whose linearization is doubtful.
+
 Ranking (most evident first): observable effects before unobservable ones, healthy refits before
 diverged ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
@@ -116,6 +122,10 @@ class EffectTest:
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
     error: str | None = None
     seconds: float = float("nan")
+    # likelihood-ratio test by refitting (the same refit): see likelihood_ratio()
+    lr_statistic: float = float("nan")
+    lr_log10_p: float = float("nan")
+    lr_common_fraction: float = float("nan")  # share of the base fit's innovations both fits used
 
 
 @dataclass
@@ -175,8 +185,9 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
         return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=not progress))
 
 
-def wald_test(name: str, model: Model, refit: FitRecord, dataset=None) -> EffectTest:
-    """Wald test of effect ``name`` in ``refit`` (which holds it) against its nominal value."""
+def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
+    """Wald test of effect ``name`` in ``refit`` (which holds it) against its nominal value; with
+    the ``base`` fit also the likelihood-ratio test of the same refit."""
     from ..estimator.run import ate_against_groundtruth
 
     e = get_effect(name)
@@ -194,10 +205,38 @@ def wald_test(name: str, model: Model, refit: FitRecord, dataset=None) -> Effect
                    sigma_ratio=ratio.tolist(), chi2_per_dof=float(res.chi2_per_dof),
                    chi2_per_dof_ungated=refit.chi2_per_dof_ungated, gated_fraction=refit.gated_fraction,
                    seconds=refit.seconds)
+    if base is not None:
+        t.lr_statistic, t.lr_log10_p, t.lr_common_fraction = likelihood_ratio(
+            base, refit, d, np.diag(np.asarray(e.prior_sigma, dtype=float) ** 2 * np.ones(e.dim)), P)
     if dataset is not None:
         a = ate_against_groundtruth(res, dataset)
         t.ate_m = None if a is None else float(a.rmse_m)
     return t
+
+
+def likelihood_ratio(base: FitRecord, refit: FitRecord, d: np.ndarray, P0: np.ndarray,
+                     P: np.ndarray) -> tuple[float, float, float]:
+    """Likelihood-ratio test of the refit (effect added) against the base fit.
+
+    The filter's log-likelihood is the sum over its innovations ν ~ N(0, S) (the prediction-error
+    decomposition): −2 log p(z) = Σ (νᵀ S⁻¹ ν + log det S) + const. Both fits see the same
+    measurements, but triangulation and the χ² gate can drop different landmarks, so the sum is
+    taken over the innovations both fits produced (matched by feature id and images, or by the
+    position stamp), gated or not. For the refit this is the *marginal* likelihood, the effect
+    integrated over its prior N(θ₀, P₀); the maximized likelihood the LR test needs follows by
+    Laplace's approximation (exact for a linear-Gaussian model, P₀ wide against the posterior P)::
+
+        −2 log L(θ̂) = −2 log p(z) − log(det P₀ / det P) − dᵀ P₀⁻¹ d,     d = θ̂ − θ₀
+
+    so ``LR = (−2 log p)_base − (−2 log p)_refit + log(det P₀/det P) + dᵀP₀⁻¹d ~ χ²(dim)`` when the
+    effect is absent (nested models, Wilks). Returns ``(LR, log10 p, common fraction)``."""
+    a, b = base.innovation_nll(), refit.innovation_nll()
+    common = [k for k in a if k in b and a[k][1] == b[k][1] and np.isfinite(a[k][0]) and np.isfinite(b[k][0])]
+    if not common:
+        return float("nan"), float("nan"), 0.0
+    occam = float(np.linalg.slogdet(P0)[1] - np.linalg.slogdet(P)[1] + d @ np.linalg.solve(P0, d))
+    lr = float(sum(a[k][0] for k in common) - sum(b[k][0] for k in common)) + occam
+    return lr, log10_chi2_sf(max(lr, 0.0), len(d)), len(common) / max(len(a), 1)
 
 
 def diverged(base: FitRecord, refit: FitRecord) -> bool:
@@ -243,7 +282,7 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
             tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=f))
             continue
         refits[name] = f
-        t = wald_test(name, model, f, dataset)
+        t = wald_test(name, model, f, dataset, base=base)
         t.diverged = diverged(base, f)
         tests.append(t)
     threshold = alpha / max(len(names), 1)

@@ -15,7 +15,11 @@ in its estimate; it additionally keeps, for every landmark that reaches the upda
   single 3-D point can explain, what remains is the signature of the missing effect;
 - the whitened IMU residual of each step at the updated state (``terms.imu_rows``), with the mean
   measured angular rate and specific force of the interval;
-- at the end, the full marginal covariance of each effect block (for the Wald test).
+- at the end, the full marginal covariance of each effect block (for the Wald test);
+- for the likelihood-ratio test, every innovation's ``d² + log det S`` (its −2 log-likelihood up
+  to a constant: the prediction-error decomposition) keyed by what it measures (landmark:
+  feature id, first and last image; position: its stamp), so that two fits are compared on the
+  measurements both used.
 
 One deliberate difference from the plain filter: with ``gyro_g_sensitivity`` in the model the
 initial prior on the gyro bias is widened (``init_prior``), because the rest initialization
@@ -50,6 +54,8 @@ class LandmarkRecord:
     dof: np.ndarray  # (L,) rows after the nullspace projection (2M − 3)
     accepted: np.ndarray  # (L,) bool: passed the χ² gate
     step: np.ndarray  # (L,) image index at which it was processed
+    logdet: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (L,) log det S of the innovation
+    key: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))  # (L,3) feature id, first, last image
 
 
 @dataclass
@@ -72,6 +78,16 @@ class FitRecord:
     imu: ImuRecord
     effect_cov: dict = field(default_factory=dict)  # name -> (dim, dim) final marginal covariance
     seconds: float = float("nan")
+    position_nll: dict = field(default_factory=dict)  # stamp [ns] -> (d², dof, log det S) of each position innovation
+
+    def innovation_nll(self) -> dict:
+        """``{key: (d² + log det S, dof)}`` of every innovation (landmarks, gated or not, and
+        positions): −2 log-likelihood up to a constant, by the prediction-error decomposition."""
+        lm = self.landmarks
+        out = {("landmark", *map(int, k)): (float(d + ld), int(n))
+               for k, d, ld, n in zip(lm.key, lm.d2, lm.logdet, lm.dof)}
+        out.update({("position", int(t)): (float(d + ld), int(n)) for t, (d, n, ld) in self.position_nll.items()})
+        return out
 
     @property
     def chi2_gated(self) -> tuple[float, int]:
@@ -105,6 +121,7 @@ class RecordingFilter(SquareRootFilter):
         self._obs: list[tuple] = []
         self._lm: list[tuple] = []
         self._imu: list[tuple] = []
+        self._pos: dict = {}
 
     def init_prior(self, sigmas: np.ndarray) -> None:
         """The filter's prior, with one correction when the model holds ``gyro_g_sensitivity``:
@@ -125,13 +142,17 @@ class RecordingFilter(SquareRootFilter):
             sigmas[cols] = np.hypot(sigmas[cols], at_rest)
         super().init_prior(sigmas)
 
-    def _landmark_tested(self, track, r, d2, dof, accepted) -> None:
+    def _landmark_tested(self, track, r, d2, dof, accepted, S) -> None:
         n = len(self._lm)
-        self._lm.append((d2, dof, accepted, int(self.state.newest)))
+        key = (int(track.feature_id), int(track.images[0]), int(track.images[-1]))
+        self._lm.append((d2, dof, accepted, int(self.state.newest), _logdet(S), key))
         t = self.ds.images.t_ns[track.images] * 1e-9
         vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
         self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
                           r.reshape(-1, 2) * self.model.pixel_noise, vel))
+
+    def _position_tested(self, m, d2, dof, S) -> None:
+        self._pos[int(m.t_ns)] = (float(d2), int(dof), _logdet(S))
 
     def update(self, linearize) -> None:
         super().update(linearize)
@@ -158,7 +179,8 @@ class RecordingFilter(SquareRootFilter):
             cat = lambda i: np.concatenate([o[i] for o in self._obs])  # noqa: E731
             lmk = LandmarkRecord(cat(0), cat(1), cat(2), cat(3), cat(4),
                                  np.array([x[0] for x in self._lm]), np.array([x[1] for x in self._lm]),
-                                 np.array([x[2] for x in self._lm], dtype=bool), np.array([x[3] for x in self._lm]))
+                                 np.array([x[2] for x in self._lm], dtype=bool), np.array([x[3] for x in self._lm]),
+                                 np.array([x[4] for x in self._lm]), np.array([x[5] for x in self._lm], dtype=int))
         else:
             z2, z1 = np.zeros((0, 2)), np.zeros(0)
             lmk = LandmarkRecord(z1.astype(int), z1.astype(int), z2, z2, z2, z1, z1.astype(int),
@@ -168,7 +190,13 @@ class RecordingFilter(SquareRootFilter):
                             np.array([x[2] for x in self._imu]), np.array([x[3] for x in self._imu]))
         else:
             imu = ImuRecord(np.zeros(0, int), np.zeros((0, 15)), np.zeros((0, 3)), np.zeros((0, 3)))
-        return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0)
+        return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0, dict(self._pos))
+
+
+def _logdet(S: np.ndarray) -> float:
+    """log det of an innovation covariance (symmetric positive definite)."""
+    sign, ld = np.linalg.slogdet(np.asarray(S, dtype=float))
+    return float(ld) if sign > 0 else float("nan")
 
 
 def fit(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options) -> FitRecord:

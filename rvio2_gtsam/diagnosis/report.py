@@ -111,6 +111,8 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                  "log10_p": _f(t.log10_p), "nominal": list(map(float, t.nominal)),
                  "sigma_ratio": list(map(float, t.sigma_ratio)), "finding": bool(t.finding),
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged),
+                 "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
+                                      "common_fraction": _f(t.lr_common_fraction)},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
                            "gated_fraction": _f(t.gated_fraction), "ate_m": _f(t.ate_m), "seconds": _f(t.seconds)},
                  "error": t.error}
@@ -199,6 +201,13 @@ def estimate_figure(d: Diagnosis, path: Path) -> None:
     save_figure(fig, path)
 
 
+def _lr_text(e: dict) -> str:
+    lr = e.get("likelihood_ratio") or {}
+    if lr.get("statistic") is None:
+        return "–"
+    return f"{lr['statistic']:.4g} ({lr['log10_p']:.1f})" if lr.get("log10_p") is not None else f"{lr['statistic']:.4g}"
+
+
 def _html(d: Diagnosis, js: dict, figs: dict) -> str:
     esc = html.escape
     c = d.candidates
@@ -212,7 +221,8 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
         flag = "finding" if e["finding"] else ("unobservable" if not e["observable"] else
                                                 ("diverged" if e["diverged"] else ""))
         rows.append(f"<tr class='{flag}'><td>{i}</td><td><b>{esc(e['name'])}</b></td><td>{e['statistic'] or 0:.4g}</td>"
-                    f"<td>{e['dof']}</td><td>{ptxt}</td><td>{'yes' if e['observable'] else 'no'}</td><td>{flag}</td>"
+                    f"<td>{e['dof']}</td><td>{ptxt}</td><td>{_lr_text(e)}</td>"
+                    f"<td>{'yes' if e['observable'] else 'no'}</td><td>{flag}</td>"
                     f"<td>{esc(est)}</td><td>{esc(truth)}</td>"
                     f"<td>{(e['refit']['chi2_per_dof'] or float('nan')):.3f}{' ✓' if e['explains_data'] else ''}</td></tr>")
     expl = "".join(f"<li><b>{esc(e['name'])}</b>: {esc(e['explanation'])}</li>" for e in js["effects"])
@@ -248,7 +258,10 @@ td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px}}tr.finding{{backgro
 test of the final estimate against the nominal value with the refit's posterior covariance (χ², dof = dimension).
 A finding needs p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates) and an observable
 parameter (posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component). Files: <a href='diagnosis.json'>diagnosis.json</a>.</p>
+<p>The likelihood-ratio column refits nothing new: it compares the two fits' prediction-error log-likelihoods on the
+landmarks and positions both used (statistic, log10 p).</p>
 <h2>Effect tests (most evident first)</h2><table><tr><th>#</th><th>effect</th><th>Wald χ²</th><th>dof</th><th>p</th>
+<th>LR χ² (log10 p)</th>
 <th>observable</th><th></th><th>estimate ± σ</th><th>truth</th><th>χ²/dof of the refit (✓ inside the band)</th></tr>{''.join(rows)}</table>
 {before_after}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
 
@@ -285,7 +298,7 @@ def summary_lines(js: dict) -> list[str]:
         lp = e.get("log10_p")
         mark = "FINDING" if e["finding"] else ("unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")
         lines.append(f"  {i:2d}. {e['name']:22s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
-                     f"log10 p={lp if lp is None else round(lp, 1)} {mark}")
+                     f"log10 p={lp if lp is None else round(lp, 1)} LR={_lr_text(e)} {mark}")
     if "after" in js:
         a = js["after"]
         lines.append(f"after adding {a['added']}: chi2/dof {a['chi2_per_dof']:.3f} (gated {a['chi2_per_dof_gated']:.3f}), "

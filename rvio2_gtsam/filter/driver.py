@@ -172,7 +172,7 @@ class RobocentricFilter:
             S = self.innovation_covariance(J2)
             d2 = float(r2 @ np.linalg.solve(S, r2))
             accepted = d2 <= _gate(len(r2))
-            self._landmark_tested(track, r, d2, len(r2), accepted)
+            self._landmark_tested(track, r, d2, len(r2), accepted, S)
             if not accepted:
                 self.skipped["chi2_gate"] += 1
                 continue
@@ -183,10 +183,14 @@ class RobocentricFilter:
             batch.accepted.append((track, lam, r2, J2))
         return batch
 
-    def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool) -> None:
+    def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool, S: np.ndarray) -> None:
         """Called with every landmark that reached the χ² gate: its whitened residual ``r`` (before
-        λ is eliminated), its projected ``d²`` with ``dof`` and the gate's verdict. Nothing here;
-        the diagnosis records them (diagnosis/recording.py)."""
+        λ is eliminated), its projected ``d²`` with ``dof``, the gate's verdict and the innovation
+        covariance ``S``. Nothing here; the diagnosis records them (diagnosis/recording.py)."""
+
+    def _position_tested(self, m, d2: float, dof: int, S: np.ndarray) -> None:
+        """Called with every position measurement ``m`` used: its innovation ``d²`` with ``dof`` and
+        covariance ``S``. Nothing here; the diagnosis records them (diagnosis/recording.py)."""
 
     def _step(self, k: int) -> None:
         st, model = self.state, self.model
@@ -221,7 +225,9 @@ class RobocentricFilter:
                 self.skipped["position_outside_imu"] += 1
                 continue
             S = self.innovation_covariance(J)
-            self.pos_nis += float(r @ np.linalg.solve(S, r))
+            d2 = float(r @ np.linalg.solve(S, r))
+            self._position_tested(m, d2, len(r), S)
+            self.pos_nis += d2
             self.pos_dof += len(r)
             self.pos_innovation.append(r * self.model.position_noise)
             batch.accepted.append((m, r, J))
