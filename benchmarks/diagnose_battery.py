@@ -89,6 +89,14 @@ def two(args) -> list[str]:
                      f"{d.candidates.consistent}; first ranked {first.name} (p {_lp(first)}, finding {first.finding}, "
                      f"estimate {np.round(first.estimate, 5).tolist()} ± {np.round(first.sigma, 5).tolist()})")
         print(lines[-1], flush=True)
+        truth = _truth(sim)
+        for name in model.effects:  # the effects the model already holds: their estimates in this fit
+            est = np.asarray(d.base.result.effects[name][-1], float)
+            sig = np.sqrt(np.diag(d.base.effect_cov[name]))
+            z = np.abs(est - np.asarray(truth[name])) / sig
+            lines.append(f"  - holds {name}: {np.round(est, 6).tolist()} ± {np.round(sig, 6).tolist()} "
+                         f"(truth {np.round(truth[name], 6).tolist()}, max |est−truth|/σ {z.max():.2f}); ATE {d.ate_base:.4f} m")
+            print(lines[-1], flush=True)
         if d.after_name is None:
             break
         model = model.with_effect(d.after_name)

@@ -47,12 +47,15 @@ def load(start, end):
 
 
 def diag_table(js) -> list[str]:
-    rows = ["| rank | effect | Wald χ² | dof | log10 p | observable | finding | estimate ± σ | σ_post/σ_prior (max) | refit χ²/dof |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| rank | effect | Wald χ² | dof | log10 p | LR χ² | observable | finding | plausible | estimate ± σ | "
+            "σ_post/σ_prior (max) | refit χ²/dof |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for i, e in enumerate(js["effects"], 1):
         est = ", ".join(f"{v:.4g} ± {s:.2g}" for v, s in zip(e["estimate"], e["sigma"]))
+        lr = (e.get("likelihood_ratio") or {}).get("statistic")
         rows.append(f"| {i} | `{e['name']}` | {e['statistic']:.4g} | {e['dof']} | {e['log10_p']:.1f} | "
-                    f"{'yes' if e['observable'] else 'no'} | {'**yes**' if e['finding'] else 'no'} | {est} | "
+                    f"{'–' if lr is None else f'{lr:.4g}'} | "
+                    f"{'yes' if e['observable'] else 'no'} | {'**yes**' if e['finding'] else 'no'} | "
+                    f"{'yes' if e.get('plausible', True) else '**no**'} | {est} | "
                     f"{max(e['sigma_ratio']):.2f} | {e['refit']['chi2_per_dof']:.3f} |")
     return rows
 

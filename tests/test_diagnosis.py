@@ -70,8 +70,9 @@ def test_ranking_observable_first_then_p_then_fit():
          EffectTest("c", 1, log10_p=-40, observable=True, chi2_per_dof_ungated=3.0),
          EffectTest("d", 1, log10_p=-40, observable=True, chi2_per_dof_ungated=1.0),
          EffectTest("e", 1, log10_p=-90, observable=True, diverged=True, chi2_per_dof_ungated=5.0),
-         EffectTest("f", 1, error="ValueError: x")]
-    assert [x.name for x in rank(t)] == ["d", "c", "b", "e", "a", "f"]
+         EffectTest("f", 1, error="ValueError: x"),
+         EffectTest("g", 1, log10_p=-80, observable=True, plausible=False, chi2_per_dof_ungated=1.0)]
+    assert [x.name for x in rank(t)] == ["d", "c", "b", "g", "e", "a", "f"]
 
 
 def test_band_and_explanations():

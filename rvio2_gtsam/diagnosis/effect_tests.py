@@ -42,8 +42,16 @@ measurements both used. Wald and LR are asymptotically equivalent under the null
 decides (it needs only the refit's marginal; the LR sum depends on which landmarks both fits
 triangulated), and a large gap between the two flags a refit whose linearization is doubtful.
 
+Plausibility. The prior σ of each effect (``Effect.prior_sigma``) is the size of a realistic
+error of that calibration parameter; the hidden magnitudes of the studies are ≤ 1 prior σ. A refit
+whose estimate lies more than ``PLAUSIBLE_PRIOR_SIGMAS = 4`` prior σ from nominal on some component
+(a gyro misalignment of 0.24 rad, a 13 % accelerometer scale) is ``"plausible": false``: the data
+want the parameter, but at a value no sensor of this kind has, so the effect is absorbing a misfit
+of another kind (on EuRoC MH_01 the IMU intrinsics absorb the Leica's 137 ms time offset). It
+stays a finding (the model is inconsistent either way) and is ranked after the plausible ones.
+
 Ranking (most evident first): observable effects before unobservable ones, healthy refits before
-diverged ones, then by p-value
+diverged ones, plausible estimates before implausible ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
 refit's ungated χ²/dof (the effect that explains the data better first).
 """
@@ -68,6 +76,7 @@ from .recording import FitRecord, fit
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
+PLAUSIBLE_PRIOR_SIGMAS = 4.0  # an estimate farther than this many prior σ from nominal is implausible
 RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
 
 
@@ -120,6 +129,7 @@ class EffectTest:
     finding: bool = False
     explains_data: bool = False  # the refit's ungated χ²/dof is inside the consistency band
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
+    plausible: bool = True  # every component within PLAUSIBLE_PRIOR_SIGMAS prior σ of the nominal value
     error: str | None = None
     seconds: float = float("nan")
     # likelihood-ratio test by refitting (the same refit): see likelihood_ratio()
@@ -204,7 +214,8 @@ def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: Fit
                    estimate=theta.tolist(), sigma=sig.tolist(), nominal=theta0.tolist(),
                    sigma_ratio=ratio.tolist(), chi2_per_dof=float(res.chi2_per_dof),
                    chi2_per_dof_ungated=refit.chi2_per_dof_ungated, gated_fraction=refit.gated_fraction,
-                   seconds=refit.seconds)
+                   seconds=refit.seconds,
+                   plausible=bool(np.all(np.abs(d) <= PLAUSIBLE_PRIOR_SIGMAS * e.prior_sigma)))
     if base is not None:
         t.lr_statistic, t.lr_log10_p, t.lr_common_fraction = likelihood_ratio(
             base, refit, d, np.diag(np.asarray(e.prior_sigma, dtype=float) ** 2 * np.ones(e.dim)), P)
@@ -253,13 +264,13 @@ def diverged(base: FitRecord, refit: FitRecord) -> bool:
 
 
 def rank(tests: list[EffectTest]) -> list[EffectTest]:
-    """Observable first, then healthy refits before diverged ones, then smallest p (log10_p),
-    then the best refit (ungated χ²/dof)."""
+    """Observable first, then healthy refits before diverged ones, then plausible estimates before
+    implausible ones, then smallest p (log10_p), then the best refit (ungated χ²/dof)."""
     def key(t):
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        return (failed, not t.observable, t.diverged, round(lp, 6), cd)
+        return (failed, not t.observable, t.diverged, not t.plausible, round(lp, 6), cd)
 
     return sorted(tests, key=key)
 

@@ -110,7 +110,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                  "explanation": explanation(t.name, t.observable, t.finding),
                  "log10_p": _f(t.log10_p), "nominal": list(map(float, t.nominal)),
                  "sigma_ratio": list(map(float, t.sigma_ratio)), "finding": bool(t.finding),
-                 "explains_data": bool(t.explains_data), "diverged": bool(t.diverged),
+                 "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
                                       "common_fraction": _f(t.lr_common_fraction)},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
@@ -119,6 +119,12 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
         if t.diverged:
             entry["explanation"] += (" The refit with this effect fits the data worse than the model without it, "
                                      "so the filter diverged: not evidence either way.")
+        if not t.plausible and t.error is None:
+            e = get_effect(t.name)
+            far = float(np.max(np.abs(np.subtract(t.estimate, t.nominal))) / e.prior_sigma)
+            entry["explanation"] += (f" Implausible: the estimate is {far:.0f} prior σ from the nominal value, beyond what "
+                                     "a sensor of this kind shows; the effect most likely absorbs a misfit of another "
+                                     "kind (look at the effects ranked above it).")
         if d.truth is not None and t.name in d.truth:
             entry["truth"] = d.truth[t.name].tolist()
         effects.append(entry)
@@ -218,8 +224,8 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
         ptxt = f"{p:.2e}" if p and p > 0 else (f"1e{lp:.0f}" if lp is not None else "–")
         est = ", ".join(f"{v:.5g} ± {s:.2g}" for v, s in zip(e["estimate"], e["sigma"]))
         truth = ", ".join(f"{v:.5g}" for v in e["truth"]) if "truth" in e else ""
-        flag = "finding" if e["finding"] else ("unobservable" if not e["observable"] else
-                                                ("diverged" if e["diverged"] else ""))
+        flag = ("finding" if e["plausible"] else "finding (implausible)") if e["finding"] else (
+            "unobservable" if not e["observable"] else ("diverged" if e["diverged"] else ""))
         rows.append(f"<tr class='{flag}'><td>{i}</td><td><b>{esc(e['name'])}</b></td><td>{e['statistic'] or 0:.4g}</td>"
                     f"<td>{e['dof']}</td><td>{ptxt}</td><td>{_lr_text(e)}</td>"
                     f"<td>{'yes' if e['observable'] else 'no'}</td><td>{flag}</td>"
@@ -296,7 +302,8 @@ def summary_lines(js: dict) -> list[str]:
              f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
     for i, e in enumerate(js["effects"], 1):
         lp = e.get("log10_p")
-        mark = "FINDING" if e["finding"] else ("unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")
+        mark = ("FINDING" + ("" if e["plausible"] else " (implausible)")) if e["finding"] else (
+            "unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")
         lines.append(f"  {i:2d}. {e['name']:22s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
                      f"log10 p={lp if lp is None else round(lp, 1)} LR={_lr_text(e)} {mark}")
     if "after" in js:
