@@ -243,3 +243,38 @@ def test_mh01_full_lever_arm_within_1cm(tmp_path):
     assert s["ate_m"] < 0.1, s["ate_m"]  # in the Leica's W, step by step (0.56 m in the drifting G)
     s8 = _mh01_run(tmp_path / "s8", 200, "--position-noise", "0.008")  # χ²/dof ≈ 1 (IMU model error included)
     assert 0.8 < s8["chi2_per_dof"] < 1.25, s8["chi2_per_dof"]
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_mh01_base_model_diagnosis_ranks_the_position_effects_first(tmp_path):
+    """`rvio2 diagnose` on the whole of MH_01 from its rest period with the base model (lever arm
+    0, offset 0): inconsistent, and the two position effects ranked first; the IMU intrinsics,
+    significant too, have implausible estimates (docs/diagnosis.md) and rank after them."""
+    d = shared_path("euroc_mh01")
+    out = tmp_path / "diag"
+    p = subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", "diagnose", str(d), "--groundtruth",
+                        str(d / "groundtruth_pose.txt"), "--start", "22", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-2000:]
+    js = json.loads((out / "diagnosis.json").read_text())
+    assert js["consistent"] is False
+    first_two = [e["name"] for e in js["effects"][:2]]
+    assert set(first_two) == {"position_time_offset", "position_lever_arm"}, [e["name"] for e in js["effects"]]
+    assert all(e["finding"] and e["plausible"] for e in js["effects"][:2])
+    t_p = next(e for e in js["effects"] if e["name"] == "position_time_offset")["estimate"][0]
+    assert -0.16 < t_p < -0.12, t_p
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_mh01_chosen_noise_levels_give_chi2_near_one(tmp_path):
+    """The noise levels of docs/results/real_mh01.md: σ_p = 5 mm and the accelerometer's white noise
+    × 3 (the IMU-vs-ground-truth test bounds it by ≈ 5): χ²/dof near 1, lever arm within 1 cm."""
+    from rvio2_gtsam.io.euroc import read_T_BS
+
+    s = _mh01_run(tmp_path, 200, "--imu-noise-scale", "1,3")
+    assert 0.9 < s["chi2_per_dof"] < 1.15, s["chi2_per_dof"]
+    T = read_T_BS(shared_path("euroc_mh01", "mav0", "leica0", "sensor.yaml"))
+    assert np.linalg.norm(np.asarray(s["effects"]["position_lever_arm"]["value"]) - T[:3, 3]) < 0.01
+    assert np.sqrt(3) * s["residual_rms"]["position"] < 0.015
