@@ -175,7 +175,6 @@ def test_demo_runs(tmp_path):
     assert (tmp_path / "demo" / "diagnosis" / "report.html").is_file()
 
 
-@pytest.mark.slow
 def test_planar_motion_reproduces_the_degenerate_motions_of_tables_2_and_3():
     """Self-calibration paper Tables 2–3 on planar motion (yaw only: one rotation axis k, constant
     specific force along k, which is IMU x here): D_w entries not on k's row, T_g's column of k and the

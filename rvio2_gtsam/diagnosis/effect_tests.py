@@ -86,7 +86,7 @@ def consistency_band(dof: int) -> tuple[float, float]:
     Under a correct model the ungated innovations are χ²(dof) up to the filter's linearization;
     the sampling spread of χ²/dof (√(2/dof) ≈ 0.008 at 30 000 dof) is below the spread from the
     filter's linearization, which grows with the motion and the data length. Measured on clean
-    simulated handheld data: 0.989–1.003 (5 seeds of 8 s, docs/results/diagnosis_clean.md), 0.996
+    simulated handheld data: 0.985–1.019 (20 seeds of 6 s, docs/results/diagnosis_clean.md), 0.996
     (10 s). The band is [0.85, 1.15] widened by 4 sampling σ: loose on purpose, because the effect
     tests are the sharper detector (hidden effects at the magnitudes of docs/simulator.md give
     1.01–6.3 here, several inside the band, all found by their test); the band catches a misfit
