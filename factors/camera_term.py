@@ -168,8 +168,10 @@ def _frame_dt(frame_dt, K):
     return dt
 
 
-def _chain(uv, frames, R_rel, p_rel, K, calib: Calibration, rs: bool, frame_dt):
-    """Cumulative poses ``T_{a,n}`` (eq. 25–26 as products) and the rolling-shutter motion (§2)."""
+def _chain(uv, frames, R_rel, p_rel, K, calib: Calibration, rs: bool, frame_dt, row_rotations=None):
+    """Cumulative poses ``T_{a,n}`` (eq. 25–26 as products) and the rolling-shutter motion (§2);
+    ``row_rotations[n]`` (a ``factors.row_motion.RowRotation`` or None) corrects the chord of
+    interval ``n`` by the gyroscope's rotation inside it."""
     a, fmax = int(frames[0]), int(frames.max())
     Ra = np.tile(np.eye(3), (K + 1, 1, 1))
     pa = np.zeros((K + 1, 3))
@@ -190,11 +192,20 @@ def _chain(uv, frames, R_rel, p_rel, K, calib: Calibration, rs: bool, frame_dt):
         um, inv = np.unique(m, return_inverse=True)
         phis = so3.log(R_rel[um])[inv.reshape(-1)]  # Log R_rel[m]  (M,3)
         Rs = so3.exp(s[:, None] * phis)
+        C = np.tile(np.eye(3), (M, 1, 1))
+        c_dot = np.zeros((M, 3))
+        if row_rotations is not None:
+            for n in np.unique(m[~newest]):
+                if row_rotations[n] is None:
+                    continue
+                sel = (m == n) & ~newest
+                C[sel], c_dot[sel] = row_rotations[n].correction(s[sel])
+            Rs = Rs @ C
         pbar = p_rel[m].copy()
         if newest.any():
             pbar[newest] = R_rel[K - 1].T @ p_rel[K - 1]
         ps = s[:, None] * pbar
-        rsd = dict(m=m, newest=newest, s=s, ds_dtr=ds_dtr, phis=phis, pbar=pbar)
+        rsd = dict(m=m, newest=newest, s=s, ds_dtr=ds_dtr, phis=phis, pbar=pbar, C=C, c_dot=c_dot)
     else:
         Rs = np.tile(np.eye(3), (M, 1, 1))
         ps = np.zeros((M, 3))
@@ -204,7 +215,7 @@ def _chain(uv, frames, R_rel, p_rel, K, calib: Calibration, rs: bool, frame_dt):
 # --------------------------------------------------------------------------- residual
 def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal: Calibration,
                       sigma_px, effects=(), frame_dt=None, jacobians: bool = True, check_in_front: bool = True,
-                      lambda_only: bool = False):
+                      lambda_only: bool = False, row_rotations=None):
     """Whitened ``r = (ẑ − z)/σ`` of one landmark (eq. 29–31) and ``J = −H/σ`` (eq. 51–56)."""
     # uv (M,2) raw pixels; frames (M,) in 0..K, frames[0] the anchor; R_rel (K,3,3); p_rel (K,3);
     # lam = (φ, ψ, ρ); frame_dt (K,) image periods [s] (needed with rolling shutter, i.e. when
@@ -216,7 +227,8 @@ def landmark_residual(uv, frames, R_rel, p_rel, lam, calib: Calibration, nominal
     # check_in_front=False (an optimizer's trial step) only if a point is exactly in a camera plane,
     # so that a step through a camera gets a large residual with valid Jacobians and is refused.
     # lambda_only: only r and J_lam (J_R, J_p None, J_eff empty): what triangulation needs.
-    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, effects, frame_dt)
+    # row_rotations: (K,) factors.row_motion.RowRotation or None per interval (rolling shutter only).
+    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, effects, frame_dt, row_rotations)
     return _evaluate(geo, lam, calib, nominal, jacobians, check_in_front, lambda_only)
 
 
@@ -238,7 +250,8 @@ class _Geometry(NamedTuple):
     rsd: dict | None
 
 
-def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, frame_dt) -> _Geometry:
+def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, frame_dt,
+             row_rotations=None) -> _Geometry:
     """Input checks and the chain of poses (eq. 25–26) of :func:`landmark_residual`."""
     uv, frames, R_rel, p_rel, K = _check_inputs(uv, frames, R_rel, p_rel)
     effects = tuple(effects)
@@ -256,7 +269,7 @@ def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, fr
     if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(R_rel)) and np.all(np.isfinite(p_rel))):
         raise LandmarkRejected("non-finite λ, pixels or poses")
     rs = calib.t_r != 0 or "rolling_shutter" in effects
-    a, Ra, pa, Rs, ps, rsd = _chain(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt)
+    a, Ra, pa, Rs, ps, rsd = _chain(uv, frames, R_rel, p_rel, K, calib, rs, frame_dt, row_rotations)
     return _Geometry(uv, frames, R_rel, K, effects, sigma, rs, a, Ra, pa, Rs, ps, rsd)
 
 
@@ -311,9 +324,11 @@ def _evaluate(geo: _Geometry, lam, calib: Calibration, nominal: Calibration, jac
     if rs:
         m, newest, s, phis, pbar = rsd["m"], rsd["newest"], rsd["s"], rsd["phis"], rsd["pbar"]
         RsT = np.transpose(Rs, (0, 2, 1))
-        # R_s = Exp(s Log R): right perturbation δ of R moves R_s by s J_r(sφ) J_r⁻¹(φ) δ
+        CT = np.transpose(rsd["C"], (0, 2, 1))
+        # R_s = Exp(s Log R) C: right perturbation δ of R moves Exp(s Log R) by s J_r(sφ) J_r⁻¹(φ) δ,
+        # hence R_s by Cᵀ of that
         Jint = s[:, None, None] * (so3.right_jacobian(s[:, None] * phis) @ so3.right_jacobian_inverse(phis))
-        dXo_dR = so3.skew(Xo) @ Jint
+        dXo_dR = so3.skew(Xo) @ CT @ Jint
         dXo_dp = -rho * s[:, None, None] * RsT
         if newest.any():  # p_s = s R_rel[K−1]ᵀ p_rel[K−1]
             RK = R_rel[K - 1]
@@ -323,7 +338,9 @@ def _evaluate(geo: _Geometry, lam, calib: Calibration, nominal: Calibration, jac
         J_R[idx, :, m, :] += G @ dXo_dR
         J_p[idx, :, m, :] += G @ dXo_dp
         if "rolling_shutter" in effects:
-            dXo_ds = np.cross(Xo, phis) - rho * np.einsum("oji,oj->oi", Rs, pbar)
+            # ∂R_s/∂s = R_s ⌊(Cᵀφ + C⁻¹ dC/ds)×⌋ (factors/row_motion.py)
+            w_s = np.einsum("oij,oj->oi", CT, phis) + rsd["c_dot"]
+            dXo_ds = np.cross(Xo, w_s) - rho * np.einsum("oji,oj->oi", Rs, pbar)
             J_eff["rolling_shutter"] = (np.einsum("oij,oj->oi", G, dXo_ds) * rsd["ds_dtr"][:, None])[:, :, None]
     for name in effects:
         if name == "extrinsic_rotation":
@@ -367,7 +384,7 @@ def project_out_landmark(r, J_lam, J_x):
 
 # --------------------------------------------------------------------------- triangulation
 def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, frame_dt=None,
-                         max_iterations: int = 20, x_n=None) -> np.ndarray:
+                         max_iterations: int = 20, x_n=None, row_rotations=None) -> np.ndarray:
     """Initial ``λ`` (eq. 27–28): linear triangulation in ``C_a``, then Gauss–Newton on (30)."""
     # Undistorted rays (camera_model.undistort, or x_n (M,2) when the caller undistorted a whole
     # batch at once), midpoint least squares in C_a, then Gauss–Newton on landmark_residual.
@@ -385,7 +402,7 @@ def triangulate_landmark(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px,
     x_n = camera_model.undistort(cam, uv) if x_n is None else np.asarray(x_n, dtype=float).reshape(M, 2)
     if not np.all(np.isfinite(x_n)):
         raise LandmarkRejected("a pixel has no undistorted ray (outside the distortion model's valid region)")
-    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, (), frame_dt)
+    geo = _prepare(uv, frames, R_rel, p_rel, calib, sigma_px, (), frame_dt, row_rotations)
     R_IC = np.asarray(calib.R_IC, dtype=float)
     p_IC = np.asarray(calib.p_I_C, dtype=float)
     Rf = geo.Ra[frames]

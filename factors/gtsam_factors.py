@@ -54,9 +54,10 @@ def imu_factor(pre, keys: dict[str, int], effect_keys: dict[str, int]) -> gtsam.
 
 
 def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int, effect_keys: dict[str, int],
-                  model) -> gtsam.CustomFactor:
+                  model, row_rotations=None) -> gtsam.CustomFactor:
     """The inverse-depth camera term of one landmark (R-VIO2 eq. 22–33), λ kept as a variable:
-    keys λ, then (R_rel, p_rel) of each interval of the track, then the camera effects."""
+    keys λ, then (R_rel, p_rel) of each interval of the track, then the camera effects;
+    ``row_rotations`` shape the rolling-shutter row poses (factors/row_motion.py)."""
     effects = list(effect_keys)
     frames = track.images - track.images[0]
     K = len(rel_keys)
@@ -70,7 +71,8 @@ def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int
         calib = model.calibration(dict(zip(effects, x[1 + 2 * K:])))
         try:
             out = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
-                                    effects=tuple(effects), frame_dt=frame_dt, jacobians=want, check_in_front=False)
+                                    effects=tuple(effects), frame_dt=frame_dt, jacobians=want, check_in_front=False,
+                                    row_rotations=row_rotations)
         except LandmarkRejected:  # a trial step put the point exactly in a camera plane (or NaN):
             r = np.full(2 * len(frames), REJECTED_RESIDUAL)  # a large cost, so that the step is refused
             J_lam = np.zeros((len(r), 3))

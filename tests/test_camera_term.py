@@ -13,6 +13,7 @@ from factors import camera_term as ct
 from factors import so3
 from factors.calibration import Calibration, CameraIntrinsics
 from factors.effects import get_effect
+from factors.row_motion import RowRotation
 
 EUROC = CameraIntrinsics(
     752, 480, 458.654, 457.296, 367.215, 248.375, "radial-tangential",
@@ -137,13 +138,14 @@ def check_all_jacobians(st, nominal, effects, sigma=1.5, lam_columns=3, translat
     uv, frames, R_rel, p_rel, lam, calib, dt = (st[k] for k in ("uv", "frames", "R_rel", "p_rel", "lam",
                                                                  "calib", "frame_dt"))
     K = st["K"]
+    rows = st.get("row_rotations")
 
     def res(R=R_rel, p=p_rel, l=lam, c=calib):
         return ct.landmark_residual(uv, frames, R, p, l, c, nominal, sigma, effects=effects,
-                                    frame_dt=dt, jacobians=False)
+                                    frame_dt=dt, jacobians=False, row_rotations=rows)
 
     out = ct.landmark_residual(uv, frames, R_rel, p_rel, lam, calib, nominal, sigma, effects=effects,
-                               frame_dt=dt)
+                               frame_dt=dt, row_rotations=rows)
     M = len(frames)
     assert out.r.shape == (2 * M,) and out.J_lam.shape == (2 * M, 3)
     assert out.J_R.shape == (2 * M, K, 3) and out.J_p.shape == (2 * M, K, 3)
@@ -199,15 +201,21 @@ def test_bearing_and_inverse():
 
 # --------------------------------------------------------------------------- Jacobians
 @pytest.mark.parametrize("model", ["radtan", "equidistant"])
-@pytest.mark.parametrize("shutter", ["global", "rolling"])
+@pytest.mark.parametrize("shutter", ["global", "rolling", "rolling_gyro"])
 def test_jacobians_against_central_differences(model, shutter):
-    """≥ 16 random states per case (64 in all), every block, every applicable effect."""
-    rng = np.random.default_rng({"radtan": 10, "equidistant": 20}[model] + (shutter == "rolling"))
+    """≥ 16 random states per case (96 in all), every block, every applicable effect; rolling_gyro:
+    the row rotations shaped by a (random, non-constant) gyro signal (factors/row_motion.py)."""
+    rng = np.random.default_rng({"radtan": 10, "equidistant": 20}[model] + {"global": 0, "rolling": 1,
+                                                                            "rolling_gyro": 2}[shutter])
     cam = CAMS[model]
     worst = 0.0
     for i in range(N_STATES):
-        t_r = rng.uniform(0.01, 0.04) if shutter == "rolling" else 0.0
+        t_r = rng.uniform(0.01, 0.04) if shutter != "global" else 0.0
         st = make_state(rng, cam, t_r=t_r, noise_px=2.0)
+        if shutter == "rolling_gyro":
+            st["row_rotations"] = [None if n == 0 and i % 2 else
+                                   RowRotation(np.full(10, dt / 10), rng.normal(0.0, 1.0, 3) + rng.normal(0.0, 2.0, (10, 3)))
+                                   for n, dt in enumerate(st["frame_dt"])]
         calib = st["calib"]
         # a nominal calibration the effects are relative to (extrinsics), δθ, δp ≠ 0
         nominal = calib.copy()
@@ -217,7 +225,7 @@ def test_jacobians_against_central_differences(model, shutter):
                    if model == "radtan" or e not in ("radial_distortion", "tangential_distortion")]
         if shutter == "global" and i % 2:
             effects.remove("rolling_shutter")  # pure global shutter; otherwise t_r = 0 estimated
-        if shutter == "rolling" and i % 3 == 0:
+        if shutter != "global" and i % 3 == 0:
             effects.remove("rolling_shutter")  # nominal readout from the data set, not estimated
         errs = check_all_jacobians(st, nominal, tuple(effects))
         worst = max(worst, max(errs.values()))

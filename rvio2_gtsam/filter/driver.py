@@ -68,6 +68,7 @@ class RobocentricFilter:
         self.schedule = landmark_schedule(dataset.tracks, dataset.images, window, rolling_shutter_delay(model))
         self.max_features = max_features
         self.skipped = {k: 0 for k in SKIP_REASONS}
+        self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.nis, self.nis_dof = 0.0, 0
         # the position sensor (docs/adding_a_sensor.md): measurements per step, innovations, residuals
         self.use_position = dataset.position is not None and "position" in model.sensors
@@ -145,7 +146,7 @@ class RobocentricFilter:
 
     def _landmark_linearizer(self, tracks) -> "LandmarkBatch":
         """The landmarks of this step that pass triangulation and the gate, as rows at any state."""
-        batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns)
+        batch = LandmarkBatch(self.state, self.model, self.ds.images.t_ns, self.row_rotations)
         usable = []
         for track in tracks:
             if len(track.images) < 2:
@@ -163,6 +164,7 @@ class RobocentricFilter:
         for track, x_track in zip(usable, np.split(x_n, splits)):
             try:
                 r2, J2, lam, r, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns,
+                                                         row_rotations=self.row_rotations,
                                                          x_n=x_track)
             except LandmarkRejected as err:
                 self.skipped[skip_reason(err)] += 1
@@ -195,6 +197,10 @@ class RobocentricFilter:
     def _step(self, k: int) -> None:
         st, model = self.state, self.model
         pre = terms.preintegrate_step(st, model, self.ds, k)
+        rows = terms.row_rotation_step(st, model, self.ds, k)
+        if rows is not None:
+            self.row_rotations[k] = rows
+            self.row_rotations.pop(k - 2 * self.window - 2, None)  # long out of every track's chain
         terms.append_prediction(st, pre, k)
         self.augment(pre, k)
         tracks = self.schedule.get(k, [])
@@ -315,8 +321,9 @@ class LandmarkBatch:
     ``[(r2, J2)]``: those computed at the origin state, or re-linearized (λ re-triangulated) at
     another (the iterations of the update)."""
 
-    def __init__(self, origin: FilterState, model: Model, image_t_ns: np.ndarray):
+    def __init__(self, origin: FilterState, model: Model, image_t_ns: np.ndarray, row_rotations=None):
         self.origin, self.model, self.image_t_ns = origin, model, image_t_ns
+        self.row_rotations = row_rotations
         self.accepted: list[tuple] = []  # (track, λ, r2, J2) at the origin
 
     def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -325,7 +332,8 @@ class LandmarkBatch:
         rows = []
         for track, _, _, _ in self.accepted:
             try:
-                r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.image_t_ns)
+                r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.image_t_ns,
+                                                 row_rotations=self.row_rotations)
             except LandmarkRejected:
                 continue
             rows.append((r2, J2))

@@ -10,8 +10,10 @@ import numpy as np
 from factors.camera_term import CAMERA_EFFECTS, landmark_residual, project_out_landmark, triangulate_landmark
 from factors.composition import compose_global, composition_jacobians
 from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate, whiten
+from factors.row_motion import row_rotation
 
 from ..estimator.model import Model
+from ..estimator.schedule import rolling_shutter_delay
 from .state import FilterState
 
 
@@ -56,10 +58,21 @@ def imu_rows(state: FilterState, model: Model, pre, k: int):
     return rw, state.scatter(15, blocks)
 
 
-def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None, x_n=None):
+def row_rotation_step(state: FilterState, model: Model, dataset, k: int):
+    """The gyroscope's rotation inside image interval k−1 → k (``factors.row_motion``) at the
+    current estimates, for the rolling-shutter row poses; None when the model has no rolling shutter."""
+    if not rolling_shutter_delay(model):
+        return None
+    calib = current_calibration(state, model)
+    return row_rotation(dataset.imu.t_ns, dataset.imu.gyro, dataset.imu.accel, int(dataset.images.t_ns[k - 1]),
+                        int(dataset.images.t_ns[k]), calib, state.values[("b_g", k - 1)], state.values[("b_a", k - 1)])
+
+
+def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None, x_n=None, row_rotations=None):
     """One landmark's camera term with λ eliminated (R-VIO2 eq. 34–37): ``(r2, J2, λ, r, J_lam, J_x)``.
     λ is triangulated at the current window unless given (from the undistorted ``x_n`` when the
-    caller has them); LandmarkRejected if it cannot be."""
+    caller has them); LandmarkRejected if it cannot be. ``row_rotations``: {image k: RowRotation of
+    interval k−1 → k} (rolling shutter; ``row_rotation_step``)."""
     idx, chain = track.images, track.chain
     x = state.values
     R_rel = np.array([x[("R_rel", i)] for i in chain[1:]])
@@ -67,12 +80,14 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None,
     frame_dt = np.diff(image_t_ns[chain]) * 1e-9
     frames = idx - idx[0]
     calib = current_calibration(state, model)
+    rows = None if not row_rotations else [row_rotations.get(int(i)) for i in chain[1:]]
     if lam is None:
         lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
-                                   x_n=x_n)
+                                   x_n=x_n, row_rotations=rows)
     names = model.effects_of(CAMERA_EFFECTS)
     r, J_lam, J_R, J_p, J_eff = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal,
-                                                  model.pixel_noise, effects=names, frame_dt=frame_dt)
+                                                  model.pixel_noise, effects=names, frame_dt=frame_dt,
+                                                  row_rotations=rows)
     blocks = {}
     for n, i in enumerate(chain[1:]):
         blocks[("R_rel", i)] = J_R[:, n, :]

@@ -16,6 +16,7 @@ from factors.camera_term import LandmarkRejected, landmark_residual, triangulate
 from factors.composition import compose_global
 from factors.effects import get_effect
 from factors.imu_term import IMU_EFFECTS, preintegrate
+from factors.row_motion import row_rotation
 from factors.camera_term import CAMERA_EFFECTS
 
 from ..estimator.initialization import initialize
@@ -70,6 +71,7 @@ class OracleSmoother:
         self.lag = (window - 1) * dt + 0.5 * dt
         self.smoother = FixedLagSmoother(self.lag, params)
         self.skipped = {k: 0 for k in SKIP_REASONS}
+        self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.key_time: dict[int, float] = {}
         self.pending: list[tuple[str, gtsam.NonlinearFactor]] = []  # factors not yet scored
         self.chi2_terms: list[tuple[str, float, int]] = []  # (term, χ², dim) of each factor, frozen
@@ -130,6 +132,9 @@ class OracleSmoother:
         pre = preintegrate(ds.imu.t_ns, ds.imu.gyro, ds.imu.accel, int(ds.images.t_ns[k - 1]),
                            int(ds.images.t_ns[k]), calib, model.nominal, b_g0, b_a0, model.imu_noise,
                            effects=model.effects_of(IMU_EFFECTS))
+        if rolling_shutter_delay(model):  # the gyro's rotation inside the interval, for the row poses
+            self.row_rotations[k] = row_rotation(ds.imu.t_ns, ds.imu.gyro, ds.imu.accel, int(ds.images.t_ns[k - 1]),
+                                                 int(ds.images.t_ns[k]), calib, b_g0, b_a0)
         g0, v0 = est.atVector(K.g(k - 1)), est.atVector(K.v(k - 1))
         R_rel = pre.dR
         p_rel = v0 * pre.dt + 0.5 * g0 * pre.dt**2 + pre.dp
@@ -179,10 +184,12 @@ class OracleSmoother:
         p_rel = np.array([est.atVector(K.p_rel(i)) for i in chain[1:]])
         frame_dt = np.diff(self.ds.images.t_ns[chain]) * 1e-9
         frames = idx - idx[0]
+        rows = [self.row_rotations.get(int(i)) for i in chain[1:]] if self.row_rotations else None
         try:
-            lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt)
+            lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
+                                       row_rotations=rows)
             r = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
-                                  frame_dt=frame_dt, jacobians=False)
+                                  frame_dt=frame_dt, jacobians=False, row_rotations=rows)
         except LandmarkRejected as err:
             self.skipped[skip_reason(err)] += 1
             return
@@ -197,7 +204,8 @@ class OracleSmoother:
         stamps[K.lam(j)] = t
         rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in chain[1:]]
         cam_eff = {n: K.effect(n) for n in model.effects_of(CAMERA_EFFECTS)}
-        self._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model))
+        self._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model,
+                                                    row_rotations=rows))
         R = np.zeros((1, 3))
         R[0, 2] = 1.0 / INVERSE_DEPTH_PRIOR_SIGMA
         self._add(graph, "regularizer", gf.prior_factor(R, np.zeros(1), [K.lam(j)], [gf.VEC], [np.asarray(lam, float)]))

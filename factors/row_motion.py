@@ -1,0 +1,66 @@
+"""The IMU's rotation inside one image interval, for the rolling-shutter row poses (CONVENTIONS §2).
+
+The camera term (``camera_term._chain``) places the row of observation ``o`` (frame ``f``, row
+fraction ``s = (v_o/H) t_r / Δt``) at the pose of frame ``f`` moved by the fraction ``s`` of the
+interval ``(f, f+1)``. Interpolating along the chord, ``R_s = Exp(s Log R_rel)``, assumes a
+constant angular rate over the interval; on hand-held motion (|ω| ≈ 0.9 rad/s, varying) that
+costs 0.27 px RMS against the true row poses (0.08 px from the position chord; measured with the
+simulator's spline, 30 ms readout, 20 Hz). The gyroscope knows the shape of the rotation inside
+the interval, so the row rotation is the chord corrected by it::
+
+    R_s = Exp(s φ) C(s),   C(s) = Exp(s φ_m)ᵀ ΔR_m(s Δt),   φ = Log R_rel,  φ_m = Log ΔR_m(Δt)
+
+with ``ΔR_m(τ)`` the corrected gyro (CONVENTIONS §3, the IMU term's sub-steps and mean signals,
+``factors.imu_term``) integrated from the interval's start. ``C = I`` at constant rate, and ``R_s``
+still ends on the estimated ``R_rel`` at ``s = 1``. ``C`` is a fixed function of ``s`` for the
+camera term (biases and intrinsics at the values it was built with: their effect on the *shape*
+is second order); its derivative enters the rolling-shutter Jacobian:
+``C⁻¹ dC/ds = ⌊(Δt ω(τ) − Cᵀ φ_m)×⌋``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import so3
+from .calibration import Calibration
+from .imu_term import _corrected, _midpoint_steps
+
+__all__ = ["RowRotation", "row_rotation"]
+
+
+class RowRotation:
+    """``C(s)`` and ``Δt ω(sΔt) − Cᵀ φ_m`` of one image interval (module docstring)."""
+
+    def __init__(self, h: np.ndarray, omega: np.ndarray):
+        # h (N,) sub-step lengths [s]; omega (N,3) corrected angular rate of each sub-step [rad/s]
+        self.h = np.asarray(h, dtype=float)
+        self.omega = np.asarray(omega, dtype=float).reshape(-1, 3)
+        self.knots = np.concatenate([[0.0], np.cumsum(self.h)])
+        R = [np.eye(3)]
+        for w, hn in zip(self.omega, self.h):
+            R.append(R[-1] @ so3.exp(w * hn))
+        self.R_knots = np.array(R)
+        self.dt = float(self.knots[-1])
+        self.phi_m = so3.log(self.R_knots[-1])
+
+    def correction(self, s) -> tuple[np.ndarray, np.ndarray]:
+        """``(C(s) (M,3,3), Δt ω(sΔt) − C(s)ᵀ φ_m (M,3))`` for row fractions ``s`` (M,)."""
+        s = np.asarray(s, dtype=float).reshape(-1)
+        tau = s * self.dt
+        n = np.clip(np.searchsorted(self.knots, tau, side="right") - 1, 0, len(self.h) - 1)
+        w = self.omega[n]
+        R_tau = self.R_knots[n] @ so3.exp(w * (tau - self.knots[n])[:, None])
+        C = so3.exp(-s[:, None] * self.phi_m) @ R_tau
+        c_dot = self.dt * w - np.einsum("oji,j->oi", C, self.phi_m)
+        return C, c_dot
+
+
+def row_rotation(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calibration, b_g, b_a) -> RowRotation:
+    """The :class:`RowRotation` of image interval ``[t0, t1]`` (camera clock; IMU time + ``t_d``)
+    from the IMU samples, with the IMU term's sub-steps and signal correction (§3)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    steps = _midpoint_steps(t_ns, t0_cam_ns, t1_cam_ns, calib.t_d)
+    gyro = np.asarray(gyro, dtype=float).reshape(-1, 3)
+    accel = np.asarray(accel, dtype=float).reshape(-1, 3)
+    omega = _corrected(calib, steps.mean(gyro), steps.mean(accel), np.asarray(b_g, float), np.asarray(b_a, float))[0]
+    return RowRotation(steps.h, omega)
