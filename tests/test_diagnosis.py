@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from factors.effects import EFFECT_NAMES
+from factors.effects import EFFECT_NAMES, get_effect
 from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, likelihood_ratio, log10_chi2_sf,
                                                 rank, run_effect_tests)
 from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
@@ -112,7 +112,8 @@ def hidden_td(tmp_path_factory):
 def test_diagnosis_json_has_the_section6_keys(hidden_td):
     out, js = hidden_td
     assert SECTION6_KEYS <= set(js) and js["model"] == []
-    assert len(js["effects"]) == 11 and {e["name"] for e in js["effects"]} == set(EFFECT_NAMES)
+    section5 = {n for n in EFFECT_NAMES if get_effect(n).sensor in ("imu", "camera")}  # no position sensor here
+    assert len(js["effects"]) == 11 and {e["name"] for e in js["effects"]} == section5
     for e in js["effects"]:
         assert EFFECT_KEYS <= set(e), e["name"]
         assert len(e["estimate"]) == len(e["sigma"]) == e["dof"]
