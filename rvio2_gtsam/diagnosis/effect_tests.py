@@ -130,6 +130,7 @@ class EffectTest:
     explains_data: bool = False  # the refit's ungated χ²/dof is inside the consistency band
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
     plausible: bool = True  # every component within PLAUSIBLE_PRIOR_SIGMAS prior σ of the nominal value
+    prior_sigmas_from_nominal: float = float("nan")  # max_i |θ̂_i − θ₀_i| / σ_prior
     error: str | None = None
     seconds: float = float("nan")
     # likelihood-ratio test by refitting (the same refit): see likelihood_ratio()
@@ -209,13 +210,14 @@ def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: Fit
     W = float(d @ np.linalg.pinv(P, rcond=1e-12, hermitian=True) @ d)
     sig = np.sqrt(np.clip(np.diag(P), 0.0, None))
     ratio = sig / e.prior_sigma
+    far = float(np.max(np.abs(d)) / e.prior_sigma)
     t = EffectTest(name=name, dof=e.dim, statistic=W, p_value=float(chi2.sf(W, e.dim)),
                    log10_p=log10_chi2_sf(W, e.dim), observable=bool(np.all(ratio < OBSERVABLE_RATIO)),
                    estimate=theta.tolist(), sigma=sig.tolist(), nominal=theta0.tolist(),
                    sigma_ratio=ratio.tolist(), chi2_per_dof=float(res.chi2_per_dof),
                    chi2_per_dof_ungated=refit.chi2_per_dof_ungated, gated_fraction=refit.gated_fraction,
-                   seconds=refit.seconds,
-                   plausible=bool(np.all(np.abs(d) <= PLAUSIBLE_PRIOR_SIGMAS * e.prior_sigma)))
+                   seconds=refit.seconds, prior_sigmas_from_nominal=far,
+                   plausible=bool(far <= PLAUSIBLE_PRIOR_SIGMAS))
     if base is not None:
         t.lr_statistic, t.lr_log10_p, t.lr_common_fraction = likelihood_ratio(
             base, refit, d, np.diag(np.asarray(e.prior_sigma, dtype=float) ** 2 * np.ones(e.dim)), P)

@@ -10,7 +10,6 @@ import numpy as np
 from .figures import pyplot, save_figure
 
 
-
 def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, str]:
     """``position_residuals.png`` and ``imu_residuals_time.png``; returns ``{name: file}``."""
     plt = pyplot()

@@ -120,9 +120,8 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
             entry["explanation"] += (" The refit with this effect fits the data worse than the model without it, "
                                      "so the filter diverged: not evidence either way.")
         if not t.plausible and t.error is None:
-            e = get_effect(t.name)
-            far = float(np.max(np.abs(np.subtract(t.estimate, t.nominal))) / e.prior_sigma)
-            entry["explanation"] += (f" Implausible: the estimate is {far:.0f} prior σ from the nominal value, beyond what "
+            entry["explanation"] += (f" Implausible: the estimate is {t.prior_sigmas_from_nominal:.0f} prior σ from the "
+                                     "nominal value, beyond what "
                                      "a sensor of this kind shows; the effect most likely absorbs a misfit of another "
                                      "kind (look at the effects ranked above it).")
         if d.truth is not None and t.name in d.truth:
@@ -151,7 +150,6 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
     if figures:
         out["figures"] = figures
     return out
-
 
 
 def effect_figure(d: Diagnosis, path: Path) -> None:

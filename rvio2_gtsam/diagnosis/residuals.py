@@ -83,7 +83,6 @@ def _apparent_tau(r, v, sel):
     return -y.sum() / max(s2.sum(), 1e-12)
 
 
-
 def _components_figure(fits, labels, split, names, xlabel, title, path) -> str:
     """Residuals split along/across a direction, binned against a scalar, per fit: ``split(uv, r,
     v)`` gives (scalar x, direction (N,2), bin edges). Left: mean components; right: RMS."""
