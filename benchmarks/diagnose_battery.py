@@ -81,15 +81,15 @@ def two(args) -> list[str]:
     hidden = {"time_offset": HIDDEN["time_offset"], "rolling_shutter": HIDDEN["rolling_shutter"]}
     sim = simulate(SimConfig(duration=args.duration, seed=args.seed, effects=hidden))
     model = model_for(sim.dataset)
+    truth = _truth(sim)
     lines = []
     for step in range(3):
-        d = diagnose(sim.dataset, model, workers=args.workers, truth=_truth(sim))
+        d = diagnose(sim.dataset, model, workers=args.workers, truth=truth)
         first = d.candidates.tests[0]
         lines.append(f"- model {list(model.effects) or 'nominal'}: χ²/dof {d.base.chi2_per_dof_ungated:.3f}, consistent "
                      f"{d.candidates.consistent}; first ranked {first.name} (p {_lp(first)}, finding {first.finding}, "
                      f"estimate {np.round(first.estimate, 5).tolist()} ± {np.round(first.sigma, 5).tolist()})")
         print(lines[-1], flush=True)
-        truth = _truth(sim)
         for name in model.effects:  # the effects the model already holds: their estimates in this fit
             est = np.asarray(d.base.result.effects[name][-1], float)
             sig = np.sqrt(np.diag(d.base.effect_cov[name]))

@@ -25,7 +25,7 @@ from . import so3
 from .calibration import Calibration
 from .imu_term import _corrected, _midpoint_steps
 
-__all__ = ["RowRotation", "row_rotation"]
+__all__ = ["RowRotation", "chain_row_rotations", "row_rotation"]
 
 
 class RowRotation:
@@ -64,3 +64,10 @@ def row_rotation(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     accel = np.asarray(accel, dtype=float).reshape(-1, 3)
     omega = _corrected(calib, steps.mean(gyro), steps.mean(accel), np.asarray(b_g, float), np.asarray(b_a, float))[0]
     return RowRotation(steps.h, omega)
+
+
+def chain_row_rotations(by_image: dict, chain) -> list | None:
+    """The camera term's ``row_rotations`` for a chain of images: interval ``n`` of the chain ends at
+    image ``chain[n+1]``, whose entry in ``by_image`` (image k → RowRotation of k−1 → k) it takes;
+    None when there are none (no rolling shutter)."""
+    return [by_image.get(int(i)) for i in chain[1:]] if by_image else None

@@ -10,7 +10,7 @@ import numpy as np
 from factors.camera_term import CAMERA_EFFECTS, landmark_residual, project_out_landmark, triangulate_landmark
 from factors.composition import compose_global, composition_jacobians
 from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate, whiten
-from factors.row_motion import row_rotation
+from factors.row_motion import chain_row_rotations, row_rotation
 
 from ..estimator.model import Model
 from ..estimator.schedule import rolling_shutter_delay
@@ -80,7 +80,7 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None,
     frame_dt = np.diff(image_t_ns[chain]) * 1e-9
     frames = idx - idx[0]
     calib = current_calibration(state, model)
-    rows = None if not row_rotations else [row_rotations.get(int(i)) for i in chain[1:]]
+    rows = chain_row_rotations(row_rotations, chain)
     if lam is None:
         lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
                                    x_n=x_n, row_rotations=rows)

@@ -16,7 +16,7 @@ from factors.camera_term import LandmarkRejected, landmark_residual, triangulate
 from factors.composition import compose_global
 from factors.effects import get_effect
 from factors.imu_term import IMU_EFFECTS, preintegrate
-from factors.row_motion import row_rotation
+from factors.row_motion import chain_row_rotations, row_rotation
 from factors.camera_term import CAMERA_EFFECTS
 
 from ..estimator.initialization import initialize
@@ -184,7 +184,7 @@ class OracleSmoother:
         p_rel = np.array([est.atVector(K.p_rel(i)) for i in chain[1:]])
         frame_dt = np.diff(self.ds.images.t_ns[chain]) * 1e-9
         frames = idx - idx[0]
-        rows = [self.row_rotations.get(int(i)) for i in chain[1:]] if self.row_rotations else None
+        rows = chain_row_rotations(self.row_rotations, chain)
         try:
             lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
                                        row_rotations=rows)
