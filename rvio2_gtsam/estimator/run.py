@@ -76,6 +76,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
         **({"position_frame": result.extra["position_frame"]} if "position_frame" in result.extra else {}),
         **({"ate_in_G": _ate_in_G(result, dataset)} if "position_frame_per_step" in result.extra else {}),
         **({"relinearized_steps": result.extra["relinearized_steps"]} if "relinearized_steps" in result.extra else {}),
+        **({"ill_conditioned": result.extra["ill_conditioned"]} if "ill_conditioned" in result.extra else {}),
     }
 
 

@@ -14,6 +14,10 @@ new term at the current estimate) ended within 1.5σ on both. Here, as in the fi
 marginal factors stay linear (a ``LinearContainerFactor`` is evaluated at any point by its first
 order Taylor expansion); every other factor is relinearized at every LM iteration.
 
+On a real window Cholesky can find the eliminated block indeterminate (ill-conditioned, not
+singular); the marginalization is then repeated with GTSAM's ``EliminateQR`` and counted
+(``qr_marginalizations``).
+
 Same protocol as GTSAM's smoother: ``update(factors, values, timestamps)`` adds, optimizes the
 whole window with Levenberg-Marquardt, then marginalizes the variables older than
 ``latest timestamp − lag``.
@@ -32,6 +36,7 @@ class FixedLagSmoother:
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
         self.stamps: dict[int, float] = {}
+        self.qr_marginalizations = 0  # marginalizations done by QR after Cholesky found the block indeterminate
 
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
         """Add the new factors and variables (``stamps``: key → time [s], also re-stamps old keys), optimize, marginalize."""
@@ -58,7 +63,13 @@ class FixedLagSmoother:
                 linear.push_back(f.linearize(self.values))
             else:
                 kept.push_back(f)
-        _, marginal = linear.eliminatePartialSequential(list(keys))
+        try:
+            _, marginal = linear.eliminatePartialSequential(list(keys))
+        except RuntimeError as err:  # Cholesky refused an ill-conditioned block: QR does not divide by it
+            if "ndeterminate" not in str(err):
+                raise
+            _, marginal = linear.eliminatePartialSequential(list(keys), gtsam.EliminateQR)
+            self.qr_marginalizations += 1
         for i in range(marginal.size()):
             g = marginal.at(i)
             if g is not None and len(g.keys()) > 0:

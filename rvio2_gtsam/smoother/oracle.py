@@ -24,6 +24,7 @@ from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
 from ..estimator.schedule import landmark_schedule, rolling_shutter_delay
 from .fixed_lag import FixedLagSmoother
+from .marginals import WindowMarginals
 from ..types import Dataset
 from . import keys as K
 
@@ -78,6 +79,7 @@ class OracleSmoother:
         self.chi2_times: list[float] = []  # the time [s] of each scored factor's oldest variable
         self.chi2_keys: set[int] = set()
         self.n_landmarks = 0
+        self.qr_marginal_steps = 0  # steps whose covariance came from the QR fallback (smoother/marginals.py)
 
     # ------------------------------------------------------------------ helpers
     def _effect_values(self, est: gtsam.Values) -> dict[str, np.ndarray]:
@@ -238,13 +240,14 @@ class OracleSmoother:
     def _record(self, k, est):
         R_G = est.atRot3(K.R_G(k)).matrix()
         p_G = est.atVector(K.p_G(k))
-        marg = gtsam.Marginals(self.smoother.getFactors(), est)
-        cov = marg.jointMarginalCovariance(gtsam.KeyVector([K.R_G(k), K.p_G(k)])).fullMatrix()
+        marg = WindowMarginals(self.smoother.getFactors(), est)
+        cov = marg.joint([K.R_G(k), K.p_G(k)])
         cov_GI = pose_covariance_in_G(R_G, p_G, cov)
         eff, sig = {}, {}
         for n in self.model.effects:
             eff[n] = est.atVector(K.effect(n))
-            sig[n] = np.sqrt(np.diag(marg.marginalCovariance(K.effect(n))))
+            sig[n] = np.sqrt(np.diag(marg.marginal(K.effect(n))))
+        self.qr_marginal_steps += int(marg.used_fallback)
         t_d = self.model.calibration(eff).t_d
         frame = est.atVector(K.position_frame()).copy() if self.use_position else None
         return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G, p=-R_G @ p_G,
@@ -275,11 +278,13 @@ class OracleSmoother:
                 residual_rms[term] = float(sigma * np.sqrt(by_term[term][0] / by_term[term][1]))
         if self.use_position:
             est = self.smoother.calculateEstimate()
-            marg = gtsam.Marginals(self.smoother.getFactors(), est)
+            marg = WindowMarginals(self.smoother.getFactors(), est)
             extra["position_frame"] = {"value": est.atVector(K.position_frame()).tolist(),
-                                       "sigma": np.sqrt(np.diag(marg.marginalCovariance(K.position_frame()))).tolist(),
+                                       "sigma": np.sqrt(np.diag(marg.marginal(K.position_frame()))).tolist(),
                                        "meaning": "T_WG: z_W = R_z(psi) z_G + t, [psi (rad), t_x, t_y, t_z (m)]"}
             extra["position_frame_per_step"] = np.array([r["frame"] for r in rows])  # T_WG at each recorded step
+        extra["ill_conditioned"] = {"marginals_by_qr": self.qr_marginal_steps,
+                                    "marginalizations_by_qr": self.smoother.qr_marginalizations}
         return EstimatorResult(
             estimator="smoother", model_effects=self.model.effects,
             t_ns=np.array([r["t_ns"] for r in rows], dtype=np.int64),
