@@ -110,7 +110,7 @@ def test_imu_round_trip_is_bit_exact(tmp_path):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=6, max_size=6),
+@given(st.lists(st.floats(-io.euroc.MAX_GYRO, io.euroc.MAX_GYRO), min_size=6, max_size=6),  # any float in range
        st.integers(-(2**62), 2**62))
 def test_any_float_and_stamp_round_trips(tmp_path_factory, values, t0):
     path = tmp_path_factory.mktemp("h") / "data.csv"
@@ -574,3 +574,23 @@ def test_bad_ground_truth_and_tum(tmp_path):
         with pytest.raises(DataError) as e:
             io.read_tum(path)
         assert_error(e, path, line, *words)
+
+
+# ---------------------------------------------------------------- IMU samples beyond any physical range
+
+@pytest.mark.parametrize("bad_row, words", [
+    (f"{T0 + 2},0.1,0.2,0.3,0.4,1e6,9.8", ["1e+06 m/s²", "column 6", "a_RS_S_y", "≤ 400 m/s²"]),
+    (f"{T0 + 2},0.1,-40,0.3,0.4,0.5,9.8", ["-40 rad/s", "column 3", "w_RS_S_y", "≤ 35 rad/s"]),
+])
+def test_imu_sample_beyond_physical_range(tmp_path, bad_row, words):
+    path = imu_file(tmp_path, [row(T0), row(T0 + 1), bad_row, row(T0 + 3, "1e9")])
+    with pytest.raises(DataError) as e:
+        io.read_imu(path)
+    assert_error(e, path, 4, "beyond any IMU's range", *words)
+
+
+def test_imu_samples_at_the_range_are_read(tmp_path):
+    path = imu_file(tmp_path, [f"{T0},34.9,-34.9,0,399,-399,9.8"])
+    imu = io.read_imu(path)
+    np.testing.assert_array_equal(imu.gyro[0], [34.9, -34.9, 0.0])
+    np.testing.assert_array_equal(imu.accel[0], [399.0, -399.0, 9.8])

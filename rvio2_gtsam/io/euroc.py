@@ -26,12 +26,17 @@ IMAGE_HEADER = "#" + ",".join(IMAGE_NAMES)
 TRACKS_HEADER = "#" + ",".join(TRACK_NAMES)
 GT_HEADER = "#" + ", ".join(GT_NAMES)
 CAMERA_OPTIONAL = ("timeshift_cam_imu", "readout_time", "pixel_noise")
+# Physical range of an IMU sample: the widest full-scale ranges of MEMS IMUs, ±2000 °/s (ADIS16495, ADIS16467
+# datasheets) and ±40 g (ADIS16467 datasheet; ±16 g is common, but would reject real samples of such parts).
+MAX_GYRO = 35.0  # rad/s (2000 °/s)
+MAX_ACCEL = 400.0  # m/s² (40.8 g)
 
 
 # ---------------------------------------------------------------- CSV files
 
 def read_imu(path: str | Path, max_gap_s: float | None = None) -> ImuSamples:
-    """imu0/data.csv (§4): int64 ns stamps strictly increasing, optionally no gap above ``max_gap_s``."""
+    """imu0/data.csv (§4): int64 ns stamps strictly increasing, optionally no gap above ``max_gap_s``; every
+    value finite (read_table) and inside a physical range (``MAX_GYRO``, ``MAX_ACCEL``)."""
     table = read_table(path, "iffffff", IMU_NAMES)
     if len(table) == 0:
         raise DataError(path, "no IMU samples")
@@ -39,7 +44,15 @@ def read_imu(path: str | Path, max_gap_s: float | None = None) -> ImuSamples:
     check_increasing(table, t)
     if max_gap_s is not None:
         check_max_gap(table, t, int(round(max_gap_s * 1e9)), "IMU samples")
-    return ImuSamples(t_ns=t, gyro=table.floats(1, 4), accel=table.floats(4, 7))
+    values = table.floats(1, 7)
+    bound = np.repeat([MAX_GYRO, MAX_ACCEL], 3)
+    bad = np.abs(values) > bound
+    if bad.any():
+        i, j = np.unravel_index(int(np.argmax(bad)), bad.shape)  # first bad line, then column
+        unit = "rad/s" if j < 3 else "m/s²"
+        raise table.error(i, f"{values[i, j]:.6g} {unit} in column {j + 2} ({IMU_NAMES[j + 1]}) is beyond any IMU's "
+                             f"range (|value| ≤ {bound[j]:g} {unit})")
+    return ImuSamples(t_ns=t, gyro=values[:, :3].copy(), accel=values[:, 3:].copy())
 
 
 def read_image_stamps(path: str | Path) -> ImageStamps:
