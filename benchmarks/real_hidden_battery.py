@@ -26,6 +26,7 @@ import numpy as np
 from factors.effects import get_effect, upper_triangular_from_vector, upper_triangular_to_vector
 from rvio2_gtsam.diagnosis.report import diagnose
 from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.estimator.noise import noise_model
 from rvio2_gtsam.estimator.steps import slice_dataset
 from rvio2_gtsam.io.eqvio import eqvio_dataset, read_eqvio_csv
 from rvio2_gtsam.sim.hide_real import HIDABLE_IN_REAL, declared_calibration, hide_effect
@@ -83,8 +84,8 @@ def main() -> None:
     ap.add_argument("--effects", nargs="+", choices=HIDABLE_IN_REAL, help="the effects to hide (default: all hidable)")
     ap.add_argument("--duration", type=float, default=None, help="seconds of the recording (default 30, quick 10)")
     ap.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
-    ap.add_argument("--init", default="groundtruth", choices=["rest", "groundtruth"],
-                    help="initialization (V1_01 does not start at rest; default groundtruth)")
+    ap.add_argument("--init", default="rest", choices=["rest", "groundtruth"],
+                    help="initialization (default rest, as rvio2 diagnose)")
     ap.add_argument("--csv", type=Path, default=None, help="the EqVIO CSV (default: the gtsam wheel's)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
@@ -100,20 +101,21 @@ def main() -> None:
 
     def run(ds, truth):
         t0 = time.perf_counter()
-        d = diagnose(ds, model_for(ds), init=args.init, workers=args.workers, truth=truth, progress=True)
+        model, _ = noise_model(ds, model_for(ds), init=args.init)  # as rvio2 diagnose: noise measured per data set
+        d = diagnose(ds, model, init=args.init, workers=args.workers, truth=truth, progress=True)
         return d, time.perf_counter() - t0
 
     base, s_base = run(ds0, {})
     first0 = base.candidates.tests[0]
     print(f"unmodified: χ²/dof {base.base.chi2_per_dof_ungated:.3f}, first ranked {first0.name} "
-          f"(finding {first0.finding}), {s_base:.0f} s", flush=True)
+          f"(recommended {first0.recommended}), {s_base:.0f} s", flush=True)
     rows = ["| hidden effect | hidden value | first ranked | named first | rank (finding) | estimate on unmodified ± σ | "
             "estimate on modified ± σ | expected | max |mod − expected|/σ | χ²/dof nominal → first added | "
             "dropped | s |", "|---|---|---|---|---|---|---|---|---:|---|---|---:|"]
     a0 = base.after
     rows.append(f"| (none) | – | {first0.name} | – | – | – | – | – | – | {base.base.chi2_per_dof_ungated:.3f} → "
                 f"{'–' if a0 is None else f'{a0.chi2_per_dof_ungated:.3f}'} "
-                f"({base.after_name or 'no finding'}) | – | {s_base:.0f} |")
+                f"({base.after_name or base.candidates.verdict}) | – | {s_base:.0f} |")
     for name in names:
         ds, info = hide_effect(ds0, name, values[name])
         applied = np.asarray(info["effects"][name], float)
@@ -122,11 +124,11 @@ def main() -> None:
         d, secs = run(ds, {name: expected})
         t = _test(d, name)
         first = d.candidates.tests[0]
-        named = first.name == name and first.finding
+        named = first.name == name and first.recommended
         z = np.max(np.abs(np.asarray(t.estimate) - expected) / np.maximum(np.asarray(t.sigma), 1e-300))
         after = d.after
         chi2 = (f"{d.base.chi2_per_dof_ungated:.3f} → {'–' if after is None else f'{after.chi2_per_dof_ungated:.3f}'}"
-                f" ({d.after_name or 'no finding'})")
+                f" ({d.after_name or d.candidates.verdict})")
         drops = ", ".join(f"{k} {v}" for k, v in info["dropped"].items() if v) or "–"
         rows.append(f"| {name} | {_fmt(applied)} | {first.name} | {'yes' if named else 'no'} | {_rank(d, name)} "
                     f"({'yes' if t.finding else 'no'}) | {_fmt(t_unmod.estimate)} ± {_fmt(t_unmod.sigma, 2)} | "
@@ -142,8 +144,9 @@ def main() -> None:
         f"Data: gtsam's eqvio_processed_30s.csv (`rvio2 import eqvio`), {span:.1f} s: the real ADIS16448 IMU and EqVIO's "
         "real feature tracks (undistorted pixels K·(x_n, y_n), distortion zero). Each effect hidden alone with "
         "`rvio2_gtsam.sim.hide_real.hide_effect` (the declared calibration unchanged), then `diagnose` (square-root "
-        f"filter, window 15, init {args.init}, EuRoC imu0 noise densities, 1 px).", "",
-        "Columns: *named first* = the hidden effect is ranked first **and** is a finding; estimates are each effect "
+        f"filter, window 15, init {args.init}, noise measured on each data set as `rvio2 diagnose` does: "
+        "estimator/noise.py).", "",
+        "Columns: *named first* = the hidden effect is ranked first **and** recommended (the verdict \"add it\"); estimates are each effect "
         "test's refit (final value ± σ); *expected* = the unmodified estimate moved by the hidden change "
         "(t̂_d + v; Log(Exp(δθ̂)Exp(v)); camera intrinsics θ̂ + (v − nominal); D̂·D_h; T̂_g + T_h), *max |mod − "
         "expected|/σ* in σ of the modified estimate (the two fits share the measurements, so their noise mostly "

@@ -54,10 +54,11 @@ def imu_factor(pre, keys: dict[str, int], effect_keys: dict[str, int]) -> gtsam.
 
 
 def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int, effect_keys: dict[str, int],
-                  model, row_rotations=None) -> gtsam.CustomFactor:
+                  model, row_rotations=None, huber_k: float | None = None) -> gtsam.CustomFactor:
     """The inverse-depth camera term of one landmark (R-VIO2 eq. 22–33), λ kept as a variable:
     keys λ, then (R_rel, p_rel) of each interval of the track, then the camera effects;
-    ``row_rotations`` shape the rolling-shutter row poses (factors/row_motion.py)."""
+    ``row_rotations`` shape the rolling-shutter row poses (factors/row_motion.py). ``huber_k``: a
+    ``gtsam.noiseModel.Robust`` Huber loss on the landmark's whitened residual norm (weight 1 up to k)."""
     effects = list(effect_keys)
     frames = track.images - track.images[0]
     K = len(rel_keys)
@@ -87,7 +88,10 @@ def camera_factor(track, frame_dt, rel_keys: list[tuple[int, int]], lam_key: int
             J += [J_R[:, n, :], J_p[:, n, :]]
         return r, J + [J_eff[e] for e in effects]
 
-    return custom_factor(keys, kinds, gtsam.noiseModel.Unit.Create(2 * len(frames)), fn)
+    noise = gtsam.noiseModel.Unit.Create(2 * len(frames))
+    if huber_k is not None:
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(float(huber_k)), noise)
+    return custom_factor(keys, kinds, noise, fn)
 
 
 def composition_factor(keys_k: tuple[int, int, int], rel: tuple[int, int], keys_k1: tuple[int, int, int],

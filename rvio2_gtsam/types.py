@@ -47,6 +47,7 @@ class CameraSensor:
     timeshift_cam_imu: float = 0.0
     readout_time: float = 0.0
     pixel_noise: float = 1.0
+    pixel_noise_declared: bool = True  # False: unknown (sensor.yaml without pixel_noise): --pixel-noise auto measures it
 
 
 @dataclass

@@ -72,4 +72,6 @@ def test_diagnosis_names_the_effect_in_foreign_data(tmp_path):
     assert "truth" not in first  # nothing but the measurements was given
     # the likelihood-ratio test of the same refit agrees that the offset is there
     lr = first["likelihood_ratio"]
-    assert lr["log10_p"] < -10 and lr["common_fraction"] > 0.9
+    # common: landmarks both fits processed with the same observations; the base model (t_d missing) trims
+    # more sliding track ends (estimator/schedule.trim_track_ends), so ~15 % differ
+    assert lr["log10_p"] < -10 and lr["common_fraction"] > 0.75

@@ -1,8 +1,12 @@
-"""``rvio2 demo [--out DIR]``: the whole loop on a built-in data set with a hidden effect.
+"""``rvio2 demo [--out DIR] [--real]``: the whole loop on a built-in data set with a hidden effect.
 Simulate ``handheld`` motion with a hidden camera-IMU time offset (10 ms by default), diagnose
-the nominal model, add the first-ranked effect (``model.with_effect(NAME)``), refit, and print and
+the nominal model, add the recommended effect (``model.with_effect(NAME)``), refit, and print and
 plot the before and after: ``DIR/dataset`` (the data set and its truth.json), ``DIR/diagnosis``
-(diagnosis.json, report.html, figures), ``DIR/demo.json``."""
+(diagnosis.json, report.html, figures), ``DIR/demo.json``.
+
+``--real``: the same loop on real data: EuRoC V1_01_easy, 30 s (gtsam's eqvio_processed_30s.csv,
+imported as ``rvio2 import eqvio`` does), with the hidden effect put into the real measurements
+exactly (``rvio2 hide``); noise measured from the data (docs/noise.md)."""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +24,8 @@ def add_parser(sub) -> None:
     p.add_argument("--effect", default="time_offset=0.01", metavar="NAME=VALUE[,VALUE...]",
                    help="the hidden effect (default time_offset=0.01)")
     p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
+    p.add_argument("--real", action="store_true",
+                   help="real EuRoC V1_01 data (30 s, gtsam's example file) with the effect hidden in them")
 
 
 def run(args) -> int:
@@ -31,6 +37,8 @@ def run(args) -> int:
     from .simulate_cmd import parse_effect
 
     name, value = parse_effect(args.effect)
+    if args.real:
+        return _run_real(args, name, value)
     if args.duration < 8.0:
         raise ValueError(f"--duration {args.duration}: the demo needs at least 8 s (2.5 s of rest and ramp)")
     if args.workers is not None and args.workers < 1:
@@ -48,7 +56,7 @@ def run(args) -> int:
         print("\n".join(summary_lines(js)[:-1] if "after" in js else summary_lines(js)))
         first = js["effects"][0]["name"] if js["effects"] else None
         if d.after_name is None:
-            print(f"3. no finding: nothing to add (first ranked: {first})")
+            print(f"3. verdict: {js['verdict']}: nothing to add (first ranked: {first})")
         else:
             a = js["after"]
             print(f"3. add the first-ranked effect: model.with_effect({d.after_name!r})  "
@@ -68,4 +76,40 @@ def run(args) -> int:
                    "truth": value, "seconds": round(time.perf_counter() - t0, 1)}
         (tmp / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {args.out}/ (report: {args.out}/diagnosis/report.html) in {summary['seconds']:.0f} s")
+    print(f"next: rvio2 run {args.out}/dataset --estimator filter"
+          + (f" --with {d.after_name}" if d.after_name else "") + f" --out {args.out}/run")
+    return 0
+
+
+def _run_real(args, name, value) -> int:
+    """The loop on the real V1_01 recording with ``name = value`` hidden in its measurements."""
+    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from ..estimator.model import model_for
+    from ..estimator.noise import noise_model
+    from ..io import read_dataset, write_dataset
+    from ..io.eqvio import eqvio_dataset, read_eqvio_csv
+    from ..outputs import atomic_output_dir
+    from ..sim.hide_real import hide_effect
+    from .run_cmd import noise_lines
+
+    t0 = time.perf_counter()
+    with atomic_output_dir(args.out) as tmp:
+        print(f"1. real EuRoC V1_01 (30 s, real IMU + EqVIO's tracks), hidden in the measurements: {name} = {value}")
+        hidden, info = hide_effect(eqvio_dataset(read_eqvio_csv()), name, value)
+        write_dataset(tmp / "dataset", hidden, omit_defaults=True)
+        ds = read_dataset(tmp / "dataset")
+        model, noise = noise_model(ds, model_for(ds))
+        print("\n".join("   " + x for x in noise_lines(noise)))
+        print("2. diagnose the nominal model (base fit + one refit per effect)")
+        d = diagnose(ds, model, workers=args.workers, progress=True)
+        js = write_diagnosis(tmp / "diagnosis", d, model.nominal.camera)
+        print("\n".join(summary_lines(js)))
+        summary = {"hidden": {name: value}, "verdict": js["verdict"], "added": d.after_name,
+                   "found_hidden": d.after_name == name, "ate_m_before": js["ate_m"],
+                   "ate_m_after": js.get("after", {}).get("ate_m"), "noise": noise,
+                   "seconds": round(time.perf_counter() - t0, 1)}
+        (tmp / "demo.json").write_text(json.dumps(summary, indent=1))
+    print(f"wrote {args.out}/ (report: {args.out}/diagnosis/report.html) in {summary['seconds']:.0f} s")
+    print(f"next: rvio2 run {args.out}/dataset --estimator filter"
+          + (f" --with {d.after_name}" if d.after_name else "") + f" --out {args.out}/run")
     return 0

@@ -27,4 +27,6 @@ def run(args) -> int:
     js = write_diagnosis(args.out, d, model.nominal.camera)
     print("\n".join(summary_lines(js)))
     print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")
+    withs = " ".join(f"--with {n}" for n in [*args.effects, *([d.after_name] if d.after_name else [])])
+    print(f"next: rvio2 run {args.dataset} --estimator filter {withs + ' ' if withs else ''}--out {args.out}_run")
     return 0

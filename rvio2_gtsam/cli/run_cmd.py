@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from factors.effects import EFFECT_NAMES, get_effect
@@ -34,13 +35,21 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--imu-noise-scale", default=None, metavar="K[,K_A]",
                    help="multiply imu0/sensor.yaml's white-noise densities by K (gyro and accel), or by K (gyro) and "
                         "K_A (accel); random walks kept (default 1)")
+    p.add_argument("--pixel-noise", default="auto", metavar="auto|measure|PX",
+                   help="σ of each pixel coordinate: auto = cam0/sensor.yaml's pixel_noise if it declares one, else "
+                        "measured from the data (robust MAD of the residuals of one filter fit); measure = always "
+                        "measured; or a number in px (default auto)")
+    p.add_argument("--imu-noise", choices=["auto", "declared"], default="auto",
+                   help="auto: white-noise densities measured at the rest the initialization finds (gyro scale "
+                        "applied, docs/noise.md); declared: imu0/sensor.yaml as is (default auto)")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
     p.add_argument("--out", required=True, type=Path)
 
 
 def load(args):
-    """The data set (with a Kalibr calibration if given) and its model holding ``--with`` effects."""
+    """The data set (with a Kalibr calibration if given) and its model holding ``--with`` effects, with the
+    noise levels of ``--pixel-noise``/``--imu-noise`` (measured where asked; ``args.noise_report`` says what)."""
     for name in args.effects:
         get_effect(name)  # UnknownEffect before any work
     ds = read_dataset(args.dataset)
@@ -59,8 +68,42 @@ def load(args):
     noise = getattr(args, "position_noise", None)
     if noise is not None and not noise > 0:
         raise ValueError(f"--position-noise {noise}: must be positive")
-    return ds, model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
-                         position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None))
+    model = model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
+                      position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None))
+    pixel = getattr(args, "pixel_noise", "auto")
+    if pixel not in ("auto", "measure"):
+        try:
+            pixel = float(pixel)
+        except ValueError:
+            raise ValueError(f"--pixel-noise {pixel!r}: auto, measure or a number of pixels") from None
+        if not pixel > 0:
+            raise ValueError(f"--pixel-noise {pixel}: must be positive")
+    from ..estimator.noise import noise_model
+
+    model, args.noise_report = noise_model(ds, model, pixel, getattr(args, "imu_noise", "auto"),
+                                           window=getattr(args, "window", 15), init=getattr(args, "init", "rest"))
+    for line in noise_lines(args.noise_report):
+        print(line, file=sys.stderr)
+    return ds, model
+
+
+def noise_lines(report: dict) -> list[str]:
+    """The noise levels used, one line each, for the terminal."""
+    out = []
+    px = report.get("pixel")
+    if px:
+        line = f"pixel noise: {px['sigma_px']:.3g} px ({px['source']}"
+        if px.get("outlier_fraction") is not None:
+            line += (f"; beyond 3σ: {100 * px['outlier_fraction']:.1f} % of pixel residuals, "
+                     f"{100 * px['tail_fraction']:.1f} % of landmark innovations; Gaussian 0.3 %")
+        out.append(line + ")")
+    imu = report.get("imu")
+    if imu and "gyro_density" in imu:
+        out.append(f"IMU noise at rest ({imu['rest_s']:.1f} s, {1e3 * imu['interval_s']:.0f} ms means): gyro "
+                   f"{imu['gyro_density']:.2g} rad/s/√Hz, accel {imu['accel_density']:.2g} m/s²/√Hz = "
+                   f"{imu['scale_measured'][0]:.2g}×, {imu['scale_measured'][1]:.2g}× imu0/sensor.yaml; "
+                   f"applied {imu['scale_applied'][0]:.2g}×, {imu['scale_applied'][1]:.2g}×")
+    return out
 
 
 def add_parser(sub) -> None:
@@ -88,6 +131,8 @@ def run(args) -> int:
     elif args.iterations or args.float32 or args.no_adaptive:
         raise ValueError("--iterations, --no-adaptive and --float32 apply to --estimator filter|ekf only")
     result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
-    summary = write_run(args.out, result, ds)
+    for note in result.extra.get("init_notes", []):
+        print(f"init: {note}", file=sys.stderr)
+    summary = write_run(args.out, result, ds, noise=getattr(args, "noise_report", None))
     print(json.dumps({k: summary[k] for k in ("estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step")}))
     return 0

@@ -30,8 +30,9 @@ unobservable effect is never a finding: its p-value is reported with ``"observab
 
 Decision ("consistent"). Family-wise error α = ``ALPHA = 1e-3`` over the candidates, Bonferroni
 corrected: an observable effect is a finding when ``p < α / n_candidates`` (≈ 9e-5 for 11
-candidates). The data are consistent with the model when there is no finding **and** the base
-fit's ungated χ²/dof is inside ``CHI2_BAND`` (see ``consistency_band``).
+candidates). The data are consistent with the model when no finding is *recommended* (see
+Recommendation below: a significant effect whose refit predicts worse is not evidence) **and** the
+base fit's ungated χ²/dof is inside ``CHI2_BAND`` (see ``consistency_band``).
 
 A refit that fits the data worse than the base fit has diverged (``diverged``: the models are
 nested, so this is a failure of the filter's linearization, not evidence); it is never a finding.
@@ -50,7 +51,26 @@ want the parameter, but at a value no sensor of this kind has, so the effect is 
 of another kind (on EuRoC MH_01 the IMU intrinsics absorb the Leica's 137 ms time offset). It
 stays a finding (the model is inconsistent either way) and is ranked after the plausible ones.
 
-Ranking (most evident first): observable effects before unobservable ones, healthy refits before
+Recommendation. A finding says the data want the parameter; it is *recommended* (the verdict "add
+X") only when its refit also predicts the data better: the filter's innovations are one-step-ahead
+predictions, each measurement scored before it is used (the prequential / prediction-error
+likelihood, Dawid 1984), so the summed ``νᵀS⁻¹ν + log det S`` on the measurements both fits used is
+an out-of-sample score. ``predictive_gain`` = base minus refit (> 0: the refit predicts better), over
+all of them and over the second half of the data alone (``predictive_gain_late``: the effect
+estimated on the first half, scored on the second: a split-half check), both must be positive; and
+where there is ground truth the refit's ATE must not exceed the base's by more than
+``ATE_TOLERANCE``. A significant effect whose refit predicts worse is absorbing a misfit it does not
+explain (on clean foreign data ``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no
+finding is recommended the verdict is "no candidate explains the misfit".
+
+Noise model (``noise_tests``, from the base fit's landmark innovations ``d²`` with their dof): the
+**level** (``pixel_noise``): a sign test of ``d² > median χ²(dof)`` (half the landmarks under a right
+σ; binomial, two-sided), estimate ``σ · √(median(d²/dof) / median(χ²(dof)/dof))``; the **tails**
+(``heavy_tails``): the fraction of landmarks beyond the χ²(dof) ``TAIL_QUANTILE`` against its
+expected ``1 − TAIL_QUANTILE`` (binomial, one-sided). They are not §5 effects (nothing to add): they
+say whether the misfit lives in the noise model.
+
+Ranking (most evident first): recommended findings first, then observable effects before unobservable ones, healthy refits before
 diverged ones, plausible estimates before implausible ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
 refit's ungated χ²/dof (the effect that explains the data better first).
@@ -78,6 +98,8 @@ ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
 PLAUSIBLE_PRIOR_SIGMAS = 4.0  # an estimate farther than this many prior σ from nominal is implausible
 RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
+ATE_TOLERANCE = 1.05  # a recommended refit's ATE is at most 5 % above the base fit's
+TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
 
 
 def consistency_band(dof: int) -> tuple[float, float]:
@@ -137,6 +159,24 @@ class EffectTest:
     lr_statistic: float = float("nan")
     lr_log10_p: float = float("nan")
     lr_common_fraction: float = float("nan")  # share of the base fit's innovations both fits used
+    predictive_gain: float = float("nan")  # Σ(ν'S⁻¹ν + log det S) base − refit on common innovations (> 0: refit better)
+    predictive_gain_late: float = float("nan")  # the same on the second half of the data
+    ate_ratio: float = float("nan")  # refit ATE / base ATE (ground truth only)
+    recommended: bool = False  # finding, plausible, predicts better (both halves), ATE not worse
+
+
+@dataclass
+class NoiseTest:
+    """A test of the noise model on the base fit's landmark innovations (module docstring)."""
+
+    name: str  # "pixel_noise" | "heavy_tails"
+    statistic: float
+    p_value: float
+    log10_p: float
+    estimate: float  # pixel_noise: the σ [px] the innovations want; heavy_tails: the fraction beyond the quantile
+    expected: float  # pixel_noise: the model's σ [px]; heavy_tails: 1 − TAIL_QUANTILE
+    significant: bool
+    explanation: str
 
 
 @dataclass
@@ -153,6 +193,8 @@ class Candidates:
     consistent: bool
     skipped: dict  # name -> reason (not applicable to this data set)
     seconds: float
+    noise_tests: list = field(default_factory=list)  # [NoiseTest]
+    verdict: str = ""  # "consistent" | "add NAME" | "no candidate explains the misfit"
 
 
 def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
@@ -252,6 +294,65 @@ def likelihood_ratio(base: FitRecord, refit: FitRecord, d: np.ndarray, P0: np.nd
     return lr, log10_chi2_sf(max(lr, 0.0), len(d)), len(common) / max(len(a), 1)
 
 
+def predictive_gains(base: FitRecord, refit: FitRecord) -> tuple[float, float]:
+    """``(all, second half)``: Σ over the innovations both fits used of the base's −2 log-likelihood minus
+    the refit's (prediction-error decomposition; no Occam term: each innovation is out of sample)."""
+    a, b = base.innovation_nll(), refit.innovation_nll()
+    common = [k for k in a if k in b and a[k][1] == b[k][1] and np.isfinite(a[k][0]) and np.isfinite(b[k][0])]
+    if not common:
+        return float("nan"), float("nan")
+    last = np.array([k[3] if k[0] == "landmark" else -1 for k in common])  # image the landmark was processed at
+    lm = last >= 0
+    split = np.median(last[lm]) if lm.any() else np.inf
+    gain = np.array([a[k][0] - b[k][0] for k in common])
+    late = np.array([(k[0] == "landmark" and k[3] > split) for k in common])
+    return float(gain.sum()), float(gain[late].sum()) if late.any() else float("nan")
+
+
+def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> list[NoiseTest]:
+    """The noise model's level and tails on the base fit's landmark innovations (module docstring)."""
+    from scipy.stats import binomtest
+
+    lm = base.landmarks
+    if len(lm.d2) == 0:
+        return []
+    d2, dof = np.asarray(lm.d2, float), np.asarray(lm.dof, int)
+    med = chi2.median(dof)
+    above = int(np.sum(d2 > med))
+    level = binomtest(above, len(d2), 0.5)
+    ratio = float(np.median(d2 / dof) / np.median(med / dof))
+    sigma_wanted = float(pixel_noise * np.sqrt(max(ratio, 0.0)))
+    sig_level = bool(level.pvalue < alpha)
+    out = [NoiseTest("pixel_noise", float(above / len(d2)), float(level.pvalue),
+                     math.log10(max(level.pvalue, 1e-300)), sigma_wanted, float(pixel_noise), sig_level,
+                     (f"{100 * above / len(d2):.0f} % of the landmark innovations exceed the median of their χ² "
+                      f"(50 % under the model): the innovations want a pixel σ of {sigma_wanted:.3g} px, the model "
+                      f"has {pixel_noise:.3g} px." + (" The noise level is part of the misfit: measure it "
+                                                        "(--pixel-noise measure) or set it (--pixel-noise PX)."
+                                                        if sig_level else " Consistent with the model's level.")))]
+    far = int(np.sum(d2 > chi2.ppf(TAIL_QUANTILE, dof)))
+    tails = binomtest(far, len(d2), 1.0 - TAIL_QUANTILE, alternative="greater")
+    sig_tails = bool(tails.pvalue < alpha)
+    out.append(NoiseTest("heavy_tails", float(far), float(tails.pvalue), math.log10(max(tails.pvalue, 1e-300)),
+                         float(far / len(d2)), 1.0 - TAIL_QUANTILE, sig_tails,
+                         f"{100 * far / len(d2):.1f} % of the landmarks lie beyond the {100 * TAIL_QUANTILE:g} % "
+                         f"quantile of their χ² ({100 * (1 - TAIL_QUANTILE):.1f} % expected): "
+                         + ("heavy tails — outlier tracks the gate and the robust losses must absorb; no §5 effect "
+                            "removes them unless its refit also shrinks this fraction." if sig_tails else
+                            "no heavy tails.")))
+    return out
+
+
+def verdict(tests: list[EffectTest], consistent: bool) -> str:
+    """One line: ``consistent``, ``add NAME`` (the first recommended finding) or no candidate explains it."""
+    rec = [t for t in tests if t.recommended]
+    if rec:
+        return f"add {rec[0].name}"
+    if consistent:
+        return "consistent"
+    return "no candidate explains the misfit"
+
+
 def diverged(base: FitRecord, refit: FitRecord) -> bool:
     """Whether a refit fits the data worse than the base fit. The refit's model contains the
     base model (the effect at its nominal value), so its best fit cannot be worse: a refit whose
@@ -272,7 +373,7 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        return (failed, not t.observable, t.diverged, not t.plausible, round(lp, 6), cd)
+        return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, round(lp, 6), cd)
 
     return sorted(tests, key=key)
 
@@ -301,10 +402,28 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     threshold = alpha / max(len(names), 1)
     for t in tests:
         t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
+    ate0 = _ate(base.result, dataset)
+    for t in tests:
+        if t.error is not None:
+            continue
+        t.predictive_gain, t.predictive_gain_late = predictive_gains(base, refits[t.name])
+        if ate0 and t.ate_m is not None:
+            t.ate_ratio = float(t.ate_m / ate0)
+        t.recommended = bool(t.finding and t.plausible and t.predictive_gain > 0
+                             and not (t.predictive_gain_late <= 0)
+                             and not (np.isfinite(t.ate_ratio) and t.ate_ratio > ATE_TOLERANCE))
     band = consistency_band(base.chi2_ungated[1])
     for t in tests:
         t.explains_data = bool(t.error is None and not t.diverged and band[0] <= t.chi2_per_dof_ungated <= band[1])
     c = base.chi2_per_dof_ungated
-    consistent = (not any(t.finding for t in tests)) and bool(band[0] <= c <= band[1])
-    return Candidates(model, base, refits, rank(tests), alpha, threshold, band, consistent, skipped,
-                      time.perf_counter() - t0)
+    consistent = (not any(t.recommended for t in tests)) and bool(band[0] <= c <= band[1])
+    ranked = rank(tests)
+    return Candidates(model, base, refits, ranked, alpha, threshold, band, consistent, skipped,
+                      time.perf_counter() - t0, noise_tests(base, model.pixel_noise, alpha), verdict(ranked, consistent))
+
+
+def _ate(result, dataset) -> float | None:
+    from ..estimator.run import ate_against_groundtruth
+
+    a = ate_against_groundtruth(result, dataset)
+    return None if a is None else float(a.rmse_m)

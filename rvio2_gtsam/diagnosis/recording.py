@@ -18,7 +18,7 @@ in its estimate; it additionally keeps, for every landmark that reaches the upda
 - at the end, the full marginal covariance of each effect block (for the Wald test);
 - for the likelihood-ratio test, every innovation's ``d² + log det S`` (its −2 log-likelihood up
   to a constant: the prediction-error decomposition) keyed by what it measures (landmark:
-  feature id, first and last image; position: its stamp), so that two fits are compared on the
+  feature id, sub-track part and processing image; position: its stamp), so that two fits are compared on the
   measurements both used.
 
 One deliberate difference from the plain filter: with ``gyro_g_sensitivity`` in the model the
@@ -55,7 +55,7 @@ class LandmarkRecord:
     accepted: np.ndarray  # (L,) bool: passed the χ² gate
     step: np.ndarray  # (L,) image index at which it was processed
     logdet: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (L,) log det S of the innovation
-    key: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))  # (L,3) feature id, first, last image
+    key: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), int))  # (L,3) feature id, part, processing image
 
 
 @dataclass
@@ -144,7 +144,9 @@ class RecordingFilter(SquareRootFilter):
 
     def _landmark_tested(self, track, r, d2, dof, accepted, S) -> None:
         n = len(self._lm)
-        key = (int(track.feature_id), int(track.images[0]), int(track.images[-1]))
+        # the sub-track's identity in the schedule (feature id, part, processing image): unchanged when the
+        # estimator trims an end observation, so two fits' innovations of one landmark stay matched
+        key = (int(track.feature_id), int(track.part), int(track.chain[-1]))
         self._lm.append((d2, dof, accepted, int(self.state.newest), _logdet(S), key))
         t = self.ds.images.t_ns[track.images] * 1e-9
         vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)

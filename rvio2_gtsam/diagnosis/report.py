@@ -84,7 +84,7 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress)
     if truth is None:
         truth = read_truth(dataset.root)
-    first = next((t for t in cand.tests if t.finding), None)
+    first = next((t for t in cand.tests if t.recommended), None)
     a0 = ate_against_groundtruth(cand.base.result, dataset)
     after = None if first is None else first.name
     a1 = None if after is None else ate_against_groundtruth(cand.refits[after].result, dataset)
@@ -110,6 +110,9 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                  "explanation": explanation(t.name, t.observable, t.finding),
                  "log10_p": _f(t.log10_p), "nominal": list(map(float, t.nominal)),
                  "sigma_ratio": list(map(float, t.sigma_ratio)), "finding": bool(t.finding),
+                 "recommended": bool(t.recommended),
+                 "predictive_gain": {"all": _f(t.predictive_gain), "second_half": _f(t.predictive_gain_late),
+                                     "ate_ratio": _f(t.ate_ratio)},
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
                                       "common_fraction": _f(t.lr_common_fraction)},
@@ -124,11 +127,20 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                                      "nominal value, beyond what "
                                      "a sensor of this kind shows; the effect most likely absorbs a misfit of another "
                                      "kind (look at the effects ranked above it).")
+        if t.finding and not t.recommended and t.error is None:
+            why = ("its refit predicts the measurements worse" if not t.predictive_gain > 0 else
+                   "its refit predicts the second half of the data worse" if not t.predictive_gain_late > 0 else
+                   f"its refit's ATE is {t.ate_ratio:.2f}× the model's" if t.ate_ratio > 1 else "it is implausible")
+            entry["explanation"] += f" Significant but not recommended: {why}, so it absorbs a misfit it does not explain."
         if d.truth is not None and t.name in d.truth:
             entry["truth"] = d.truth[t.name].tolist()
         effects.append(entry)
-    out = {"model": list(d.model.effects), "chi2_per_dof": _f(b.chi2_per_dof_ungated), "consistent": bool(c.consistent),
+    out = {"verdict": c.verdict, "model": list(d.model.effects), "chi2_per_dof": _f(b.chi2_per_dof_ungated),
+           "consistent": bool(c.consistent), "pixel_noise_px": float(d.model.pixel_noise),
            "effects": effects,
+           "noise_tests": [{"name": n.name, "statistic": _f(n.statistic), "p_value": _f(n.p_value),
+                            "log10_p": _f(n.log10_p), "estimate": _f(n.estimate), "expected": _f(n.expected),
+                            "significant": n.significant, "explanation": n.explanation} for n in c.noise_tests],
            "chi2_per_dof_gated": _f(b.result.chi2_per_dof), "dof": int(b.chi2_ungated[1]),
            "gated_fraction": _f(b.gated_fraction), "ate_m": _f(d.ate_base), "alpha": c.alpha,
            "per_test_threshold": c.threshold, "chi2_band": list(c.band), "observable_ratio": OBSERVABLE_RATIO,
@@ -222,7 +234,7 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
         ptxt = f"{p:.2e}" if p and p > 0 else (f"1e{lp:.0f}" if lp is not None else "–")
         est = ", ".join(f"{v:.5g} ± {s:.2g}" for v, s in zip(e["estimate"], e["sigma"]))
         truth = ", ".join(f"{v:.5g}" for v in e["truth"]) if "truth" in e else ""
-        flag = ("finding" if e["plausible"] else "finding (implausible)") if e["finding"] else (
+        flag = ("recommended" if e.get("recommended") else "finding" if e["plausible"] else "finding (implausible)") if e["finding"] else (
             "unobservable" if not e["observable"] else ("diverged" if e["diverged"] else ""))
         rows.append(f"<tr class='{flag}'><td>{i}</td><td><b>{esc(e['name'])}</b></td><td>{e['statistic'] or 0:.4g}</td>"
                     f"<td>{e['dof']}</td><td>{ptxt}</td><td>{_lr_text(e)}</td>"
@@ -248,16 +260,19 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
                         f"<tr><td>estimate</td><td>nominal</td><td>{esc(est)} (truth: {esc(truth)})</td></tr></table>")
     fig_html = "".join(f"<h3>{esc(k)}</h3><a href='{esc(v)}'><img src='{esc(v)}' style='max-width:100%'></a>"
                        for k, v in figs.items())
-    verdict = ("consistent: no observable effect is significant and χ²/dof is inside the band" if js["consistent"] else
-               f"not consistent; most evident: {esc(js['effects'][0]['name'])}" if js["effects"] else "not consistent")
+    verdict = {"consistent": "consistent: no effect is recommended and χ²/dof is inside the band",
+               "no candidate explains the misfit": "not consistent, and no candidate effect explains the misfit "
+               "(none is significant and predicts the data better); see the noise tests"}.get(js["verdict"], esc(js["verdict"]))
+    noise = "".join(f"<li><b>{esc(n['name'])}</b> (p = {n['p_value']:.2g}): {esc(n['explanation'])}</li>"
+                    for n in js.get("noise_tests", []))
     return f"""<!doctype html><html><head><meta charset='utf-8'><title>rvio2 diagnosis</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px}}table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px}}tr.finding{{background:#fdd}}tr.unobservable,tr.diverged{{color:#888}}</style>
+td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px}}tr.recommended{{background:#fbb}}tr.finding{{background:#fee}}tr.unobservable,tr.diverged{{color:#888}}</style>
 </head><body><h1>Diagnosis of {esc(d.dataset_root)}</h1>
 <p>Model: {esc(str(js['model']) if js['model'] else 'nominal (no effect estimated)')}; square-root filter.
 χ²/dof of the camera innovations (every landmark that triangulated) {js['chi2_per_dof']:.3f} over {js['dof']} dof
 (accepted band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * (js['gated_fraction'] or 0.0):.1f} % of the landmarks fail the 95 % gate.
-<b>Verdict: {verdict}.</b></p>
+<b>Verdict: {verdict}.</b></p><p>Noise model (pixel σ {js['pixel_noise_px']:.3g} px):</p><ul>{noise}</ul>
 <p>Each candidate effect of CONVENTIONS §5 not in the model was added and the data refitted; the statistic is the Wald
 test of the final estimate against the nominal value with the refit's posterior covariance (χ², dof = dimension).
 A finding needs p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates) and an observable
@@ -296,11 +311,15 @@ def write_diagnosis(out_dir, d: Diagnosis, camera) -> dict:
 
 def summary_lines(js: dict) -> list[str]:
     """A short text summary for the terminal."""
-    lines = [f"model {js['model'] or '(nominal)'}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
+    lines = [f"verdict: {js['verdict']}"]
+    for n in js.get("noise_tests", []):
+        lines.append(f"  noise: {n['name']}: {n['explanation']}")
+    lines += [f"model {js['model'] or '(nominal)'}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
              f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
     for i, e in enumerate(js["effects"], 1):
         lp = e.get("log10_p")
-        mark = ("FINDING" + ("" if e["plausible"] else " (implausible)")) if e["finding"] else (
+        mark = ("RECOMMENDED" if e.get("recommended") else
+                "finding, not recommended" + ("" if e["plausible"] else " (implausible)")) if e["finding"] else (
             "unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")
         lines.append(f"  {i:2d}. {e['name']:22s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
                      f"log10 p={lp if lp is None else round(lp, 1)} LR={_lr_text(e)} {mark}")

@@ -51,7 +51,7 @@ def _ate_in_G(result: EstimatorResult, dataset: Dataset):
     return None if a is None else {"m": float(a.rmse_m), "deg": float(a.rmse_deg)}
 
 
-def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
+def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None = None) -> dict:
     """``summary.json`` of CONVENTIONS §6, plus ``dof``, ``chi2_by_term``, ``skipped``, ``steps``,
     ``residual_rms`` (per term, in its units: px, m; RMS over the residual coordinates at the estimate),
     ``innovation_rms`` (the same at the filters' predictions) and, with a position sensor,
@@ -77,17 +77,20 @@ def summary_json(result: EstimatorResult, dataset: Dataset) -> dict:
         **({"ate_in_G": _ate_in_G(result, dataset)} if "position_frame_per_step" in result.extra else {}),
         **({"relinearized_steps": result.extra["relinearized_steps"]} if "relinearized_steps" in result.extra else {}),
         **({"ill_conditioned": result.extra["ill_conditioned"]} if "ill_conditioned" in result.extra else {}),
+        **({"zero_velocity_steps": result.extra["zero_velocity_steps"]} if "zero_velocity_steps" in result.extra else {}),
+        **({"initialization": result.extra["init_notes"]} if result.extra.get("init_notes") else {}),
+        **({"noise": noise} if noise else {}),
     }
 
 
-def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset) -> dict:
+def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset, noise: dict | None = None) -> dict:
     """``trajectory.tum`` + ``summary.json`` (+ ``covariance.csv``; for the smoother
     ``chi2_per_term.png``, each term's χ²/dim over time; with a position sensor also
     ``trajectory_world.tum``, the poses in its world frame W), written atomically."""
     from ..io.tum import write_tum
     from ..outputs import atomic_output_dir
 
-    summary = summary_json(result, dataset)
+    summary = summary_json(result, dataset, noise)
     with atomic_output_dir(out_dir) as tmp:
         write_tum(tmp / "trajectory.tum", result.trajectory())
         if "position_frame_per_step" in result.extra:  # the same poses in the position sensor's world W

@@ -66,3 +66,45 @@ def landmark_schedule(tracks: Tracks, images: ImageStamps, window: int, delay: i
                 out.setdefault(last, []).append(lt)
                 part += 1
     return out
+
+
+def rest_steps(images: ImageStamps, init, t_d: float) -> set[int]:
+    """The images after the first (``init.k0``) whose IMU time ``t_k + t_d`` is inside the rest the
+    initialization found (``init.rest``): the steps that get the zero-velocity term
+    (factors/zero_velocity.py). Empty without a rest (``--init groundtruth``/``sampled``)."""
+    rest = getattr(init, "rest", None)
+    if rest is None:
+        return set()
+    t_imu = images.t_ns + int(round(t_d * 1e9))
+    return {int(k) for k in np.flatnonzero((t_imu >= rest.t0_ns) & (t_imu <= rest.t1_ns)) if k > init.k0}
+
+
+OBSERVATION_GATE = 0.999  # χ²(2) quantile: an end observation of a track beyond it is dropped (trim_track_ends)
+MIN_TRIMMED_OBSERVATIONS = 3
+
+
+def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTrack, int]:
+    """Drop the first or last observation of a track while it is the track's worst and its squared
+    whitened residual (at the triangulated landmark) exceeds the χ²(2) ``OBSERVATION_GATE`` quantile,
+    keeping at least ``MIN_TRIMMED_OBSERVATIONS``. Real tracks fail at their ends: on EuRoC V1_01 with
+    EqVIO's tracks, residuals above 1.5 px are 17 % of first and 19 % of last observations against 7 %
+    in the middle (a new corner settles, a lost one slides). ``whitened_residual(track)`` returns the
+    (2M,) residual in units of σ (or raises). Returns the kept track and the number dropped; the
+    chain of poses (``chain_end``) is unchanged."""
+    from dataclasses import replace
+
+    from scipy.stats import chi2
+
+    gate = float(chi2.ppf(OBSERVATION_GATE, 2))
+    dropped = 0
+    r = whitened_residual(track)  # the last call is always for the returned track (callers may cache it)
+    while len(track.images) > MIN_TRIMMED_OBSERVATIONS:
+        e = np.sum(np.reshape(r, (-1, 2)) ** 2, axis=1)
+        worst = int(np.argmax(e))
+        if e[worst] <= gate or worst not in (0, len(e) - 1):
+            break
+        keep = slice(1, None) if worst == 0 else slice(0, -1)
+        track = replace(track, images=track.images[keep], uv=track.uv[keep], chain_end=int(track.chain[-1]))
+        dropped += 1
+        r = whitened_residual(track)
+    return track, dropped

@@ -19,7 +19,7 @@ from factors.position_term import PositionOutsideImu
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
-from ..estimator.schedule import landmark_schedule, rolling_shutter_delay
+from ..estimator.schedule import landmark_schedule, rest_steps, rolling_shutter_delay, trim_track_ends
 from ..smoother.oracle import SKIP_REASONS, skip_reason
 from ..types import Dataset
 from . import terms
@@ -35,6 +35,14 @@ def _gate(dof: int) -> float:
     """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile)."""
     return float(chi2.ppf(GATE_PROBABILITY, dof))
 
+
+
+def _whiten(S: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``L⁻¹ r`` with ``S = L Lᵀ`` (Cholesky): the innovation in units of its predicted σ."""
+    from scipy.linalg import cho_factor, solve_triangular
+
+    L, _ = cho_factor(S, lower=True, check_finite=False)
+    return solve_triangular(L, r, lower=True, check_finite=False)
 
 
 # Adaptive relinearization (not in R-VIO2): when an update moves the state by more than this
@@ -81,7 +89,11 @@ class RobocentricFilter:
         self.pos_residual: list[np.ndarray] = []  # ẑ − z [m] at the updated state
         self.pos_t_ns: list[int] = []
         self.cam_sq, self.cam_n = 0.0, 0  # pixel residuals of the accepted landmarks at the prediction
+        self.innovations: list[np.ndarray] = []  # whitened projected innovation of every gated landmark
+        self.innovation_accepted: list[bool] = []  # its gate verdict (estimator/noise.py measures σ from both)
+        self.pixel_residuals: list[np.ndarray] = []  # its pixel residuals [px] at λ, dof-corrected (estimator/noise.py)
         self.skipped["position_outside_imu"] = 0
+        self.zero_velocity_steps = 0
 
     def iterations_after(self, correction: float) -> int:
         """Relinearizations of this update: ``iterations``, or ADAPTIVE_ITERATIONS when the first
@@ -120,6 +132,8 @@ class RobocentricFilter:
         calib = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
         init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
         self.k0 = k = init.k0
+        self.init_notes = list(init.notes)
+        self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
         s = init.sigma
         st = FilterState()
         sig = []
@@ -162,18 +176,31 @@ class RobocentricFilter:
                         np.concatenate([t.uv for t in usable]))
         splits = np.cumsum([len(t.uv) for t in usable])[:-1]
         for track, x_track in zip(usable, np.split(x_n, splits)):
+            rows = {}
+
+            def whitened(t, x=x_track, full=len(track.images)):
+                rows["out"] = terms.landmark_rows(self.state, self.model, t, self.ds.images.t_ns,
+                                                  row_rotations=self.row_rotations,
+                                                  x_n=x if len(t.images) == full else None)
+                return rows["out"][3]
+
             try:
-                r2, J2, lam, r, *_ = terms.landmark_rows(self.state, self.model, track, self.ds.images.t_ns,
-                                                         row_rotations=self.row_rotations,
-                                                         x_n=x_track)
+                track, dropped = trim_track_ends(track, whitened)
+                self.skipped["track_end_outlier"] += dropped
+                r2, J2, lam, r, *_ = rows["out"]
             except LandmarkRejected as err:
                 self.skipped[skip_reason(err)] += 1
                 continue
             if len(r2) == 0:
                 continue
             S = self.innovation_covariance(J2)
-            d2 = float(r2 @ np.linalg.solve(S, r2))
+            w = _whiten(S, r2)  # S^{-1/2} r₂: N(0, I) when the model is right
+            d2 = float(w @ w)
             accepted = d2 <= _gate(len(r2))
+            self.innovations.append(w)
+            self.innovation_accepted.append(accepted)
+            m2 = len(r)  # 2M pixel residuals at the triangulated λ: E r² = σ² (2M − 3)/(2M) per coordinate
+            self.pixel_residuals.append(r * self.model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
             self._landmark_tested(track, r, d2, len(r2), accepted, S)
             if not accepted:
                 self.skipped["chi2_gate"] += 1
@@ -208,7 +235,11 @@ class RobocentricFilter:
             tracks = tracks[: self.max_features]
         batch = self._landmark_linearizer(tracks)
         positions = self._position_linearizer(k)
-        self.update(batch if positions is None else CombinedRows(batch, positions))
+        parts = [batch] + ([positions] if positions is not None else [])
+        if k in self.rest_steps:  # at rest: the zero-velocity term (factors/zero_velocity.py)
+            parts.append(ZeroVelocityRows(k))
+            self.zero_velocity_steps += 1
+        self.update(parts[0] if len(parts) == 1 else CombinedRows(*parts))
         if positions is not None:
             self._position_posterior(positions)
         V, G, W, _, _ = terms.compose(self.state, k)
@@ -304,6 +335,12 @@ class RobocentricFilter:
             extra["position_residuals"] = {"t_ns": np.array(self.pos_t_ns, dtype=np.int64),
                                            "residual_m": np.array(self.pos_residual).reshape(-1, 3),
                                            "innovation_m": np.array(self.pos_innovation).reshape(-1, 3)}
+        if self.innovations:
+            extra["camera_innovations"] = {"whitened": np.concatenate(self.innovations),
+                                           "per_landmark_dof": np.array([len(w) for w in self.innovations]),
+                                           "accepted": np.array(self.innovation_accepted, dtype=bool),
+                                           "pixel_residual_px": np.concatenate(self.pixel_residuals),
+                                           "pixel_residual_len": np.array([len(x) for x in self.pixel_residuals])}
         return EstimatorResult(
             estimator=self.name, model_effects=effects,
             t_ns=np.array([r["t_ns"] for r in rows], dtype=np.int64),
@@ -313,7 +350,8 @@ class RobocentricFilter:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
             chi2=self.nis + self.pos_nis, dof=self.nis_dof + self.pos_dof, chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=dict(self.skipped),
-            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps})
+            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps, "zero_velocity_steps": self.zero_velocity_steps,
+                                                                         "init_notes": self.init_notes})
 
 
 class LandmarkBatch:
@@ -358,6 +396,19 @@ class PositionBatch:
             except PositionOutsideImu:
                 continue
         return rows
+
+
+class ZeroVelocityRows:
+    """The zero-velocity term of a step at rest as rows over the state (factors/zero_velocity.py)."""
+
+    def __init__(self, k: int):
+        self.k = k
+
+    def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
+        from factors.zero_velocity import zero_velocity_residual
+
+        r, J = zero_velocity_residual(state.values[("v", self.k)])
+        return [(r, state.scatter(3, {("v", self.k): J}))]
 
 
 class CombinedRows:

@@ -176,7 +176,7 @@ def eqvio_dataset(rec: EqvioRecording, groundtruth=True) -> Dataset:
     tracks = Tracks(t_img[rec.obs_frame[order]], rec.obs_id[order].copy(), uv)
     camera = CameraSensor(T_BS=rec.T_IC, rate_hz=EUROC_CAM0_RATE_HZ, resolution=EUROC_CAM0_RESOLUTION,
                           intrinsics=rec.K, distortion_model="radial-tangential",
-                          distortion_coefficients=np.zeros(4))
+                          distortion_coefficients=np.zeros(4), pixel_noise_declared=False)
     gt = packaged_groundtruth() if groundtruth else None
     return Dataset(root=rec.path.parent, imu=imu, imu_sensor=EUROC_IMU, camera_sensor=camera,
                    images=ImageStamps(t_img, [f"{t}.png" for t in t_img.tolist()]), tracks=tracks, groundtruth=gt)

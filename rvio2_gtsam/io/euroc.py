@@ -202,6 +202,7 @@ def read_camera_sensor(path: str | Path) -> CameraSensor:
         timeshift_cam_imu=s.number("timeshift_cam_imu", 0.0),
         readout_time=s.number("readout_time", 0.0, minimum=0.0),
         pixel_noise=s.number("pixel_noise", 1.0, positive=True),
+        pixel_noise_declared=s.has("pixel_noise"),
     )
 
 
@@ -219,7 +220,8 @@ def write_imu_sensor(path: str | Path, imu: ImuSensor) -> Path:
 def write_camera_sensor(path: str | Path, camera: CameraSensor, *, omit: Iterable[str] = (),
                         omit_defaults: bool = False) -> Path:
     """cam0/sensor.yaml in the EuRoC style (§4). The optional keys (timeshift_cam_imu, readout_time,
-    pixel_noise) are left out when named in ``omit``, or with ``omit_defaults`` when nominal."""
+    pixel_noise) are left out when named in ``omit``, or with ``omit_defaults`` when nominal;
+    ``pixel_noise`` also when the camera does not declare it (``pixel_noise_declared`` False)."""
     omit = set(omit)
     unknown = omit - set(CAMERA_OPTIONAL)
     if unknown:
@@ -234,6 +236,8 @@ def write_camera_sensor(path: str | Path, camera: CameraSensor, *, omit: Iterabl
             + f"distortion_model: {camera.distortion_model}\n"
             + f"distortion_coefficients: {yaml_list(camera.distortion_coefficients)}\n")
     nominal = {"timeshift_cam_imu": 0.0, "readout_time": 0.0, "pixel_noise": 1.0}
+    if not camera.pixel_noise_declared:  # the noise is not known: leave it to be measured (--pixel-noise auto)
+        omit.add("pixel_noise")
     for key in CAMERA_OPTIONAL:
         value = float(getattr(camera, key))
         if key not in omit and not (omit_defaults and value == nominal[key]):

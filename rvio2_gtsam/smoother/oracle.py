@@ -7,8 +7,10 @@ It relinearizes the whole window at every step (Levenberg-Marquardt to convergen
 from __future__ import annotations
 
 import time
+
 import gtsam
 import numpy as np
+from scipy.stats import chi2 as chi2_dist
 from tqdm import tqdm
 
 from factors import gtsam_factors as gf
@@ -22,7 +24,7 @@ from factors.camera_term import CAMERA_EFFECTS
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
-from ..estimator.schedule import landmark_schedule, rolling_shutter_delay
+from ..estimator.schedule import landmark_schedule, rest_steps, rolling_shutter_delay, trim_track_ends
 from .fixed_lag import FixedLagSmoother
 from .marginals import WindowMarginals
 from ..types import Dataset
@@ -31,13 +33,17 @@ from . import keys as K
 COMPOSITION_SIGMA = (1e-5, 1e-5, 1e-4)  # composition as an equality up to (rad, m, m/s²); a tighter gravity
 # block against the weak prior on gravity at rest makes GTSAM's Cholesky (Marginals) indeterminate
 CHI2_GATE = 0.999  # landmarks whose triangulated residual exceeds this χ² quantile are rejected
+ROBUST_GATE = 0.95  # the filter's gate (filter/driver.py GATE_PROBABILITY): the Huber loss of a camera factor
+# is quadratic up to this χ²(2M − 3) quantile of its whitened norm, so both estimators weigh the same inliers
+# fully; beyond it the landmark is down-weighted, scored as a robust outlier and left out of χ²
+ROBUST_LOSS = True  # False: plain Gaussian camera factors (tests of the analytic Jacobians against GTSAM's)
 INVERSE_DEPTH_PRIOR_SIGMA = 1.0  # 1/m: a weak prior on each landmark's ρ keeps a landmark without
 # parallax (at rest, the estimated drift fakes a baseline) from making the window's system singular;
 # it is a regularizer, not a measurement, and is left out of χ² (its information is ≪ the data's).
 
 
 SKIP_REASONS = ("single_observation", "behind_camera", "small_parallax", "non_finite", "not_converged",
-                "chi2_gate", "outside_window")
+                "chi2_gate", "outside_window", "track_end_outlier", "robust_outlier")
 
 
 def skip_reason(err: LandmarkRejected) -> str:
@@ -79,6 +85,7 @@ class OracleSmoother:
         self.chi2_times: list[float] = []  # the time [s] of each scored factor's oldest variable
         self.chi2_keys: set[int] = set()
         self.n_landmarks = 0
+        self.zero_velocity_steps = 0
         self.qr_marginal_steps = 0  # steps whose covariance came from the QR fallback (smoother/marginals.py)
 
     # ------------------------------------------------------------------ helpers
@@ -90,7 +97,7 @@ class OracleSmoother:
 
     def _add(self, graph, kind, factor):
         graph.add(factor)
-        if kind not in ("composition", "regularizer"):  # equality between global states / not data
+        if kind not in ("composition", "regularizer", "zero_velocity"):  # equality / not data / pseudo-measurement
             self.pending.append((kind, factor))
 
     # ------------------------------------------------------------------ initialization
@@ -98,6 +105,8 @@ class OracleSmoother:
         calib = self.model.calibration({n: self.model.initial_effect_value(n) for n in self.model.effects})
         init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
         self.k0 = k = init.k0
+        self.init_notes = list(init.notes)
+        self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
         s = init.sigma
         values, graph, stamps = gtsam.Values(), gtsam.NonlinearFactorGraph(), {}
         blocks = [(K.R_G(k), gf.ROT, init.R_G_R0, s["theta_G"]), (K.p_G(k), gf.VEC, init.p_R0_G, s["p_G"]),
@@ -154,6 +163,11 @@ class OracleSmoother:
         self._add(graph, "composition", gf.composition_factor((K.R_G(k - 1), K.p_G(k - 1), K.g(k - 1)),
                                                               (K.R_rel(k), K.p_rel(k)), (K.R_G(k), K.p_G(k), K.g(k)),
                                                               COMPOSITION_SIGMA))
+        if k in self.rest_steps:  # at rest: the zero-velocity term (factors/zero_velocity.py)
+            from factors.zero_velocity import ZERO_VELOCITY_SIGMA
+
+            self._add(graph, "zero_velocity", gf.diagonal_prior([K.v(k)], [gf.VEC], [np.zeros(3)], [ZERO_VELOCITY_SIGMA]))
+            self.zero_velocity_steps += 1
         for key in (K.effect(n) for n in model.effects):
             stamps[key] = t  # calibration never leaves the window
         if self.use_position:
@@ -181,20 +195,31 @@ class OracleSmoother:
         if track.images[0] < self.k0:
             self.skipped["outside_window"] += 1
             return
-        idx, chain = track.images, track.chain
-        R_rel = np.array([est.atRot3(K.R_rel(i)).matrix() for i in chain[1:]])
-        p_rel = np.array([est.atVector(K.p_rel(i)) for i in chain[1:]])
-        frame_dt = np.diff(self.ds.images.t_ns[chain]) * 1e-9
-        frames = idx - idx[0]
-        rows = chain_row_rotations(self.row_rotations, chain)
-        try:
-            lam = triangulate_landmark(track.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
+        tri = {}
+
+        def whitened(trk):  # λ triangulated at the current window, then the whitened residual
+            chain = trk.chain
+            R_rel = np.array([est.atRot3(K.R_rel(i)).matrix() for i in chain[1:]])
+            p_rel = np.array([est.atVector(K.p_rel(i)) for i in chain[1:]])
+            frame_dt = np.diff(self.ds.images.t_ns[chain]) * 1e-9
+            frames = trk.images - trk.images[0]
+            rows = chain_row_rotations(self.row_rotations, chain)
+            lam = triangulate_landmark(trk.uv, frames, R_rel, p_rel, calib, model.pixel_noise, frame_dt=frame_dt,
                                        row_rotations=rows)
-            r = landmark_residual(track.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
+            r = landmark_residual(trk.uv, frames, R_rel, p_rel, lam, calib, model.nominal, model.pixel_noise,
                                   frame_dt=frame_dt, jacobians=False, row_rotations=rows)
+            tri.update(lam=lam, frame_dt=frame_dt, rows=rows, r=r)
+            return r
+
+        try:
+            track, dropped = trim_track_ends(track, whitened)
+            self.skipped["track_end_outlier"] += dropped
+            r = tri["r"]  # trim_track_ends evaluates the returned track last
         except LandmarkRejected as err:
             self.skipped[skip_reason(err)] += 1
             return
+        idx, chain = track.images, track.chain
+        lam, frame_dt, rows = tri["lam"], tri["frame_dt"], tri["rows"]
         from scipy.stats import chi2
 
         if r @ r > chi2.ppf(CHI2_GATE, max(2 * len(idx) - 3, 1)):
@@ -206,8 +231,9 @@ class OracleSmoother:
         stamps[K.lam(j)] = t
         rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in chain[1:]]
         cam_eff = {n: K.effect(n) for n in model.effects_of(CAMERA_EFFECTS)}
+        huber_k = float(np.sqrt(chi2_dist.ppf(ROBUST_GATE, max(2 * len(idx) - 3, 1)))) if ROBUST_LOSS else None
         self._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model,
-                                                    row_rotations=rows))
+                                                    row_rotations=rows, huber_k=huber_k))
         R = np.zeros((1, 3))
         R[0, 2] = 1.0 / INVERSE_DEPTH_PRIOR_SIGMA
         self._add(graph, "regularizer", gf.prior_factor(R, np.zeros(1), [K.lam(j)], [gf.VEC], [np.asarray(lam, float)]))
@@ -259,7 +285,14 @@ class OracleSmoother:
         keep = []
         for kind, f in self.pending:
             if min(self.key_time[key] for key in f.keys()) < cutoff:
-                self.chi2_terms.append((kind, 2.0 * f.error(est), f.dim()))
+                if kind == "camera":  # robust: its χ² is the unweighted one, beyond the Huber knee an outlier
+                    r = np.asarray(f.unwhitenedError(est), dtype=float)
+                    if r @ r > chi2_dist.ppf(ROBUST_GATE, max(f.dim() - 3, 1)):
+                        self.skipped["robust_outlier"] += 1
+                        continue
+                    self.chi2_terms.append((kind, float(r @ r), f.dim()))
+                else:
+                    self.chi2_terms.append((kind, 2.0 * f.error(est), f.dim()))
                 self.chi2_times.append(min(self.key_time[key] for key in f.keys()))
                 self.chi2_keys.update(f.keys())
             else:
@@ -283,6 +316,8 @@ class OracleSmoother:
                                        "sigma": np.sqrt(np.diag(marg.marginal(K.position_frame()))).tolist(),
                                        "meaning": "T_WG: z_W = R_z(psi) z_G + t, [psi (rad), t_x, t_y, t_z (m)]"}
             extra["position_frame_per_step"] = np.array([r["frame"] for r in rows])  # T_WG at each recorded step
+        extra["zero_velocity_steps"] = self.zero_velocity_steps
+        extra["init_notes"] = self.init_notes
         extra["ill_conditioned"] = {"marginals_by_qr": self.qr_marginal_steps,
                                     "marginalizations_by_qr": self.smoother.qr_marginalizations}
         return EstimatorResult(
