@@ -36,7 +36,8 @@ def run(args) -> int:
     if ds.camera_sensor is not None:
         c = ds.camera_sensor
         print(f"  cam0 {len(ds.images)} images, {_span(ds.images.t_ns)}, {c.resolution[0]}x{c.resolution[1]} "
-              f"{c.distortion_model}, t_d={c.timeshift_cam_imu} s, t_r={c.readout_time} s, σ={c.pixel_noise} px")
+              f"{c.distortion_model}, t_d={c.timeshift_cam_imu} s, t_r={c.readout_time} s, "
+              + (f"σ={c.pixel_noise} px" if c.pixel_noise_declared else "σ not declared (measured by run/diagnose)"))
         if ds.tracks is not None:
             n_feat = len(np.unique(ds.tracks.feature_id))
             print(f"  tracks {len(ds.tracks)} observations of {n_feat} features")

@@ -6,7 +6,7 @@ plot the before and after: ``DIR/dataset`` (the data set and its truth.json), ``
 
 ``--real``: the same loop on real data: EuRoC V1_01_easy, 30 s (gtsam's eqvio_processed_30s.csv,
 imported as ``rvio2 import eqvio`` does), with the hidden effect put into the real measurements
-exactly (``rvio2 hide``); noise measured from the data (docs/noise.md)."""
+exactly (``rvio2 hide``); noise measured from the data (docs/real_data.md)."""
 from __future__ import annotations
 
 import argparse

@@ -41,7 +41,7 @@ def add_dataset_arguments(p) -> None:
                         "measured; or a number in px (default auto)")
     p.add_argument("--imu-noise", choices=["auto", "declared"], default="auto",
                    help="auto: white-noise densities measured at the rest the initialization finds (gyro scale "
-                        "applied, docs/noise.md); declared: imu0/sensor.yaml as is (default auto)")
+                        "applied, docs/real_data.md); declared: imu0/sensor.yaml as is (default auto)")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
     p.add_argument("--out", required=True, type=Path)

@@ -1,4 +1,4 @@
-"""Noise levels measured from the data instead of assumed (docs/noise.md).
+"""Noise levels measured from the data instead of assumed (docs/real_data.md).
 
 **Pixel noise** (``--pixel-noise auto``): the square-root filter triangulates every landmark it
 tests at the predicted window and keeps its pixel residuals ``ẑ − z`` (2M per landmark of M
@@ -14,7 +14,7 @@ after round (1 → 0.33 → 0.18 px: the core of those innovations is narrower t
 lie beyond 3σ), the gate then refused the informative landmarks and the filter diverged (ATE 8 m).
 Reported with σ: the outlier fraction (pixel
 coordinates beyond 3σ) and the tail weight of the landmark innovations (whitened innovations beyond
-3), both 0.27 % for a Gaussian: "heavy tails" when far above. The rounds use at most
+3), both 0.27 % for a Gaussian: "heavy tails" when far above. The measuring fit uses at most
 ``PIXEL_SPAN_S`` of data.
 
 **IMU noise at rest** (``--imu-noise auto``): the IMU terms integrate the samples over an image
