@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 
 import gtsam
+from types import SimpleNamespace
+
 import numpy as np
 
 from factors.effects import get_effect, upper_triangular_from_vector, upper_triangular_to_vector
@@ -35,6 +37,7 @@ from rvio2_gtsam.studies.report import write_report
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "results" / "real_hidden_battery.md"
 QUICK_EFFECTS = ("time_offset", "focal_length")
+MAX_REFERENCE_EFFECTS = 2  # effects the unmodified data's own diagnoses may add to the reference model
 QUICK_DURATION_S = 10.0
 _AXIS = np.array([1.0, -2.0, 2.0]) / 3.0  # a mixed axis (unit)
 
@@ -71,11 +74,18 @@ def _fmt(v, digits=5) -> str:
 
 
 def _test(d, name):
-    return next(t for t in d.candidates.tests if t.name == name)
+    """The effect's test, or, when the reference model already holds it, its estimate in the base fit."""
+    found = next((t for t in d.candidates.tests if t.name == name), None)
+    if found is not None:
+        return found
+    res = d.base.result
+    return SimpleNamespace(name=name, estimate=res.effects[name][-1].tolist(), sigma=res.effect_sigmas[name][-1].tolist(),
+                           finding=False, recommended=False, in_model=True)
 
 
-def _rank(d, name) -> int:
-    return [t.name for t in d.candidates.tests].index(name) + 1
+def _rank(d, name):
+    names = [t.name for t in d.candidates.tests]
+    return names.index(name) + 1 if name in names else "in the model"
 
 
 def main() -> None:
@@ -99,17 +109,29 @@ def main() -> None:
     nominal = declared_calibration(ds0)
     values = hidden_values(nominal)
 
+    reference: list[str] = []  # what the unmodified data call for (the loop followed on them first)
+
     def run(ds, truth):
         t0 = time.perf_counter()
-        model, _ = noise_model(ds, model_for(ds), init=args.init)  # as rvio2 diagnose: noise measured per data set
+        # as rvio2 diagnose: noise measured per data set, then the reference model's effects added
+        model, _ = noise_model(ds, model_for(ds), init=args.init)
+        for e in reference:
+            model = model.with_effect(e)
         d = diagnose(ds, model, init=args.init, workers=args.workers, truth=truth, progress=True)
         return d, time.perf_counter() - t0
 
     base, s_base = run(ds0, {})
+    loop = [f"{base.candidates.verdict} (χ²/dof {base.base.chi2_per_dof_ungated:.3f}, ATE {base.ate_base:.4f} m)"]
+    while base.after_name is not None and len(reference) < MAX_REFERENCE_EFFECTS:  # follow the loop on the real data
+        reference.append(base.after_name)
+        base, s = run(ds0, {})
+        s_base += s
+        loop.append(f"{base.candidates.verdict} (χ²/dof {base.base.chi2_per_dof_ungated:.3f}, ATE {base.ate_base:.4f} m)")
+    print("unmodified data, the loop: " + " → ".join(loop), flush=True)
     first0 = base.candidates.tests[0]
     print(f"unmodified: χ²/dof {base.base.chi2_per_dof_ungated:.3f}, first ranked {first0.name} "
           f"(recommended {first0.recommended}), {s_base:.0f} s", flush=True)
-    rows = ["| hidden effect | hidden value | first ranked | named first | rank (finding) | estimate on unmodified ± σ | "
+    rows = ["| hidden effect | hidden value | first ranked | named first | rank (recommended) | estimate on unmodified ± σ | "
             "estimate on modified ± σ | expected | max |mod − expected|/σ | χ²/dof nominal → first added | "
             "dropped | s |", "|---|---|---|---|---|---|---|---|---:|---|---|---:|"]
     a0 = base.after
@@ -124,14 +146,14 @@ def main() -> None:
         d, secs = run(ds, {name: expected})
         t = _test(d, name)
         first = d.candidates.tests[0]
-        named = first.name == name and first.recommended
+        named = first.name == name and first.recommended if name not in reference else None
         z = np.max(np.abs(np.asarray(t.estimate) - expected) / np.maximum(np.asarray(t.sigma), 1e-300))
         after = d.after
         chi2 = (f"{d.base.chi2_per_dof_ungated:.3f} → {'–' if after is None else f'{after.chi2_per_dof_ungated:.3f}'}"
                 f" ({d.after_name or d.candidates.verdict})")
         drops = ", ".join(f"{k} {v}" for k, v in info["dropped"].items() if v) or "–"
-        rows.append(f"| {name} | {_fmt(applied)} | {first.name} | {'yes' if named else 'no'} | {_rank(d, name)} "
-                    f"({'yes' if t.finding else 'no'}) | {_fmt(t_unmod.estimate)} ± {_fmt(t_unmod.sigma, 2)} | "
+        rows.append(f"| {name} | {_fmt(applied)} | {first.name} | {'n/a (in the model)' if named is None else 'yes' if named else 'no'} | {_rank(d, name)} "
+                    f"({'yes' if t.recommended else 'no'}) | {_fmt(t_unmod.estimate)} ± {_fmt(t_unmod.sigma, 2)} | "
                     f"{_fmt(t.estimate)} ± {_fmt(t.sigma, 2)} | {_fmt(expected)} | {z:.2f} | {chi2} | {drops} | {secs:.0f} |")
         print(rows[-1], flush=True)
 
@@ -140,6 +162,9 @@ def main() -> None:
         (f" --duration {args.duration:g}" if args.duration is not None else "")
     head = [
         "# The diagnosis on real data with a known answer (EuRoC V1_01, effects hidden in the real measurements)", "",
+        "Reference model: the loop followed on the unmodified data first (diagnose, add what it recommends, "
+        f"again): {' → '.join(loop)}; reference model {reference or 'nominal'}. Each hidden case is diagnosed "
+        "with the reference model, as a user who has followed the loop on the recording would.", "",
         f"`{cmd}` ({time.perf_counter() - t_start:.0f} s wall{', QUICK: a subset' if args.quick else ''}). "
         f"Data: gtsam's eqvio_processed_30s.csv (`rvio2 import eqvio`), {span:.1f} s: the real ADIS16448 IMU and EqVIO's "
         "real feature tracks (undistorted pixels K·(x_n, y_n), distortion zero). Each effect hidden alone with "

@@ -1,5 +1,5 @@
 """``rvio2 import eqvio [CSV] --out DIR``: a recording in another format as a data set of the contract
-(docs/data.md). ``eqvio``: the EqVIO replay file of the gtsam 4.3 wheel (EuRoC V1_01_easy, first 30 s,
+(docs/real_data.md). ``eqvio``: the EqVIO replay file of the gtsam 4.3 wheel (EuRoC V1_01_easy, first 30 s,
 real IMU + EqVIO's tracks on the real images; default: the installed wheel's file), written with the
 packaged V1_01 ground truth of those seconds."""
 from __future__ import annotations

@@ -56,7 +56,8 @@ X") only when its refit also predicts the data better: the filter's innovations 
 predictions, each measurement scored before it is used (the prequential / prediction-error
 likelihood, Dawid 1984), so the summed ``νᵀS⁻¹ν + log det S`` on the measurements both fits used is
 an out-of-sample score. ``predictive_gain`` = base minus refit (> 0: the refit predicts better), over
-all of them and over the second half of the data alone (``predictive_gain_late``: the effect
+all of them (each d² capped at its χ²(dof) 99.9 % quantile: on V1_01 the uncapped sums were
+decided by the heavy tails, every refit "gained" 1e4) and over the second half of the data alone (``predictive_gain_late``: the effect
 estimated on the first half, scored on the second: a split-half check), both must be positive; and
 where there is ground truth the refit's ATE must not exceed the base's by more than
 ``ATE_TOLERANCE``. A significant effect whose refit predicts worse is absorbing a misfit it does not
@@ -100,6 +101,7 @@ PLAUSIBLE_PRIOR_SIGMAS = 4.0  # an estimate farther than this many prior σ from
 RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
 ATE_TOLERANCE = 1.05  # a recommended refit's ATE is at most 5 % above the base fit's
 TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
+GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
 
 
 def consistency_band(dof: int) -> tuple[float, float]:
@@ -296,8 +298,9 @@ def likelihood_ratio(base: FitRecord, refit: FitRecord, d: np.ndarray, P0: np.nd
 
 def predictive_gains(base: FitRecord, refit: FitRecord) -> tuple[float, float]:
     """``(all, second half)``: Σ over the innovations both fits used of the base's −2 log-likelihood minus
-    the refit's (prediction-error decomposition; no Occam term: each innovation is out of sample)."""
-    a, b = base.innovation_nll(), refit.innovation_nll()
+    the refit's (prediction-error decomposition; no Occam term: each innovation is out of sample), each d²
+    capped at its χ²(dof) ``GAIN_CAP_QUANTILE`` (robust: outliers neither win nor lose a comparison)."""
+    a, b = base.innovation_nll(GAIN_CAP_QUANTILE), refit.innovation_nll(GAIN_CAP_QUANTILE)
     common = [k for k in a if k in b and a[k][1] == b[k][1] and np.isfinite(a[k][0]) and np.isfinite(b[k][0])]
     if not common:
         return float("nan"), float("nan")
@@ -327,9 +330,9 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
                      math.log10(max(level.pvalue, 1e-300)), sigma_wanted, float(pixel_noise), sig_level,
                      (f"{100 * above / len(d2):.0f} % of the landmark innovations exceed the median of their χ² "
                       f"(50 % under the model): the innovations want a pixel σ of {sigma_wanted:.3g} px, the model "
-                      f"has {pixel_noise:.3g} px." + (" The noise level is part of the misfit: measure it "
-                                                        "(--pixel-noise measure) or set it (--pixel-noise PX)."
-                                                        if sig_level else " Consistent with the model's level.")))]
+                      f"has {pixel_noise:.3g} px." + (f" The noise level is part of the misfit (refit with --pixel-noise "
+                                                        f"{sigma_wanted:.2g} to see how much)." if sig_level else
+                                                        " Consistent with the model's level.")))]
     far = int(np.sum(d2 > chi2.ppf(TAIL_QUANTILE, dof)))
     tails = binomtest(far, len(d2), 1.0 - TAIL_QUANTILE, alternative="greater")
     sig_tails = bool(tails.pvalue < alpha)

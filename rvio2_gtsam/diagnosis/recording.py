@@ -80,13 +80,18 @@ class FitRecord:
     seconds: float = float("nan")
     position_nll: dict = field(default_factory=dict)  # stamp [ns] -> (d², dof, log det S) of each position innovation
 
-    def innovation_nll(self) -> dict:
+    def innovation_nll(self, cap_quantile: float | None = None) -> dict:
         """``{key: (d² + log det S, dof)}`` of every innovation (landmarks, gated or not, and
-        positions): −2 log-likelihood up to a constant, by the prediction-error decomposition."""
+        positions): −2 log-likelihood up to a constant, by the prediction-error decomposition.
+        ``cap_quantile``: each ``d²`` capped at that χ²(dof) quantile (a robust score: on real data a few
+        outlier landmarks with d² in the thousands otherwise decide any comparison of two fits)."""
+        from scipy.stats import chi2
+
+        cap = (lambda d, n: min(d, float(chi2.ppf(cap_quantile, n)))) if cap_quantile else (lambda d, n: d)  # noqa: E731
         lm = self.landmarks
-        out = {("landmark", *map(int, k)): (float(d + ld), int(n))
+        out = {("landmark", *map(int, k)): (float(cap(d, n) + ld), int(n))
                for k, d, ld, n in zip(lm.key, lm.d2, lm.logdet, lm.dof)}
-        out.update({("position", int(t)): (float(d + ld), int(n)) for t, (d, n, ld) in self.position_nll.items()})
+        out.update({("position", int(t)): (float(cap(d, n) + ld), int(n)) for t, (d, n, ld) in self.position_nll.items()})
         return out
 
     @property

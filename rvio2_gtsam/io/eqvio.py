@@ -7,7 +7,7 @@ coordinates) and ``meta`` (``key, value``: EqVIO's parameters, ``camera_fx..cy``
 EuRoC cam0 ``T_BS``: the camera pose in the IMU frame, quaternion w, x, y, z).
 
 :func:`read_eqvio_csv` parses it (errors name the line); :func:`eqvio_dataset` turns it into a data set
-of CONVENTIONS §4 (docs/data.md): tracks in pixels ``K·(x, y)``, distortion zero (the tracks are
+of CONVENTIONS §4 (docs/real_data.md): tracks in pixels ``K·(x, y)``, distortion zero (the tracks are
 undistorted), the EuRoC imu0 noise densities, and the V1_01 ground truth of these 30 s shipped with the
 package (:data:`V101_GROUNDTRUTH`).
 """
