@@ -186,3 +186,40 @@ def test_real_v101_images_at_rest():
     assert np.median(jitter) < 0.5, np.median(jitter)
     w, h = camera.resolution
     assert np.all((tracks.uv >= 0) & (tracks.uv <= [w - 1, h - 1]))  # raw pixels inside the image
+
+
+def test_gyro_prediction_follows_a_fast_rotation():
+    """A pure camera pan of 6° per image (~42 px of image motion, beyond KLT's reach from the old position):
+    with the gyro, KLT starts at the rotated position and the tracks follow the true image motion."""
+    from rvio2_gtsam.types import CameraSensor
+
+    h, w = 360, 480
+    f, cu, cv = 400.0, 240.0, 180.0
+    K = np.array([[f, 0, cu], [0, f, cv], [0, 0, 1.0]])
+    cam = CameraSensor(np.eye(4), 20.0, (w, h), np.array([f, f, cu, cv]), "radial-tangential", np.zeros(4))
+    omega = np.array([0.0, np.deg2rad(6.0) / 0.05, 0.0])  # rad/s about the camera's y axis (= IMU frame)
+    base = texture(h, w, seed=7)
+    frames, Hs = [], []
+    for k in range(4):
+        R, _ = cv2.Rodrigues(omega * 0.05 * k)
+        H = K @ R.T @ np.linalg.inv(K)  # pixel of frame 0 -> pixel of frame k (pure rotation)
+        Hs.append(H)
+        frames.append((T[k], np.clip(cv2.warpPerspective(base, H, (w, h), flags=cv2.INTER_LINEAR), 0, 255)
+                       .astype(np.uint8)))
+    t_imu = np.arange(T[0] - 50_000_000, T[-1] + 50_000_000, 5_000_000, dtype=np.int64)
+    gyro = (t_imu, np.tile(omega, (len(t_imu), 1)))
+
+    def followed(tracks):
+        errs = []
+        for obs in by_id(tracks).values():
+            if obs[0][0] == T[0]:
+                p0 = np.append(obs[0][1], 1.0)
+                for t, uv in obs[1:]:
+                    q = Hs[T.index(t)] @ p0
+                    errs.append(np.linalg.norm(uv - q[:2] / q[2]))
+        return np.array(errs)
+
+    with_gyro = followed(track_images(frames, cam, gyro=gyro))
+    without = followed(track_images(frames, cam))
+    assert len(with_gyro) >= 250 and len(with_gyro) >= 5 * len(without)
+    assert np.median(with_gyro) < 0.3 and np.percentile(with_gyro, 95) < 1.0
