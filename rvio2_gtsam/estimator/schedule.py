@@ -4,7 +4,8 @@ sub-tracks, each its own landmark; a track that skips an image is split there to
 smoother and the filter read this one schedule, so they see the same terms at the same step."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -79,6 +80,14 @@ def rest_steps(images: ImageStamps, init, t_d: float) -> set[int]:
     return {int(k) for k in np.flatnonzero((t_imu >= rest.t0_ns) & (t_imu <= rest.t1_ns)) if k > init.k0}
 
 
+@lru_cache(maxsize=8)
+def _chi2_2_quantile(q: float) -> float:
+    """The χ²(2) quantile ``q`` (scipy's ppf costs ~0.1 ms: once per value, not per landmark)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(q, 2))
+
+
 OBSERVATION_GATE = 0.999  # χ²(2) quantile: an end observation of a track beyond it is dropped (trim_track_ends)
 MIN_TRIMMED_OBSERVATIONS = 3
 
@@ -91,11 +100,7 @@ def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTr
     in the middle (a new corner settles, a lost one slides). ``whitened_residual(track)`` returns the
     (2M,) residual in units of σ (or raises). Returns the kept track and the number dropped; the
     chain of poses (``chain_end``) is unchanged."""
-    from dataclasses import replace
-
-    from scipy.stats import chi2
-
-    gate = float(chi2.ppf(OBSERVATION_GATE, 2))
+    gate = _chi2_2_quantile(OBSERVATION_GATE)
     dropped = 0
     r = whitened_residual(track)  # the last call is always for the returned track (callers may cache it)
     while len(track.images) > MIN_TRIMMED_OBSERVATIONS:
