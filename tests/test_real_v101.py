@@ -168,3 +168,36 @@ def test_run_cli_reports_noise_and_initialization(v101, tmp_path, capsys):
     assert "pixel noise:" in err and "init: rest" in err
     s = json.loads((out / "summary.json").read_text())
     assert s["noise"]["pixel"]["source"] == "measured" and s["initialization"]
+
+
+def test_images_without_tracks_are_tracked_and_no_images_is_a_clear_error(tmp_path, capsys):
+    """issue 11: a camera data set without cam0/tracks.csv is no longer run IMU-only without a word."""
+    import shutil
+    from pathlib import Path
+
+    from rvio2_gtsam.io import write_dataset
+    from rvio2_gtsam.sim.simulate import SimConfig, simulate
+
+    ds = simulate(SimConfig(duration=4.0, seed=0)).dataset
+    root = tmp_path / "no_tracks"
+    write_dataset(root, ds)
+    (root / "mav0" / "cam0" / "tracks.csv").unlink()
+    assert main(["run", str(root), "--estimator", "filter", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "tracks.csv: file not found, and no images to track" in err and not (tmp_path / "out").exists()
+    src = Path("/work/shared/data/euroc_v101_start/mav0")
+    if not src.is_dir():
+        pytest.skip("../shared/data/euroc_v101_start is absent (real images)")
+    real = tmp_path / "real" / "mav0"
+    (real / "cam0" / "data").mkdir(parents=True)
+    (real / "imu0").mkdir()
+    shutil.copy(src / "cam0" / "sensor.yaml", real / "cam0")
+    shutil.copy(src / "imu0" / "sensor.yaml", real / "imu0")
+    lines = (src / "cam0" / "data.csv").read_text().splitlines()[:13]  # header + 12 images
+    (real / "cam0" / "data.csv").write_text("\n".join(lines) + "\n")
+    for line in lines[1:]:
+        shutil.copy(src / "cam0" / "data" / line.split(",")[1].strip(), real / "cam0" / "data")
+    (real / "imu0" / "data.csv").write_text("\n".join((src / "imu0" / "data.csv").read_text().splitlines()[:300]) + "\n")
+    assert main(["run", str(real.parent), "--estimator", "filter", "--out", str(tmp_path / "out2")]) == 0
+    err = capsys.readouterr().err
+    assert "tracking 12 images with the front end" in err and (real / "cam0" / "tracks.csv").is_file()

@@ -53,6 +53,8 @@ def load(args):
     for name in args.effects:
         get_effect(name)  # UnknownEffect before any work
     ds = read_dataset(args.dataset)
+    if ds.camera_sensor is not None and ds.tracks is None:
+        ds.tracks = tracks_from_images(ds, args.dataset)
     if args.calib is not None:
         cam, imu = read_kalibr(args.calib, args.imu_calib, rate_hz=ds.camera_sensor.rate_hz if ds.camera_sensor else 0.0)
         ds.camera_sensor = cam
@@ -85,6 +87,31 @@ def load(args):
     for line in noise_lines(args.noise_report):
         print(line, file=sys.stderr)
     return ds, model
+
+
+def tracks_from_images(ds, root):
+    """A camera data set without cam0/tracks.csv: run the front end (``rvio2 track``) on its images and
+    cache the tracks in cam0/tracks.csv (said on stderr); DataError when it has no images either."""
+    from ..errors import DataError
+    from ..frontend import track_images
+    from ..io import write_tracks
+    from ..io.euroc import mav0_folder
+
+    mav0 = mav0_folder(root)
+    paths = [mav0 / "cam0" / "data" / name for name in ds.images.filenames]
+    missing = next((p for p in paths if not p.is_file()), None)
+    if not paths or missing is not None:
+        raise DataError(mav0 / "cam0" / "tracks.csv", "file not found, and no images to track "
+                        f"({'cam0/data.csv lists none' if not paths else f'{missing} is missing'}): "
+                        "give the tracks, or the images for the front end (rvio2 track)")
+    print(f"no cam0/tracks.csv: tracking {len(paths)} images with the front end (rvio2 track)", file=sys.stderr)
+    tracks = track_images(list(zip(ds.images.t_ns.tolist(), paths)), ds.camera_sensor)
+    try:
+        write_tracks(mav0 / "cam0" / "tracks.csv", tracks)
+        print(f"tracks cached in {mav0 / 'cam0' / 'tracks.csv'}", file=sys.stderr)
+    except OSError as err:
+        print(f"tracks not cached ({err.strerror}: {mav0 / 'cam0'})", file=sys.stderr)
+    return tracks
 
 
 def noise_lines(report: dict) -> list[str]:

@@ -94,7 +94,7 @@ def measure_pixel_noise(dataset, model, window: int = 15, init: str = "rest", sp
     res = run_estimator("filter", part, replace(model, pixel_noise=probe), window=window, init=init, progress=progress)
     sigma, outliers, tails, n = innovation_statistics(res)
     if not np.isfinite(sigma):
-        return PixelNoise(float(model.pixel_noise), "declared (no landmark to measure it on)", [(probe, float("nan"))])
+        return PixelNoise(float(model.pixel_noise), "not measured: no landmark to measure it on", [(probe, float("nan"))])
     sigma = max(sigma, MIN_PIXEL_NOISE)
     # outliers at σ: observations (pixel coordinates) beyond TAIL_SIGMAS · σ; 0.27 % for a Gaussian
     r = np.asarray(res.extra["camera_innovations"]["pixel_residual_px"], dtype=float)
