@@ -93,17 +93,16 @@ def tracks_from_images(ds, root):
     """A camera data set without cam0/tracks.csv: run the front end (``rvio2 track``) on its images and
     cache the tracks in cam0/tracks.csv (said on stderr); DataError when it has no images either."""
     from ..errors import DataError
-    from ..frontend import track_images
+    from ..frontend import image_paths, track_images
     from ..io import write_tracks
     from ..io.euroc import mav0_folder
 
     mav0 = mav0_folder(root)
-    paths = [mav0 / "cam0" / "data" / name for name in ds.images.filenames]
-    missing = next((p for p in paths if not p.is_file()), None)
-    if not paths or missing is not None:
-        raise DataError(mav0 / "cam0" / "tracks.csv", "file not found, and no images to track "
-                        f"({'cam0/data.csv lists none' if not paths else f'{missing} is missing'}): "
-                        "give the tracks, or the images for the front end (rvio2 track)")
+    try:
+        paths = image_paths(ds, mav0)
+    except DataError as err:
+        raise DataError(mav0 / "cam0" / "tracks.csv", f"file not found, and no images to track ({err}): "
+                        "give the tracks, or the images for the front end (rvio2 track)") from None
     print(f"no cam0/tracks.csv: tracking {len(paths)} images with the front end (rvio2 track)", file=sys.stderr)
     tracks = track_images(list(zip(ds.images.t_ns.tolist(), paths)), ds.camera_sensor)
     try:

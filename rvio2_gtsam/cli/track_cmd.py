@@ -41,7 +41,7 @@ def _copy_text_files(mav0: Path, dest_mav0: Path) -> None:
 
 
 def run(args) -> int:
-    from ..frontend import track_images
+    from ..frontend import image_paths, track_images
     from ..io import read_dataset, write_tracks
     from ..io.euroc import mav0_folder
     from ..outputs import atomic_output_dir
@@ -50,11 +50,7 @@ def run(args) -> int:
     mav0 = mav0_folder(args.dataset)
     if ds.images is None or ds.camera_sensor is None:
         raise DataError(mav0 / "cam0" / "data.csv", "file not found (no camera in this data set)")
-    folder = mav0 / "cam0" / "data"
-    paths = [folder / name for name in ds.images.filenames]
-    for p in paths:  # fail before any work, naming the first missing file
-        if not p.is_file():
-            raise DataError(p, "image file not found (listed in cam0/data.csv)")
+    paths = image_paths(ds, mav0)
     t0 = time.perf_counter()
     tracks = track_images(list(zip(ds.images.t_ns.tolist(), paths)), ds.camera_sensor,
                           gyro=ds.imu if args.gyro else None)

@@ -337,7 +337,6 @@ class RobocentricFilter:
                                            "innovation_m": np.array(self.pos_innovation).reshape(-1, 3)}
         if self.innovations:
             extra["camera_innovations"] = {"whitened": np.concatenate(self.innovations),
-                                           "per_landmark_dof": np.array([len(w) for w in self.innovations]),
                                            "accepted": np.array(self.innovation_accepted, dtype=bool),
                                            "pixel_residual_px": np.concatenate(self.pixel_residuals),
                                            "pixel_residual_len": np.array([len(x) for x in self.pixel_residuals])}

@@ -327,3 +327,20 @@ def track_images(images: Iterable[tuple[int, object]] | Sequence[tuple[int, obje
         keep = np.isin(id_all, uniq[cnt >= params.min_track_length])
         t_all, id_all, uv_all = t_all[keep], id_all[keep], uv_all[keep]
     return Tracks(t_ns=t_all, feature_id=id_all, uv=uv_all)
+
+
+def image_paths(dataset, mav0) -> list:
+    """The image files of ``dataset`` (cam0/data.csv names under ``mav0/cam0/data/``); DataError naming the
+    first missing one, or cam0/data.csv when it lists none."""
+    from pathlib import Path
+
+    from ..errors import DataError
+
+    folder = Path(mav0) / "cam0" / "data"
+    paths = [folder / name for name in dataset.images.filenames]
+    if not paths:
+        raise DataError(Path(mav0) / "cam0" / "data.csv", "lists no images")
+    for p in paths:  # fail before any work, naming the first missing file
+        if not p.is_file():
+            raise DataError(p, "image file not found (listed in cam0/data.csv)")
+    return paths
