@@ -1,5 +1,10 @@
 """``rvio2 simulate --out DIR [--trajectory NAME|FILE.tum] [--duration S] [--seed N]
-[--effect NAME=VALUE[,VALUE...]]...`` (CONVENTIONS §6)."""
+[--effect NAME=VALUE[,VALUE...]]... [--images ...]`` (CONVENTIONS §6).
+
+Without ``--images`` the camera data are feature tracks (cam0/tracks.csv) of landmarks in a room. With
+``--images`` the camera data are PNG images of a textured room (cam0/data/*.png), rendered with the true
+calibration (rolling shutter row by row, time offset, distortion, intrinsics) and no tracks file: `rvio2
+run`/`diagnose` then track them with the front end, as on a real recording."""
 from __future__ import annotations
 
 import argparse
@@ -7,6 +12,7 @@ from pathlib import Path
 
 from factors.effects import EFFECT_NAMES, get_effect
 
+from ..sim.render import RenderParams
 from ..sim.simulate import SimConfig, simulate, write_simulation
 from ..sim.trajectory import MOTIONS
 
@@ -40,19 +46,44 @@ def add_parser(sub) -> None:
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
     p.add_argument("--pixel-noise", type=float, default=1.0, help="σ of each pixel coordinate [px]")
     p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"])
+    g = p.add_argument_group("images (--images)")
+    g.add_argument("--images", action="store_true",
+                   help="render PNG images of a textured room instead of writing feature tracks")
+    g.add_argument("--image-scale", type=float, default=1.0,
+                   help="resolution and intrinsics × this (default 1: 752×480)")
+    g.add_argument("--exposure", type=float, default=0.0, metavar="S",
+                   help="exposure time for motion blur [s] (default 0: no blur)")
+    g.add_argument("--image-noise", type=float, default=1.0, metavar="GREY",
+                   help="σ of the sensor noise [grey levels of 255] (default 1)")
+    g.add_argument("--gain-jitter", type=float, default=0.0, metavar="SIGMA",
+                   help="σ of a per-image exposure gain, relative (default 0)")
+    g.add_argument("--supersample", type=int, default=2, metavar="N",
+                   help="N×N rays per pixel (anti-aliasing; default 2)")
 
 
 def run(args) -> int:
     effects = dict(parse_effect(e) for e in args.effect)
     if args.duration <= 3.0:
         raise ValueError(f"--duration {args.duration}: must exceed the 2.5 s rest and ramp")
+    render = None
+    if args.images:
+        if args.exposure < 0 or args.image_noise < 0 or args.gain_jitter < 0 or args.supersample < 1:
+            raise ValueError("--exposure, --image-noise and --gain-jitter must be ≥ 0, --supersample ≥ 1")
+        render = RenderParams(supersample=args.supersample, exposure_s=args.exposure,
+                              noise_grey=args.image_noise, gain_sigma=args.gain_jitter)
     config = SimConfig(trajectory=args.trajectory, duration=args.duration, seed=args.seed, effects=effects,
                        features=args.features, pixel_noise=args.pixel_noise,
-                       distortion_model=args.distortion, progress=True)
+                       distortion_model=args.distortion, progress=True, render=render,
+                       image_scale=args.image_scale)
     sim = simulate(config)
     write_simulation(sim, args.out)
     ds = sim.dataset
-    print(f"wrote {args.out}: {len(ds.imu)} IMU samples, {len(ds.images)} images, {len(ds.tracks)} "
-          f"observations of {len(set(ds.tracks.feature_id.tolist()))} tracks; hidden: "
-          f"{', '.join(f'{k}={v}' for k, v in effects.items()) or 'none'}")
+    hidden = ', '.join(f'{k}={v}' for k, v in effects.items()) or 'none'
+    if ds.tracks is None:
+        w, h = ds.camera_sensor.resolution
+        print(f"wrote {args.out}: {len(ds.imu)} IMU samples, {len(ds.images)} images {w}×{h} (PNG, no "
+              f"tracks: run/diagnose track them); hidden: {hidden}")
+    else:
+        print(f"wrote {args.out}: {len(ds.imu)} IMU samples, {len(ds.images)} images, {len(ds.tracks)} "
+              f"observations of {len(set(ds.tracks.feature_id.tolist()))} tracks; hidden: {hidden}")
     return 0

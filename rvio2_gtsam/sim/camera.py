@@ -26,6 +26,33 @@ def landmarks_in_camera(traj: Trajectory, calib: Calibration, p_G_L: np.ndarray,
     return (p_I - calib.p_I_C) @ calib.R_IC
 
 
+def project_rolling(traj: Trajectory, calib: Calibration, p_G_L: np.ndarray,
+                    t_cam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Raw pixels ``uv`` (N,2) of points ``p_G_L`` (N,3) in the image stamped ``t_cam`` [s], each at
+    its own row's exposure time (the fixed point of row → time → pose → row), and a mask (N,) of the
+    points in front of the camera, inside the lens' valid region and inside the image."""
+    cam = calib.camera
+    t0 = t_cam + calib.t_d
+    n = len(p_G_L)
+    t = np.full(n, t0)
+    ok = np.ones(n, dtype=bool)
+    uv = np.full((n, 2), np.nan)
+    for _ in range(ROW_TIME_ITERATIONS):
+        p_C = landmarks_in_camera(traj, calib, p_G_L[ok], t[ok])
+        valid = in_valid_region(cam, p_C)
+        idx = np.flatnonzero(ok)
+        ok[idx[~valid]] = False
+        uv_new = np.full((n, 2), np.nan)
+        uv_new[idx[valid]] = project(cam, p_C[valid])
+        converged = calib.t_r == 0.0 or bool(np.all(np.abs(uv_new[ok] - uv[ok]) < ROW_TIME_TOL_PX))
+        uv = uv_new
+        if converged:
+            break
+        t[ok] = t0 + np.clip(uv[ok, 1], 0.0, cam.height) / cam.height * calib.t_r
+    inside = ok & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    return uv, inside
+
+
 class CameraSimulator:
     """Noise-free raw pixel coordinates of the landmarks visible in an image."""
 
@@ -35,21 +62,9 @@ class CameraSimulator:
 
     def observe(self, t_cam: float) -> tuple[np.ndarray, np.ndarray]:
         """Landmark indices and their ``uv`` (raw pixels) in the image stamped ``t_cam`` [s]."""
-        calib, cam = self.calib, self.calib.camera
+        calib = self.calib
         t0 = t_cam + calib.t_d
         centre = self.traj.position(t0)[0] + self.traj.rotation(t0).apply(calib.p_I_C)[0]
         idx = np.asarray(self.tree.query_ball_point(centre, MAX_RANGE_M), dtype=int)
-        t = np.full(len(idx), t0)
-        uv = np.zeros((len(idx), 2))
-        for _ in range(ROW_TIME_ITERATIONS):
-            p_C = landmarks_in_camera(self.traj, calib, self.p_G_L[idx], t)
-            ok = in_valid_region(cam, p_C)
-            idx, t, p_C = idx[ok], t[ok], p_C[ok]
-            uv_new = project(cam, p_C)
-            converged = calib.t_r == 0.0 or (len(uv) == len(uv_new) and np.all(np.abs(uv_new - uv) < ROW_TIME_TOL_PX))
-            uv = uv_new
-            if converged:
-                break
-            t = t0 + np.clip(uv[:, 1], 0.0, cam.height) / cam.height * calib.t_r
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        uv, inside = project_rolling(self.traj, calib, self.p_G_L[idx], t_cam)
         return idx[inside], uv[inside]

@@ -1,6 +1,8 @@
 """EuRoC-like defaults of the simulator (EuRoC MAV cam0 and ADIS16448 imu0 sensor.yaml)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from factors.calibration import EQUIDISTANT, RADTAN, Calibration, CameraIntrinsics
@@ -52,6 +54,22 @@ def nominal_calibration(distortion_model: str = RADTAN) -> Calibration:
     cam = CameraIntrinsics(RESOLUTION[0], RESOLUTION[1], *EUROC_INTRINSICS,
                            distortion_model=distortion_model, dist=np.array(dist))
     return Calibration(camera=cam, R_IC=EUROC_T_IC[:3, :3].copy(), p_I_C=EUROC_T_IC[:3, 3].copy())
+
+
+def scaled_camera(calib: Calibration, scale: float) -> Calibration:
+    """``calib`` with its image resolution and intrinsics scaled by ``scale`` (pixel centres at
+    integer coordinates: ``c' = scale·(c + ½) − ½``); distortion is in normalized coordinates, so it
+    is unchanged. For small test images."""
+    if scale == 1.0:
+        return calib
+    if not scale > 0:
+        raise ValueError(f"image scale {scale}: must be positive")
+    cam = calib.camera
+    width, height = int(round(cam.width * scale)), int(round(cam.height * scale))
+    new = CameraIntrinsics(width, height, cam.fu * scale, cam.fv * scale, scale * (cam.cu + 0.5) - 0.5,
+                           scale * (cam.cv + 0.5) - 0.5, distortion_model=cam.distortion_model,
+                           dist=cam.dist.copy())
+    return dataclasses.replace(calib, camera=new)
 
 
 def euroc_imu_sensor() -> ImuSensor:

@@ -3,6 +3,7 @@ effect of §5 hidden in it (the sensor.yaml files keep the nominal calibration; 
 holds every true value)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,8 @@ from ..types import Dataset, GroundTruth, ImageStamps, Tracks
 from . import defaults
 from .camera import CameraSimulator
 from .imu import simulate_imu
+from .render import Renderer, RenderParams
+from .room import textured_room
 from .scene import room_landmarks
 from .tracks import KltLikeTracker
 from .trajectory import Trajectory, load_trajectory
@@ -39,6 +42,8 @@ class SimConfig:
     imu_rate_hz: float = defaults.IMU_RATE_HZ
     camera_rate_hz: float = defaults.CAMERA_RATE_HZ
     progress: bool = False
+    render: RenderParams | None = None  # images of a textured room instead of landmark tracks
+    image_scale: float = 1.0  # camera resolution and intrinsics × this (small images for tests)
 
 
 @dataclass
@@ -53,6 +58,12 @@ class Simulation:
     landmark_of_feature: dict[int, int]
     config: SimConfig
     t0_ns: int
+    renderer: Renderer | None = None  # set when config.render: the images' source
+
+    def image(self, k: int) -> np.ndarray:
+        """The rendered 8-bit image k (deterministic: its noise is seeded by (seed, k))."""
+        t_rel = (int(self.dataset.images.t_ns[k]) - self.t0_ns) * 1e-9
+        return self.renderer.render(t_rel, np.random.default_rng([self.config.seed, k]))
 
 
 def _validated_effects(effects: dict, nominal: Calibration) -> dict[str, np.ndarray]:
@@ -67,7 +78,7 @@ def _validated_effects(effects: dict, nominal: Calibration) -> dict[str, np.ndar
 def simulate(config: SimConfig) -> Simulation:
     """Run the simulator (deterministic given ``config.seed``)."""
     rng = np.random.default_rng(config.seed)
-    nominal = defaults.nominal_calibration(config.distortion_model)
+    nominal = defaults.scaled_camera(defaults.nominal_calibration(config.distortion_model), config.image_scale)
     hidden = _validated_effects(config.effects, nominal)
     truth = apply_effects(nominal, hidden)
     traj = load_trajectory(config.trajectory, config.duration, nominal.R_IC)
@@ -88,6 +99,8 @@ def simulate(config: SimConfig) -> Simulation:
     cam_rel_ns = int(first * 1e9) + cam_step_ns * np.arange(int((last - first) * 1e9) // cam_step_ns + 1, dtype=np.int64)
     cam_t_ns = t0 + cam_rel_ns
 
+    if config.render is not None:
+        return _rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns, t0, rng)
     landmarks = room_landmarks(traj.position(np.linspace(0, traj.duration, 200)), rng)
     camera = CameraSimulator(traj, truth, landmarks)
     tracker = KltLikeTracker(truth.camera.width, truth.camera.height, config.features,
@@ -105,10 +118,7 @@ def simulate(config: SimConfig) -> Simulation:
         rows_uv.append(uv_seen)
         landmark_of_feature.update(zip(fid.tolist(), lm.tolist()))
 
-    t_rel = (imu_t_ns - t0) * 1e-9
-    gt = GroundTruth(t_ns=imu_t_ns.copy(), p=traj.position(t_rel),
-                     q_wxyz=traj.rotation(t_rel).as_quat(scalar_first=True),
-                     v=traj.velocity(t_rel), b_w=b_g, b_a=b_a)
+    gt = _groundtruth(traj, imu_t_ns, t0, b_g, b_a)
     dataset = Dataset(
         root=Path("."), imu=imu, imu_sensor=imu_sensor,
         camera_sensor=camera_sensor_from_calibration(nominal, config.camera_rate_hz, config.pixel_noise),
@@ -118,6 +128,26 @@ def simulate(config: SimConfig) -> Simulation:
         groundtruth=gt,
     )
     return Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0)
+
+
+def _groundtruth(traj: Trajectory, imu_t_ns, t0, b_g, b_a) -> GroundTruth:
+    t_rel = (imu_t_ns - t0) * 1e-9
+    return GroundTruth(t_ns=imu_t_ns.copy(), p=traj.position(t_rel),
+                       q_wxyz=traj.rotation(t_rel).as_quat(scalar_first=True),
+                       v=traj.velocity(t_rel), b_w=b_g, b_a=b_a)
+
+
+def _rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns, t0, rng) -> Simulation:
+    """The data set of a rendered simulation: IMU, ground truth and image stamps; no tracks (the
+    front end makes them from the images, as on a real recording). The pixel noise is not declared."""
+    room = textured_room(traj.position(np.linspace(0, traj.duration, 200)), rng)
+    camera_sensor = camera_sensor_from_calibration(nominal, config.camera_rate_hz, 1.0)
+    camera_sensor.pixel_noise_declared = False
+    dataset = Dataset(root=Path("."), imu=imu, imu_sensor=imu_sensor, camera_sensor=camera_sensor,
+                      images=ImageStamps(t_ns=cam_t_ns, filenames=[f"{t}.png" for t in cam_t_ns]),
+                      tracks=None, groundtruth=_groundtruth(traj, imu_t_ns, t0, b_g, b_a))
+    return Simulation(dataset, nominal, truth, traj, np.zeros((0, 3)), {}, config, t0,
+                      renderer=Renderer(traj, truth, room, config.render))
 
 
 def _calibration_json(c: Calibration) -> dict:
@@ -153,8 +183,15 @@ def truth_json(sim: Simulation) -> dict:
                       "accelerometer_noise_density": s.accelerometer_noise_density,
                       "accelerometer_random_walk": s.accelerometer_random_walk},
         "pixel_noise": cfg.pixel_noise,
-        "counts": {"imu_samples": len(ds.imu), "images": len(ds.images), "observations": len(ds.tracks),
-                   "features": int(len(np.unique(ds.tracks.feature_id))), "landmarks": len(sim.landmarks)},
+        "counts": {"imu_samples": len(ds.imu), "images": len(ds.images),
+                   "observations": len(ds.tracks) if ds.tracks is not None else 0,
+                   "features": int(len(np.unique(ds.tracks.feature_id))) if ds.tracks is not None else 0,
+                   "landmarks": len(sim.landmarks)},
+        "images": None if sim.renderer is None else {
+            "render": dataclasses.asdict(sim.renderer.params), "image_scale": cfg.image_scale,
+            "room": {"lo": sim.renderer.room.lo.tolist(), "hi": sim.renderer.room.hi.tolist(),
+                     "pillars_lo": sim.renderer.room.pillars_lo.tolist(),
+                     "pillars_hi": sim.renderer.room.pillars_hi.tolist(), "texture_seed": sim.renderer.room.seed}},
         "landmarks_G": sim.landmarks.tolist(),
         "landmark_of_feature": {str(k): v for k, v in sim.landmark_of_feature.items()},
     }
@@ -167,7 +204,30 @@ def write_simulation(sim: Simulation, out_dir: Path) -> None:
 
     with atomic_output_dir(out_dir) as tmp:
         write_dataset(tmp, sim.dataset, omit=("timeshift_cam_imu", "readout_time"))  # nominal: absent
+        if sim.renderer is not None:
+            write_images(sim, tmp / "mav0" / "cam0" / "data")
         (tmp / "truth.json").write_text(json.dumps(truth_json(sim), indent=1))
+
+
+def write_images(sim: Simulation, folder: Path, workers: int | None = None) -> None:
+    """The rendered images as 8-bit PNGs ``folder/<t_ns>.png`` (EuRoC layout), rendered on a thread
+    pool (numpy releases the GIL); deterministic whatever the order."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    names = sim.dataset.images.filenames
+
+    def one(k: int) -> None:
+        if not cv2.imwrite(str(folder / names[k]), sim.image(k)):
+            raise OSError(f"{folder / names[k]}: could not write the image")
+
+    n = len(names)
+    with ThreadPoolExecutor(max_workers=workers or min(4, os.cpu_count() or 1)) as pool:
+        list(tqdm(pool.map(one, range(n)), total=n, desc="render", unit="img",
+                  disable=None if sim.config.progress else True))
 
 
 def calibration_from_truth(truth: dict, key: str = "calibration") -> Calibration:
