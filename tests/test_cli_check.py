@@ -98,3 +98,17 @@ def test_malformed_yaml(dataset):
     _edit_line(cam, 4, lambda row: "  cols: [4\n")
     r = rvio2("check", dataset)
     assert r.returncode == 2 and str(cam) in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_images_without_tracks(tmp_path):
+    """A data set of images and no tracks.csv (a real EuRoC folder; rvio2 simulate --images): check says
+    the front end will track them; with the image files missing as well, a FILE: problem error."""
+    from rvio2_gtsam.sim.render import RenderParams
+
+    out = tmp_path / "img"
+    write_simulation(simulate(SimConfig(duration=3.5, render=RenderParams(supersample=1), image_scale=0.125)), out)
+    r = rvio2("check", out)
+    assert r.returncode == 0, r.stderr
+    assert "no cam0/tracks.csv: 69 image files under cam0/data/" in r.stdout
+    shutil.rmtree(out / "mav0/cam0/data")
+    _expect(rvio2("check", out), out / "mav0/cam0/tracks.csv", None, "no images to track")

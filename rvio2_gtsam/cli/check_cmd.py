@@ -41,6 +41,18 @@ def run(args) -> int:
         if ds.tracks is not None:
             n_feat = len(np.unique(ds.tracks.feature_id))
             print(f"  tracks {len(ds.tracks)} observations of {n_feat} features")
+        else:
+            from ..errors import DataError
+            from ..frontend import image_paths
+            from ..io.euroc import mav0_folder
+
+            try:
+                paths = image_paths(ds, mav0_folder(args.dataset))
+                print(f"  no cam0/tracks.csv: {len(paths)} image files under cam0/data/ "
+                      "(run/diagnose track them with the front end, or: rvio2 track)")
+            except DataError as err:
+                raise DataError(mav0_folder(args.dataset) / "cam0" / "tracks.csv",
+                                f"file not found, and no images to track ({err})") from None
     if ds.groundtruth is not None:
         print(f"  ground truth {len(ds.groundtruth)} poses, {_span(ds.groundtruth.t_ns)}")
     return 0

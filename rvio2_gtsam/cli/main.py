@@ -10,11 +10,11 @@ import sys
 
 from ..errors import DataError
 from . import check_cmd, crosscheck_cmd, run_cmd, simulate_cmd
-from . import demo_cmd, diagnose_cmd, hide_cmd, import_cmd, track_cmd
+from . import demo_cmd, diagnose_cmd, export_cmd, hide_cmd, import_cmd, track_cmd
 
 COMMANDS = {"simulate": simulate_cmd, "check": check_cmd, "run": run_cmd, "crosscheck": crosscheck_cmd,
             "diagnose": diagnose_cmd, "demo": demo_cmd,
-            "import": import_cmd, "hide": hide_cmd, "track": track_cmd}
+            "import": import_cmd, "export": export_cmd, "hide": hide_cmd, "track": track_cmd}
 
 
 def build_parser() -> argparse.ArgumentParser:

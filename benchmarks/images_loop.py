@@ -1,0 +1,175 @@
+"""The loop from pixels: rolling shutter and a time offset hidden in rendered images (rvio2 simulate
+--images), the OpenCV front end on them, and the estimator and diagnosis on its tracks.
+
+    python benchmarks/images_loop.py [--scale 1.0] [--duration 30] [--seed 0] [--out docs/results/images_loop.md]
+
+1. Render the images (textured room, each row from its own pose; EuRoC camera 752×480 at --scale 1).
+2. Front end (rvio2_gtsam.frontend, as `rvio2 track`) → cam0/tracks.csv; its ms/frame.
+3. Against truth (sim.track_truth): inlier error RMS, outlier fraction, lifetimes, features per image.
+4. The same tracks at their true pixels ("exact tracks": same features, same lifetimes, no tracker error).
+5. `rvio2 run --estimator filter` on both, without and with the hidden effects: ATE, χ²/dof, estimates.
+6. `rvio2 diagnose` on the images: does it name the hidden effects?
+Timings are wall-clock on this machine, while other jobs may share it (stated in the output).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rvio2_gtsam.cli.main import main as rvio2  # noqa: E402
+from rvio2_gtsam.frontend import track_images  # noqa: E402
+from rvio2_gtsam.io import write_tracks  # noqa: E402
+from rvio2_gtsam.sim.render import RenderParams  # noqa: E402
+from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation  # noqa: E402
+from rvio2_gtsam.sim.track_truth import track_truth  # noqa: E402
+
+HIDDEN = {"rolling_shutter": [0.03], "time_offset": [0.01]}
+
+
+def cli(*argv) -> tuple[int, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = rvio2([str(a) for a in argv])
+    return code, err.getvalue()
+
+
+def run_filter(dataset: Path, out: Path, effects: list[str]) -> dict:
+    argv = ["run", dataset, "--estimator", "filter", "--out", out]
+    for e in effects:
+        argv += ["--with", e]
+    code, err = cli(*argv)
+    if code != 0:
+        raise RuntimeError(f"rvio2 {' '.join(map(str, argv))} failed: {err}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("docs/results/images_loop.md"))
+    ap.add_argument("--work", type=Path, default=None, help="keep the data sets here")
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="images_loop_"))
+    work.mkdir(parents=True, exist_ok=True)
+
+    cfg = SimConfig(duration=args.duration, seed=args.seed, effects=HIDDEN, render=RenderParams(),
+                    image_scale=args.scale)
+    sim = simulate(cfg)
+    W, H = sim.dataset.camera_sensor.resolution
+    n_img = len(sim.dataset.images)
+    images_ds = work / "images"
+    if images_ds.exists():
+        shutil.rmtree(images_ds)
+    t0 = time.perf_counter()
+    write_simulation(sim, images_ds)
+    render_s = time.perf_counter() - t0
+    print(f"rendered {n_img} images {W}×{H} in {render_s:.0f} s", flush=True)
+
+    # front end, timed on decoded images (as frontend_real.py)
+    import cv2
+
+    paths = [images_ds / "mav0" / "cam0" / "data" / f for f in sim.dataset.images.filenames]
+    frames = [(int(t), cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)) for t, p in zip(sim.dataset.images.t_ns, paths)]
+    t0 = time.perf_counter()
+    tracks = track_images(frames, sim.dataset.camera_sensor)
+    fe_ms = 1e3 * (time.perf_counter() - t0) / n_img
+    write_tracks(images_ds / "mav0" / "cam0" / "tracks.csv", tracks)
+    print(f"front end: {fe_ms:.1f} ms/frame", flush=True)
+
+    tt = track_truth(sim, tracks)
+    q = tt.quality()
+    exact_ds = work / "exact"
+    if exact_ds.exists():
+        shutil.rmtree(exact_ds)
+    shutil.copytree(images_ds, exact_ds, ignore=shutil.ignore_patterns("*.png"))
+    write_tracks(exact_ds / "mav0" / "cam0" / "tracks.csv", tt.exact_tracks())
+
+    runs = {}
+    for source, ds in (("images", images_ds), ("exact tracks", exact_ds)):
+        for label, effects in (("nominal", []), ("+ rolling_shutter + time_offset", list(HIDDEN))):
+            key = f"{source}, {label}"
+            runs[key] = run_filter(ds, work / f"run_{source.split()[0]}_{len(effects)}", effects)
+            print(key, runs[key]["ate_m"], flush=True)
+
+    code, err = cli("diagnose", images_ds, "--out", work / "diagnose")
+    diag = json.loads((work / "diagnose" / "diagnosis.json").read_text()) if code == 0 else None
+
+    lines = [
+        "# The loop from pixels: rolling shutter and time offset hidden in rendered images",
+        "",
+        f"`python benchmarks/images_loop.py --scale {args.scale} --duration {args.duration} --seed {args.seed}`"
+        f" ({time.strftime('%Y-%m-%d')}; {os.cpu_count()} cores, shared with other jobs).",
+        "",
+        f"Rendered: handheld motion, {args.duration:.0f} s, {n_img} images {W}×{H} at 20 Hz (textured room, each "
+        f"row from its own pose), hidden `rolling_shutter` t_r = 30 ms and `time_offset` t_d = 10 ms; "
+        f"render {1e3 * render_s / n_img:.0f} ms/image (thread pool).",
+        "",
+        "## Front end against truth",
+        "",
+        "| features/image (median) | tracked observations | inlier error RMS (px) | inlier median (px) | "
+        f"outliers (> {q['inlier_px']:.0f} px or point hidden) | track length median / mean (images) | front end ms/frame |",
+        "|---|---|---|---|---|---|---|",
+        f"| {q['features_per_image_median']:.0f} | {q['tracked_observations']} | {q['inlier_rms_px']:.2f} | "
+        f"{q['inlier_median_px']:.2f} | {100 * q['outlier_fraction']:.1f} % | {q['track_length_median']:.0f} / "
+        f"{q['track_length_mean']:.1f} | {fe_ms:.1f} |",
+        "",
+        "Error of an observation = its distance to the true projection of the room point its track started on "
+        "(first observations excluded); \"exact tracks\" below are the same tracks at those true pixels, cut at "
+        "their first outlier.",
+        "",
+        "## Estimator (square-root filter) on the front end's tracks and on exact tracks",
+        "",
+        "| tracks, model | ATE (m) | ATE (deg) | χ²/dof | pixel σ used (px) | t_r (ms) ±1σ | t_d (ms) ±1σ | filter ms/frame |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, s in runs.items():
+        eff = s.get("effects", {})
+
+        def ms(name):
+            if name not in eff:
+                return "—"
+            return f"{1e3 * eff[name]['value'][0]:.1f} ± {1e3 * eff[name]['sigma'][0]:.1f}"
+
+        px = (s.get("noise") or {}).get("pixel", {}).get("sigma_px")
+        lines.append(f"| {key} | {s['ate_m']:.3f} | {s['ate_deg']:.2f} | {s['chi2_per_dof']:.2f} | "
+                     f"{px if px is not None else '—'} | {ms('rolling_shutter')} | {ms('time_offset')} | "
+                     f"{s['ms_per_step']:.1f} |")
+    a = runs["images, + rolling_shutter + time_offset"]["ate_m"]
+    b = runs["exact tracks, + rolling_shutter + time_offset"]["ate_m"]
+    lines += ["", f"ATE from images / ATE from exact tracks (full model): **{a / b:.2f}×**; "
+              f"images → trajectory: {fe_ms + runs['images, + rolling_shutter + time_offset']['ms_per_step']:.0f} "
+              "ms/frame (front end + filter).", ""]
+    lines += ["## Diagnosis of the images with the nominal model", ""]
+    if diag is None:
+        lines.append(f"`rvio2 diagnose` failed: {err.strip().splitlines()[-1] if err.strip() else code}")
+    else:
+        lines.append(f"Verdict: **{diag.get('verdict', '?')}** (χ²/dof {diag['chi2_per_dof']:.2f}).")
+        lines += ["", "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | recommended |", "|---|---|---|---|---|---|---|---|"]
+        for i, e in enumerate(diag["effects"][:6], 1):
+            lp = np.log10(max(e["p_value"], 1e-300)) if e["p_value"] is not None else float("nan")
+            est = ", ".join(f"{v:.4g}" for v in e["estimate"])
+            sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
+            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | {lp:.1f} | {est} | {sig} | "
+                         f"{'yes' if e.get('recommended') else ''} |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out} (work folder {work})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
