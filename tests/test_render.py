@@ -136,3 +136,51 @@ def test_exact_tracks_are_true_projections(rendered_run):
     assert 0.85 * len(tracks) < len(exact) <= len(tracks)
     again = track_truth(sim, exact)
     assert np.all(again.error_px[~again.first] < 1e-6)
+
+
+def test_culled_image_intersection_equals_the_plain_one():
+    """intersect_rows (the renderer's pillar cull by azimuth) gives intersect's result on every ray."""
+    r, traj, calib = _scene(t_r=0.03)
+    t_rows = r.row_times(5.5)
+    R_GI = traj.rotation(t_rows).as_matrix()
+    origin = (traj.position(t_rows) + R_GI @ calib.p_I_C).astype(np.float32)
+    d = np.einsum("rab,rcb->rca", (R_GI @ calib.R_IC).astype(np.float32), r.rays_C)
+    depth_a, face_a = r.room.intersect_rows(origin, d)
+    depth_b, face_b = r.room.intersect(np.repeat(origin, d.shape[1], axis=0), d.reshape(-1, 3))
+    assert np.any(face_b >= 6)  # pillars in view
+    np.testing.assert_array_equal(face_a, face_b)
+    np.testing.assert_array_equal(depth_a, depth_b)
+
+
+def _summary(argv) -> dict:
+    import json
+
+    from rvio2_gtsam.cli.main import main
+
+    assert main([str(a) for a in argv]) == 0
+    return json.loads((argv[argv.index("--out") + 1] / "summary.json").read_text())
+
+
+def test_loop_from_rendered_images(rendered_run, tmp_path):
+    """Rolling shutter and t_d hidden in rendered images, tracked by the front end: adding both to the
+    model makes the error fall and recovers them; the ATE from the front end's tracks is within 1.5×
+    the ATE from the same tracks at their true pixels (benchmarks/images_loop.py: the full-size run and
+    the diagnosis naming them)."""
+    from rvio2_gtsam.io.euroc import write_dataset
+    from rvio2_gtsam.sim.track_truth import track_truth
+
+    sim, tracks = rendered_run
+    sets = {}
+    for name, t in (("images", tracks), ("exact", track_truth(sim, tracks).exact_tracks())):
+        sets[name] = tmp_path / name
+        write_dataset(sets[name], dataclasses.replace(sim.dataset, tracks=t), omit=("timeshift_cam_imu", "readout_time"))
+    common = ["--estimator", "filter", "--pixel-noise", "0.5", "--imu-noise", "declared"]
+    full = ["--with", "rolling_shutter", "--with", "time_offset"]
+    nominal = _summary(["run", sets["images"], *common, "--out", tmp_path / "r0"])
+    fixed = _summary(["run", sets["images"], *common, *full, "--out", tmp_path / "r1"])
+    exact = _summary(["run", sets["exact"], *common, *full, "--out", tmp_path / "r2"])
+    assert fixed["ate_m"] < 0.5 * nominal["ate_m"]
+    assert fixed["chi2_per_dof"] < nominal["chi2_per_dof"]
+    assert abs(fixed["effects"]["rolling_shutter"]["value"][0] - 0.03) < 0.003
+    assert abs(fixed["effects"]["time_offset"]["value"][0] - 0.01) < 0.002
+    assert fixed["ate_m"] <= 1.5 * exact["ate_m"] + 0.005

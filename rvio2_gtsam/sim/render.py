@@ -69,10 +69,10 @@ class Renderer:
         p_G_C = p_G_I + R_GI @ c.p_I_C
         # float32 for the image (sub-micrometre at room scale); surface_points stays in float64
         d_G = np.einsum("rab,rcb->rca", R_GC.astype(np.float32), self.rays_C)  # (R, W·s, 3)
-        origin = np.repeat(p_G_C.astype(np.float32), d_G.shape[1], axis=0)
+        origin = p_G_C.astype(np.float32)
+        depth, face = self.room.intersect_rows(origin, d_G)
         d = d_G.reshape(-1, 3)
-        depth, face = self.room.intersect(origin, d)
-        value = self.room.texture(origin + depth[:, None] * d, face)
+        value = self.room.texture(np.repeat(origin, d_G.shape[1], axis=0) + depth[:, None] * d, face)
         return value.reshape(d_G.shape[:2])
 
     def render(self, t_cam: float, rng: np.random.Generator | None = None) -> np.ndarray:

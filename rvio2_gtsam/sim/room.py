@@ -33,17 +33,18 @@ class TexturedRoom:
     pillars_hi: np.ndarray  # (P,3)
     seed: int
 
-    def intersect(self, origin: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def intersect(self, origin: np.ndarray, direction: np.ndarray,
+                  pillars: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Distance along each ray to the first surface (N,) and the face hit (N,) for rays
         ``origin + s · direction`` (origin (N,3) or (3,), direction (N,3)) that start inside the room;
         faces are numbered ``6·box + 2·axis + side`` with box 0 the room."""
-        o = np.broadcast_to(np.asarray(origin, dtype=float), direction.shape)
+        o = np.broadcast_to(np.asarray(origin, dtype=direction.dtype), direction.shape)
         ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
         dx, dy, dz = direction[:, 0], direction[:, 1], direction[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             ix, iy, iz = 1.0 / dx, 1.0 / dy, 1.0 / dz
             # room, from inside: the nearest exit face (one slab per axis)
-            depth = np.full(len(dx), NO_HIT)
+            depth = np.full(len(dx), NO_HIT, dtype=direction.dtype)
             face = np.full(len(dx), -1, dtype=np.int64)
             for axis, (oa, ia, da) in enumerate(((ox, ix, dx), (oy, iy, dy), (oz, iz, dz))):
                 hi, lo = float(self.hi[axis]), float(self.lo[axis])  # Python floats keep float32 rays float32
@@ -51,19 +52,51 @@ class TexturedRoom:
                 nearer = (s_exit > 0) & (s_exit < depth)
                 depth = np.where(nearer, s_exit, depth)
                 face = np.where(nearer, 2 * axis + (da > 0), face)
-            # pillars (floor to ceiling, so a 2-D slab test in x, y), from outside: the entry point
+        if pillars:
             for b, (plo, phi) in enumerate(zip(self.pillars_lo, self.pillars_hi), start=1):
-                ax, cx = (float(plo[0]) - ox) * ix, (float(phi[0]) - ox) * ix
-                ay, cy = (float(plo[1]) - oy) * iy, (float(phi[1]) - oy) * iy
-                near_x, near_y = np.fmin(ax, cx), np.fmin(ay, cy)
-                far = np.fmin(np.fmax(ax, cx), np.fmax(ay, cy))
-                enter_y = near_y > near_x
-                s_in = np.where(enter_y, near_y, near_x)
-                hit = (s_in <= far) & (s_in > 0) & (s_in < depth)
-                depth = np.where(hit, s_in, depth)
-                side = np.where(enter_y, dy < 0, dx < 0)
-                face = np.where(hit, 6 * b + 2 * enter_y + side, face)
+                depth, face = self._pillar(b, plo, phi, o, direction, depth, face)
         return depth, face
+
+    def intersect_rows(self, origin: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`intersect` for an image: rays (R, C, 3) in R rows sharing one origin per row (R, 3).
+        The same result, faster: a pillar's slab test runs only on the rays whose azimuth lies within
+        the pillar's azimuth interval seen from their row's origin (a conservative cull)."""
+        R, C, _ = direction.shape
+        d = direction.reshape(-1, 3)
+        o = np.repeat(origin, C, axis=0)
+        depth, face = self.intersect(o, d, pillars=False)
+        azimuth = np.arctan2(d[:, 1], d[:, 0])
+        row = np.repeat(np.arange(R), C)
+        for b, (plo, phi) in enumerate(zip(self.pillars_lo, self.pillars_hi), start=1):
+            corners = np.array([[plo[0], plo[1]], [plo[0], phi[1]], [phi[0], plo[1]], [phi[0], phi[1]]])
+            rel = corners[None, :, :] - origin[:, None, :2]  # (R,4,2)
+            centre = np.arctan2(rel[..., 1].mean(axis=1), rel[..., 0].mean(axis=1))  # (R,)
+            ang = _wrap(np.arctan2(rel[..., 1], rel[..., 0]) - centre[:, None])
+            half = np.abs(ang).max(axis=1) + 1e-3  # (R,) rad, with a margin for round-off
+            diff = _wrap(azimuth - centre.astype(azimuth.dtype)[row])
+            idx = np.flatnonzero(np.abs(diff) <= half[row])
+            if idx.size == 0:
+                continue
+            sub_depth, sub_face = self._pillar(b, plo, phi, o[idx], d[idx], depth[idx], face[idx])
+            depth[idx], face[idx] = sub_depth, sub_face
+        return depth, face
+
+    def _pillar(self, b, plo, phi, o, d, depth, face):
+        """Ray (N) against pillar ``b`` (floor to ceiling, so a 2-D slab test in x, y), from outside:
+        its entry point where it is nearer than ``depth``."""
+        ox, oy = o[:, 0], o[:, 1]
+        dx, dy = d[:, 0], d[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ix, iy = 1.0 / dx, 1.0 / dy
+            ax, cx = (float(plo[0]) - ox) * ix, (float(phi[0]) - ox) * ix
+            ay, cy = (float(plo[1]) - oy) * iy, (float(phi[1]) - oy) * iy
+            near_x, near_y = np.fmin(ax, cx), np.fmin(ay, cy)
+            far = np.fmin(np.fmax(ax, cx), np.fmax(ay, cy))
+            enter_y = near_y > near_x
+            s_in = np.where(enter_y, near_y, near_x)
+            hit = (s_in <= far) & (s_in > 0) & (s_in < depth)
+        side = np.where(enter_y, dy < 0, dx < 0)
+        return np.where(hit, s_in, depth), np.where(hit, 6 * b + 2 * enter_y + side, face)
 
     def texture(self, points: np.ndarray, face: np.ndarray) -> np.ndarray:
         """Intensity in [0, 1] of surface points (N,3) on faces (N,): the multi-scale block texture."""
@@ -74,20 +107,27 @@ class TexturedRoom:
         rows = np.arange(points.shape[0])
         u, v = points[rows, u_axis], points[rows, v_axis]
         value = np.zeros(points.shape[0])
+        face64 = face.astype(np.int64)
         for k, (scale, weight) in enumerate(zip(TEXTURE_SCALES_M, TEXTURE_WEIGHTS)):
             iu = np.floor(u * (1.0 / scale)).astype(np.int64)
             iv = np.floor(v * (1.0 / scale)).astype(np.int64)
-            value += weight * _hash01(iu, iv, face.astype(np.int64) * 7 + k, self.seed)
-        shade = _hash01(face.astype(np.int64), face.astype(np.int64), np.full_like(face, 99), self.seed)
-        return (1.0 - FACE_SHADE) * value + FACE_SHADE * shade
+            value += weight * _hash01(iu, iv, face64 * 7 + k, self.seed)
+        faces = np.arange(6 * (len(self.pillars_lo) + 1), dtype=np.int64)
+        shade = _hash01(faces, faces, np.full_like(faces, 99), self.seed)  # one tone per face
+        return (1.0 - FACE_SHADE) * value + FACE_SHADE * shade[face64]
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [−π, π)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def _hash01(i: np.ndarray, j: np.ndarray, k: np.ndarray, seed: int) -> np.ndarray:
-    """A deterministic pseudo-random value in [0, 1) per integer triple (splitmix64-style mixing)."""
+    """A deterministic pseudo-random value in [0, 1) per int64 triple (splitmix64-style mixing)."""
     with np.errstate(over="ignore"):
-        h = (i.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-             ^ j.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
-             ^ k.astype(np.uint64) * np.uint64(0x165667B19E3779F9)
+        h = (i.view(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ j.view(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ k.view(np.uint64) * np.uint64(0x165667B19E3779F9)
              ^ np.uint64(seed & 0xFFFFFFFF) * np.uint64(0x27D4EB2F165667C5))
         h ^= h >> np.uint64(31)
         h *= np.uint64(0xBF58476D1CE4E5B9)
