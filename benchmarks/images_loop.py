@@ -62,6 +62,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("docs/results/images_loop.md"))
     ap.add_argument("--work", type=Path, default=None, help="keep the data sets here")
+    ap.add_argument("--reuse", action="store_true", help="reuse the images rendered in --work by an earlier run")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="images_loop_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -72,11 +73,16 @@ def main() -> int:
     W, H = sim.dataset.camera_sensor.resolution
     n_img = len(sim.dataset.images)
     images_ds = work / "images"
-    if images_ds.exists():
-        shutil.rmtree(images_ds)
-    t0 = time.perf_counter()
-    write_simulation(sim, images_ds)
-    render_s = time.perf_counter() - t0
+    stamp = work / "render_seconds.txt"
+    if args.reuse and stamp.exists() and (images_ds / "truth.json").exists():
+        render_s = float(stamp.read_text())  # rendered by an earlier run of the same arguments
+    else:
+        if images_ds.exists():
+            shutil.rmtree(images_ds)
+        t0 = time.perf_counter()
+        write_simulation(sim, images_ds)
+        render_s = time.perf_counter() - t0
+        stamp.write_text(f"{render_s}")
     print(f"rendered {n_img} images {W}×{H} in {render_s:.0f} s", flush=True)
 
     # front end, timed on decoded images (as frontend_real.py)
@@ -105,8 +111,22 @@ def main() -> int:
             runs[key] = run_filter(ds, work / f"run_{source.split()[0]}_{len(effects)}", effects)
             print(key, runs[key]["ate_m"], flush=True)
 
-    code, err = cli("diagnose", images_ds, "--out", work / "diagnose")
-    diag = json.loads((work / "diagnose" / "diagnosis.json").read_text()) if code == 0 else None
+    # the loop as a user runs it: diagnose, add the recommended effect, diagnose again, until consistent
+    rounds, model = [], []
+    for r in range(len(HIDDEN) + 1):
+        out = work / f"diagnose_{r}"
+        argv = ["diagnose", images_ds, "--out", out] + [x for e in model for x in ("--with", e)]
+        code, err = cli(*argv)
+        if code != 0:
+            rounds.append({"model": list(model), "error": err.strip().splitlines()[-1] if err.strip() else code})
+            break
+        d = json.loads((out / "diagnosis.json").read_text())
+        rounds.append({"model": list(model), "diag": d})
+        print(f"diagnose round {r}: {d.get('verdict')}", flush=True)
+        first = next((e["name"] for e in d["effects"] if e.get("recommended")), None)
+        if first is None:
+            break
+        model.append(first)
 
     lines = [
         "# The loop from pixels: rolling shutter and time offset hidden in rendered images",
@@ -153,18 +173,26 @@ def main() -> int:
     lines += ["", f"ATE from images / ATE from exact tracks (full model): **{a / b:.2f}×**; "
               f"images → trajectory: {fe_ms + runs['images, + rolling_shutter + time_offset']['ms_per_step']:.0f} "
               "ms/frame (front end + filter).", ""]
-    lines += ["## Diagnosis of the images with the nominal model", ""]
-    if diag is None:
-        lines.append(f"`rvio2 diagnose` failed: {err.strip().splitlines()[-1] if err.strip() else code}")
-    else:
-        lines.append(f"Verdict: **{diag.get('verdict', '?')}** (χ²/dof {diag['chi2_per_dof']:.2f}).")
-        lines += ["", "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | recommended |", "|---|---|---|---|---|---|---|---|"]
-        for i, e in enumerate(diag["effects"][:6], 1):
-            lp = np.log10(max(e["p_value"], 1e-300)) if e["p_value"] is not None else float("nan")
+    lines += ["## The diagnosis loop on the images", "",
+              "`rvio2 diagnose` (square-root filter, noise measured), then the recommended effect added with "
+              "`--with` and diagnosed again, until no effect is recommended.", ""]
+    for r, rd in enumerate(rounds):
+        model_txt = " + ".join(rd["model"]) or "nominal"
+        if "diag" not in rd:
+            lines += [f"Round {r} (model: {model_txt}): `rvio2 diagnose` failed: {rd['error']}", ""]
+            continue
+        d = rd["diag"]
+        lines += [f"Round {r} (model: {model_txt}): verdict **{d.get('verdict', '?')}**, χ²/dof "
+                  f"{d['chi2_per_dof']:.2f}", "",
+                  "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | recommended |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for i, e in enumerate(d["effects"][:5], 1):
+            lp = e.get("log10_p")
             est = ", ".join(f"{v:.4g}" for v in e["estimate"])
             sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
-            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | {lp:.1f} | {est} | {sig} | "
-                         f"{'yes' if e.get('recommended') else ''} |")
+            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
+                         f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | {'yes' if e.get('recommended') else ''} |")
+        lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out} (work folder {work})")

@@ -324,7 +324,7 @@ def run_worldcentric(dataset: Dataset, window: int = 15, init: str = "groundtrut
     steps = range(n)
     if progress:
         from tqdm import tqdm
-        steps = tqdm(steps, desc="worldcentric", unit="img")
+        steps = tqdm(steps, desc="worldcentric", unit="img", disable=None)  # None: only on a terminal
     pose = vel = bias = None
     for j in steps:
         tic = time.perf_counter()

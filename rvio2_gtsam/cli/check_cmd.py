@@ -3,17 +3,17 @@ estimators will (CONVENTIONS §4) and print what it holds; exit 2 with ``FILE:LI
 on the first bad input."""
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
 from ..io import read_dataset, read_kalibr
+from .help import HelpFormatter, plain
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("check", help="load a data set and summarize it (or name its first problem)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=HelpFormatter)
     p.add_argument("dataset", type=Path)
     p.add_argument("--calib", type=Path, help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, help="Kalibr imu.yaml replacing imu0/sensor.yaml")

@@ -11,18 +11,18 @@ initialization (``--init groundtruth`` when the external estimator starts from g
 Writes ``crosscheck.json`` and ``crosscheck.png``."""
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
 from .run_cmd import add_dataset_arguments, load
+from .help import HelpFormatter, plain
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("crosscheck", help="compare an external estimate with the oracle smoother",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=HelpFormatter)
     p.add_argument("--estimate", required=True, type=Path, help="TUM trajectory of the estimator to check")
     p.add_argument("--covariance", type=Path, help="its covariance file (format above)")
     add_dataset_arguments(p)

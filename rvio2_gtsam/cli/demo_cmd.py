@@ -9,15 +9,15 @@ imported as ``rvio2 import eqvio`` does), with the hidden effect put into the re
 exactly (``rvio2 hide``); noise measured from the data (docs/real_data.md)."""
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
+from .help import HelpFormatter, effects_help, plain
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="simulate a hidden effect, diagnose it, add it, refit", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("demo", help="simulate a hidden effect, diagnose it, add it, refit", description=plain(__doc__), epilog=effects_help(),
+                       formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, default=Path("rvio2_demo"), help="output folder (default ./rvio2_demo)")
     p.add_argument("--duration", type=float, default=15.0, help="seconds of data, rest included (default 15)")
     p.add_argument("--seed", type=int, default=0)

@@ -5,14 +5,14 @@ cores), test each (Wald test, observability, Bonferroni-corrected decision) and 
 the first-ranked finding. See rvio2_gtsam/diagnosis/ for the statistics."""
 from __future__ import annotations
 
-import argparse
 
 from .run_cmd import add_dataset_arguments, load
+from .help import HelpFormatter, effects_help, plain
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("diagnose", help="name the physical effect a model is missing", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("diagnose", help="name the physical effect a model is missing", description=plain(__doc__), epilog=effects_help(),
+                       formatter_class=HelpFormatter)
     p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
     add_dataset_arguments(p)
 

@@ -5,16 +5,16 @@ sensor_msgs/CameraInfo per image from cam0/sensor.yaml. Stamps: the data set's n
 time. The inverse of ``rvio2 import bag``; written whole or not at all, never over an existing path."""
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+from .help import HelpFormatter, plain
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("export", help="write a data set in another format (a ROS bag)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=HelpFormatter)
     kinds = p.add_subparsers(dest="kind", required=True)
     b = kinds.add_parser("bag", help="a ROS 1 .bag file or a ROS 2 bag folder",
-                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         description=plain(__doc__), formatter_class=HelpFormatter)
     b.add_argument("dataset", type=Path)
     b.add_argument("--out", required=True, type=Path, help="FILE.bag (ROS 1) or a new folder (ROS 2)")
     b.add_argument("--ros", type=int, choices=(1, 2), default=None,

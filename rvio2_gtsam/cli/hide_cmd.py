@@ -12,19 +12,19 @@ accel_intrinsics, gyro_g_sensitivity (rolling_shutter and extrinsic_translation 
 Formulas, signs and exactness: rvio2_gtsam/sim/hide_real.py."""
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 from .simulate_cmd import parse_effect
+from .help import HelpFormatter, effects_help, plain
 
 
 def add_parser(sub) -> None:
     from ..sim.hide_real import HIDABLE_IN_REAL
 
     p = sub.add_parser("hide", help="hide a known effect in a data set's real measurements",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("dataset", type=Path, help="data set folder (CONVENTIONS §4)")
+                       description=plain(__doc__), epilog=effects_help(), formatter_class=HelpFormatter)
+    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout, docs/conventions.md §4)")
     p.add_argument("--effect", action="append", required=True, metavar="NAME=VALUE[,VALUE...]",
                    help=f"an effect to hide: {', '.join(HIDABLE_IN_REAL)}")
     p.add_argument("--out", required=True, type=Path, help="output data set folder")

@@ -6,21 +6,21 @@ CompressedImage, sensor_msgs/Imu, optional sensor_msgs/CameraInfo) with the cali
 file), written with the packaged V1_01 ground truth of those seconds."""
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+from .help import HelpFormatter, plain
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("import", help="convert a recording to a data set (EuRoC layout + tracks)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=HelpFormatter)
     kinds = p.add_subparsers(dest="kind", required=True)
     e = kinds.add_parser("eqvio", help="gtsam's eqvio_processed_30s.csv (EuRoC V1_01, real IMU + real tracks)",
-                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         description=plain(__doc__), formatter_class=HelpFormatter)
     e.add_argument("csv", nargs="?", type=Path, default=None,
                    help="the EqVIO replay CSV (default: gtsam.findExampleDataFile('eqvio_processed_30s.csv'))")
     e.add_argument("--out", required=True, type=Path, help="output data set folder")
     b = kinds.add_parser("bag", help="a ROS 1 .bag file or ROS 2 bag folder (images + IMU [+ CameraInfo])",
-                         description=BAG_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         description=plain(BAG_DOC), formatter_class=HelpFormatter)
     b.add_argument("bag", type=Path, help="ROS 1 .bag file, or ROS 2 bag folder (metadata.yaml) or its .db3/.mcap")
     b.add_argument("--image-topic", default=None,
                    help="sensor_msgs/Image or CompressedImage topic (default: the bag's only one)")

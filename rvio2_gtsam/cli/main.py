@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from ..errors import DataError
+from .help import HelpFormatter
 from . import check_cmd, crosscheck_cmd, run_cmd, simulate_cmd
 from . import demo_cmd, diagnose_cmd, export_cmd, hide_cmd, import_cmd, track_cmd
 
@@ -18,7 +19,12 @@ COMMANDS = {"simulate": simulate_cmd, "check": check_cmd, "run": run_cmd, "cross
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rvio2", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="rvio2", formatter_class=HelpFormatter,
+        description="rvio2-gtsam: square-root robocentric visual-inertial odometry (R-VIO2) on GTSAM, with a\n"
+                    "simulator and a diagnosis that names the physical effect a model is missing.",
+        epilog="Start with: rvio2 demo. Every command: rvio2 COMMAND --help. Data format, frames, effects and\n"
+               "output files: docs/conventions.md. Bad input: one line FILE[:LINE]: problem, exit code 2.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module in COMMANDS.items():
         module.add_parser(sub)

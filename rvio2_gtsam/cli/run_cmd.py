@@ -4,25 +4,25 @@
 rvio2_gtsam.evaluation)."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from factors.effects import EFFECT_NAMES, get_effect
+from factors.effects import get_effect
 
 from ..estimator.model import model_for
 from ..estimator.run import ESTIMATORS, run_estimator, write_run
 from ..io import read_dataset, read_kalibr
+from .help import HelpFormatter, effects_help, plain
 
 
 def add_dataset_arguments(p) -> None:
-    p.add_argument("dataset", type=Path)
+    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout, docs/conventions.md §4)")
     p.add_argument("--with", dest="effects", action="append", default=[], metavar="NAME",
-                   help=f"add an effect to the model: {', '.join(EFFECT_NAMES)}")
-    p.add_argument("--calib", type=Path, help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
-    p.add_argument("--imu-calib", type=Path, help="Kalibr imu.yaml replacing imu0/sensor.yaml")
-    p.add_argument("--window", type=int, default=15, help="image steps in the window (default 15)")
+                   help="add an effect to the model (repeatable; the list below)")
+    p.add_argument("--calib", type=Path, metavar="CAMCHAIN", help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
+    p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
+    p.add_argument("--window", type=int, default=15, metavar="N", help="image steps in the window (default 15)")
     p.add_argument("--init", choices=["rest", "groundtruth", "sampled"], default="rest",
                    help="rest: R-VIO §II-F; groundtruth: the true state; sampled: truth + a draw from the prior")
     p.add_argument("--groundtruth", type=Path, metavar="FILE.tum",
@@ -44,7 +44,7 @@ def add_dataset_arguments(p) -> None:
                         "applied, docs/real_data.md); declared: imu0/sensor.yaml as is (default auto)")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
-    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path, help="output folder (written whole or not at all)")
 
 
 def load(args):
@@ -133,10 +133,12 @@ def noise_lines(report: dict) -> list[str]:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="run an estimator on a data set", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimator", choices=ESTIMATORS, default="smoother")
-    p.add_argument("--iterations", type=int, default=0,
+    p = sub.add_parser("run", help="run an estimator on a data set", description=plain(__doc__), epilog=effects_help(),
+                       formatter_class=HelpFormatter)
+    p.add_argument("--estimator", choices=ESTIMATORS, default="smoother",
+                   help="smoother: GTSAM fixed-lag smoother (the information-form oracle); filter: R-VIO2's "
+                        "square-root filter; ekf: R-VIO's covariance EKF")
+    p.add_argument("--iterations", type=int, default=0, metavar="N",
                    help="filter/ekf: re-linearizations of every update (default 0)")
     p.add_argument("--no-adaptive", action="store_true",
                    help="filter/ekf: never iterate large updates (with --iterations 0: exactly the papers' filters; "

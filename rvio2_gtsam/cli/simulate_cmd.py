@@ -7,14 +7,14 @@ calibration (rolling shutter row by row, time offset, distortion, intrinsics) an
 run`/`diagnose` then track them with the front end, as on a real recording."""
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from factors.effects import EFFECT_NAMES, get_effect
+from factors.effects import get_effect
 
 from ..sim.render import RenderParams
 from ..sim.simulate import SimConfig, simulate, write_simulation
 from ..sim.trajectory import MOTIONS
+from .help import HelpFormatter, effects_help, plain
 
 
 def parse_effect(text: str) -> tuple[str, list[float]]:
@@ -35,14 +35,14 @@ def parse_effect(text: str) -> tuple[str, list[float]]:
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="simulate a data set with hidden physical effects",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), epilog=effects_help(), formatter_class=HelpFormatter)
     p.add_argument("--out", required=True, type=Path, help="output data set folder")
     p.add_argument("--trajectory", default="handheld",
                    help=f"one of {', '.join(MOTIONS)}, or a TUM trajectory file (default handheld)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds, rest included (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE[,VALUE...]",
-                   help=f"hide an effect: {', '.join(EFFECT_NAMES)}")
+                   help="hide an effect (repeatable; NAME and value counts below)")
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
     p.add_argument("--pixel-noise", type=float, default=1.0, help="σ of each pixel coordinate [px]")
     p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"])

@@ -5,7 +5,6 @@ set itself; with ``--out DIR`` a new data set: the mav0 text files (imu0, cam0/d
 ground truth, ...) copied, the tracks added, the images not copied; written whole or not at all."""
 from __future__ import annotations
 
-import argparse
 import shutil
 import time
 from pathlib import Path
@@ -13,11 +12,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from .help import HelpFormatter, plain
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("track", help="track features on a data set's images (writes cam0/tracks.csv)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=HelpFormatter)
     p.add_argument("dataset", type=Path)
     p.add_argument("--out", type=Path, default=None,
                    help="write a copy of the data set (text files + tracks, no images) here instead")

@@ -87,12 +87,12 @@ def run_many(specs: list[RunSpec], workers: int | None = None, dask_address: str
 
         with Client(dask_address) as client:
             futures = client.map(run_one, specs, pure=False)
-            return [f.result() for f in tqdm(as_completed(futures), total=len(futures), disable=not progress)]
+            return [f.result() for f in tqdm(as_completed(futures), total=len(futures), disable=None if progress else True)]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
-        return [run_one(s) for s in tqdm(specs, disable=not progress)]
+        return [run_one(s) for s in tqdm(specs, disable=None if progress else True)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(tqdm(pool.map(run_one, specs), total=len(specs), disable=not progress))
+        return list(tqdm(pool.map(run_one, specs), total=len(specs), disable=None if progress else True))
 
 
 def mean_nees(records: list[RunRecord]) -> dict:

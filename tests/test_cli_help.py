@@ -1,0 +1,38 @@
+"""``--help`` reads as plain words: no reStructuredText markup, no reference to files outside the
+repository, every option explained, defaults shown, and the effects with their value counts and units."""
+from __future__ import annotations
+
+import pytest
+
+from factors.effects import EFFECTS
+from rvio2_gtsam.cli.main import COMMANDS, build_parser
+
+SUBCOMMANDS = [c for c in COMMANDS if c not in ("import", "export")] + ["import eqvio", "import bag", "export bag"]
+
+
+def _help(capsys, argv) -> str:
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args([*argv, "--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", SUBCOMMANDS)
+def test_help_is_plain(capsys, command):
+    text = _help(capsys, command.split())
+    assert "``" not in text and "CONVENTIONS" not in text and "../shared" not in text
+    options = [line for line in text.splitlines() if line.startswith("  --") and line.strip() != "--help"]
+    for line in options:
+        name = line.split()[0]
+        # an option's help follows on the same line or the next: an option listed alone with nothing after it
+        # would be unexplained
+        assert name == "-h," or len(line.split()) > 1 or text.split(line, 1)[1].splitlines()[1].startswith(" " * 10), line
+
+
+def test_defaults_and_effects_are_shown(capsys):
+    text = _help(capsys, ["run"])
+    assert "(default: smoother)" in text or "default: smoother" in text
+    assert "(default: rest)" in text
+    for name, e in EFFECTS.items():
+        assert f"{name}: {e.dim} value" in text
+    assert "time_offset: 1 value (t_d) [s]" in text
