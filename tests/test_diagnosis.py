@@ -131,6 +131,11 @@ def test_hidden_time_offset_is_ranked_first_and_its_estimate_is_true(hidden_td):
     assert first["name"] == "time_offset" and first["observable"] and first["finding"]
     assert first["p_value"] < 1e-3 and not js["consistent"]
     assert abs(first["estimate"][0] - 0.010) < 3 * first["sigma"][0]
+    assert js["verdict"] == "add time_offset" and first["absorbed_by"] is None
+    for e in js["effects"][1:]:  # issue 12: the other findings absorb the same misfit, listed under it
+        assert e["absorbed_by"] in (None, "time_offset"), e["name"]
+        if e["recommended"]:
+            assert e["absorbed_by"] == "time_offset", e["name"]
     a = js["after"]
     assert a["added"] == "time_offset" and a["chi2_per_dof"] < js["chi2_per_dof"]
     assert 0.9 <= a["chi2_per_dof"] <= 1.1

@@ -64,6 +64,38 @@ where there is ground truth the refit's ATE must not exceed the base's by more t
 explain (on clean foreign data ``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no
 finding is recommended the verdict is "no candidate explains the misfit".
 
+Grouping (``group_findings``). When a model misses one effect, most candidates are findings: each
+absorbs part of the same misfit (with a hidden 10 ms time offset on 30 s of handheld data, a rolling
+shutter, the extrinsic translation, the principal point and both distortions are significant too).
+Their refits remove the *same part of the model's residual*. Per camera observation ``o`` (matched
+by feature id and image; residuals beyond residuals.OUTLIER_PX left out) with ``r(o)`` the model's
+pixel residual ẑ − z (recording.py), a refit's correction is ``Δ_X(o) = r(o) − r_X(o)``;
+``Σ Δ_Y·r`` is the part of the residual ``Y``'s refit explains (to first order half its χ² drop),
+and the share of it that ``X``'s refit removes as well is
+``share(Y|X) = Σ_o Δ_Y·Δ_X / Σ_o Δ_Y·r`` (``absorbed_share``): ≈ 1 when whatever ``Y`` explains
+``X`` explains too, ≈ 0 when ``X`` leaves it (a distinct misfit). The noise in a refit's correction
+(landmarks re-triangulated at other poses) is uncorrelated with ``r`` and ``Δ_X`` and cancels from
+both sums. The findings are taken in the order of how well their refit explains the data
+(recommended first, then inside the band, then the smaller ungated χ²/dof of the refit); a finding
+``Y`` whose share under an earlier head ``X`` is at least ``ABSORB_SHARE`` *absorbs the same misfit
+as X*: ``absorbed_by = X``, ranked under ``X``, never the verdict (its own ``recommended`` is kept:
+it passes the test, but what it explains ``X`` explains better). Only recommended findings head a
+group. A recommended finding that no head covers is a head of its own: a second, distinct misfit
+(the next loop names it); a finding that is not recommended and that no head covers stays on its
+own: it absorbs a misfit it does not explain.
+Measured: 10 ms time offset hidden (30 s, handheld): rolling_shutter 1.04, principal_point,
+extrinsic_translation, tangential_distortion 1.03, radial_distortion 0.92 under ``time_offset``.
+30 ms rolling shutter hidden (15 s): tangential_distortion 1.05, time_offset, radial_distortion
+1.04, extrinsic_rotation, focal_length 1.01, extrinsic_translation 0.96, principal_point 0.69 under
+``rolling_shutter``. Time offset and principal point hidden together (15 s): rolling_shutter 1.12
+under ``time_offset``. Real V1_01 (no refit explains it): under
+radial_distortion focal_length 1.36, gyro_intrinsics 0.82, principal_point 0.79,
+extrinsic_translation 0.39 (these explain ≤ 2 % of the residual, so their shares are noisy). Why
+not the per-innovation predictive gains: a refit with a rolling shutter schedules its landmarks
+differently, and only 145 of the model's 3825 innovations matched (the observations match 96–99 %).
+Why not the regression ``Σ Δ_X·Δ_Y / Σ |Δ_Y|²``: the noise of ``Δ_Y`` inflates its denominator
+(0.40–0.74 for effects that absorb the same misfit).
+
 Noise model (``noise_tests``, from the base fit's landmark innovations ``d²`` with their dof): the
 **level** (``pixel_noise``): a sign test of ``d² > median χ²(dof)`` (half the landmarks under a right
 σ; binomial, two-sided), estimate ``σ · √(median(d²/dof) / median(χ²(dof)/dof))``; the **tails**
@@ -71,8 +103,10 @@ Noise model (``noise_tests``, from the base fit's landmark innovations ``d²`` w
 expected ``1 − TAIL_QUANTILE`` (binomial, one-sided). They are not §5 effects (nothing to add): they
 say whether the misfit lives in the noise model.
 
-Ranking (most evident first): recommended findings first, then observable effects before unobservable ones, healthy refits before
-diverged ones, plausible estimates before implausible ones, then by p-value
+Ranking (most evident first): groups (a head, then the findings it absorbs); recommended heads first
+(inside the band first, then the smaller refit χ²/dof: the one that explains the data), then
+observable effects before unobservable ones, healthy refits before diverged ones, plausible
+estimates before implausible ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
 refit's ungated χ²/dof (the effect that explains the data better first).
 """
@@ -102,6 +136,7 @@ RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
 ATE_TOLERANCE = 1.05  # a recommended refit's ATE is at most 5 % above the base fit's
 TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
 GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
+ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
 
 
 def consistency_band(dof: int) -> tuple[float, float]:
@@ -165,6 +200,8 @@ class EffectTest:
     predictive_gain_late: float = float("nan")  # the same on the second half of the data
     ate_ratio: float = float("nan")  # refit ATE / base ATE (ground truth only)
     recommended: bool = False  # finding, plausible, predicts better (both halves), ATE not worse
+    absorbed_by: str | None = None  # the head finding whose refit explains the same misfit better (group_findings)
+    absorbed_share: float = float("nan")  # share(self | absorbed_by), else the largest under any head
 
 
 @dataclass
@@ -232,12 +269,12 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
     jobs = [(dataset, m, window, init, dict(options or {})) for m in models]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     if workers == 1:
-        return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=not progress)]
+        return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=None if progress else True)]
     # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
     # factors/_threads.py) is inherited.
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=not progress))
+        return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=None if progress else True))
 
 
 def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
@@ -312,6 +349,71 @@ def predictive_gains(base: FitRecord, refit: FitRecord) -> tuple[float, float]:
     return float(gain.sum()), float(gain[late].sum()) if late.any() else float("nan")
 
 
+def corrections(base: FitRecord, refit: FitRecord) -> dict:
+    """``{(feature id, image): (Δ, r)}``: the refit's correction ``Δ = r − r_refit`` [px] and the model's
+    residual ``r`` of every camera observation both fits processed (pixel residuals at the predicted
+    window, recording.py; residuals beyond ``OUTLIER_PX`` in either fit left out)."""
+    from .residuals import OUTLIER_PX
+
+    def obs(f):
+        L = f.landmarks
+        if len(L.residual_px) == 0:
+            return {}
+        fid = np.asarray(L.key)[np.asarray(L.landmark), 0] if len(L.key) else np.asarray(L.landmark)
+        r = np.asarray(L.residual_px, dtype=float)
+        ok = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) < OUTLIER_PX)
+        return {(int(a), int(b)): v for a, b, v in zip(fid[ok], np.asarray(L.image)[ok], r[ok])}
+
+    a, b = obs(base), obs(refit)
+    return {k: (a[k] - b[k], a[k]) for k in a.keys() & b.keys()}
+
+
+def absorbed_share(corr_y: dict, corr_x: dict) -> float:
+    """The share of what ``Y``'s refit explains of the model's residual that ``X``'s refit removes as
+    well: ``Σ Δ_Y·Δ_X / Σ Δ_Y·r`` over the observations both hold (``corrections``); NaN when ``Y``
+    explains nothing (``Σ Δ_Y·r ≤ 0``) or nothing is in common."""
+    keys = corr_y.keys() & corr_x.keys()
+    if not keys:
+        return float("nan")
+    dy = np.array([corr_y[k][0] for k in keys], dtype=float).reshape(-1, 2)
+    r = np.array([corr_y[k][1] for k in keys], dtype=float).reshape(-1, 2)
+    dx = np.array([corr_x[k][0] for k in keys], dtype=float).reshape(-1, 2)
+    den = float(np.sum(dy * r))
+    return float(np.sum(dy * dx) / den) if den > 0 else float("nan")
+
+
+def _explains_order(t: EffectTest):
+    """How well a finding's refit explains the data: recommended first, then inside the band, then the
+    smaller ungated χ²/dof of the refit, then the larger predictive gain."""
+    c = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
+    g = t.predictive_gain if np.isfinite(t.predictive_gain) else -math.inf
+    return (not t.recommended, not t.explains_data, c, -g)
+
+
+def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
+                   share: float = ABSORB_SHARE) -> list[EffectTest]:
+    """Set ``absorbed_by`` of every finding whose refit removes the same part of the model's residual as
+    a head (a recommended finding) that explains the data better (module docstring, Grouping); returns
+    the heads, best first."""
+    findings = sorted((t for t in tests if t.finding and t.error is None and t.name in refits), key=_explains_order)
+    delta = {t.name: corrections(base, refits[t.name]) for t in findings}
+    heads: list[EffectTest] = []
+    for t in findings:
+        t.absorbed_by, t.absorbed_share = None, float("nan")
+        best, best_share = None, -math.inf
+        for h in heads:
+            s = absorbed_share(delta[t.name], delta[h.name])
+            if np.isfinite(s) and s > best_share:
+                best, best_share = h, s
+        if best is not None:
+            t.absorbed_share = best_share
+        if best is not None and best_share >= share:
+            t.absorbed_by = best.name
+        elif t.recommended:
+            heads.append(t)  # only an effect that predicts the data better heads a group
+    return heads
+
+
 def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> list[NoiseTest]:
     """The noise model's level and tails on the base fit's landmark innovations (module docstring)."""
     from scipy.stats import binomtest
@@ -347,10 +449,15 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
 
 
 def verdict(tests: list[EffectTest], consistent: bool) -> str:
-    """One line: ``consistent``, ``add NAME`` (the first recommended finding) or no candidate explains it."""
-    rec = [t for t in tests if t.recommended]
+    """One line: ``consistent``; ``add NAME`` (the first recommended finding that no other absorbs) when
+    its refit explains the data (``explains_data``: χ²/dof inside the band); ``add NAME (explains part of
+    the misfit)`` when it predicts the data better but leaves χ²/dof outside the band; otherwise
+    ``no candidate explains the misfit``."""
+    rec = [t for t in tests if t.recommended and getattr(t, "absorbed_by", None) is None]
     if rec:
-        return f"add {rec[0].name}"
+        if getattr(rec[0], "explains_data", True):
+            return f"add {rec[0].name}"
+        return f"add {rec[0].name} (explains part of the misfit)"
     if consistent:
         return "consistent"
     return "no candidate explains the misfit"
@@ -370,15 +477,25 @@ def diverged(base: FitRecord, refit: FitRecord) -> bool:
 
 
 def rank(tests: list[EffectTest]) -> list[EffectTest]:
-    """Observable first, then healthy refits before diverged ones, then plausible estimates before
-    implausible ones, then smallest p (log10_p), then the best refit (ungated χ²/dof)."""
+    """Groups (a head, then the findings it absorbs, ``absorbed_by``); between heads: recommended first
+    (the refit inside the band first, then the smaller refit χ²/dof), then observable, then healthy
+    refits before diverged ones, then plausible estimates before implausible ones, then smallest p
+    (log10_p), then the best refit (ungated χ²/dof)."""
     def key(t):
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, round(lp, 6), cd)
+        fit = (not t.explains_data, cd) if t.recommended else (False, 0.0)
+        return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, fit, round(lp, 6), cd)
 
-    return sorted(tests, key=key)
+    ordered = sorted(tests, key=key)
+    names = {t.name for t in ordered}
+    heads = [t for t in ordered if getattr(t, "absorbed_by", None) not in names]
+    out = []
+    for h in heads:
+        out.append(h)
+        out.extend(t for t in ordered if getattr(t, "absorbed_by", None) == h.name)
+    return out
 
 
 def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
@@ -418,6 +535,7 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     band = consistency_band(base.chi2_ungated[1])
     for t in tests:
         t.explains_data = bool(t.error is None and not t.diverged and band[0] <= t.chi2_per_dof_ungated <= band[1])
+    group_findings(tests, base, refits)
     c = base.chi2_per_dof_ungated
     consistent = (not any(t.recommended for t in tests)) and bool(band[0] <= c <= band[1])
     ranked = rank(tests)

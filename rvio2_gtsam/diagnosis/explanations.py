@@ -75,12 +75,19 @@ SIGNATURES: dict[str, str] = {
 assert set(SIGNATURES) == set(EFFECT_NAMES)
 
 
-def explanation(name: str, observable: bool = True, finding: bool = False, p_value: float | None = None) -> str:
-    """One paragraph for the diagnosis: the signature, plus what the test says about this data set."""
+def explanation(name: str, observable: bool = True, finding: bool = False, p_value: float | None = None,
+                absorbed_by: str | None = None) -> str:
+    """One paragraph for the diagnosis: the signature, plus what the test says about this data set
+    (``absorbed_by``: the finding whose refit explains the same misfit better, effect_tests.group_findings)."""
     text = SIGNATURES[name]
     if not observable:
         return text + (" On this data set the motion does not inform every parameter of this effect (posterior σ "
                        "not below half its prior σ on every component), so it is not a finding whatever its p-value.")
+    if finding and absorbed_by:
+        return text + (f" Its estimate differs significantly from the nominal value, but it absorbs the same misfit as "
+                       f"{absorbed_by}: {absorbed_by}'s refit removes what this one explains of the model's residual, and "
+                       f"explains the data better. Add {absorbed_by} and diagnose again to see whether anything of "
+                       f"{name} remains.")
     if finding:
-        return text + " Adding it explains the data significantly better (a finding)."
+        return text + " Its estimate differs significantly from the nominal value (a finding)."
     return text

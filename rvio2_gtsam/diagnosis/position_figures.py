@@ -29,7 +29,8 @@ def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, s
             ax.grid(alpha=0.3)
         rms = np.sqrt(np.mean(r**2))
         axes[0, c].set_title(f"{lab}: position residual ẑ − z at the estimate (RMS {rms:.2f} cm)", fontsize=9)
-        axes[-1, c].set_xlabel("time [s]")
+        axes[-1, c].set_xlabel("time since the first position measurement [s]")
+    fig.suptitle("Does the position sensor agree with the estimate? Residual per axis of its frame over time", fontsize=10)
     files["position_residuals"] = save_figure(fig, out_dir / f"{prefix}position_residuals.png")
 
     fig, axes = plt.subplots(3, len(fits), figsize=(6.5 * len(fits), 6.5), squeeze=False, sharey="row")
@@ -48,6 +49,7 @@ def position_figures(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, s
         axes[0, c].set_title(f"{lab}: whitened IMU residual at the updated state (RMS {np.sqrt(np.mean(w**2)):.2f} σ)",
                              fontsize=9)
         axes[0, c].legend(fontsize=7, loc="upper right")
-        axes[-1, c].set_xlabel("time [s]")
+        axes[-1, c].set_xlabel("time since the first update [s]")
+    fig.suptitle("Is the IMU residual structured in time? Whitened IMU term at the updated state", fontsize=10)
     files["imu_residuals_time"] = save_figure(fig, out_dir / f"{prefix}imu_residuals_time.png")
     return files

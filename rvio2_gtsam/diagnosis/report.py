@@ -2,27 +2,39 @@
 ``diagnosis.json``, the PNG figures and a one-page ``report.html`` that links them.
 
 ``diagnose`` fits the model (the base), refits it with every candidate effect (effect_tests),
-and takes the first-ranked finding's refit as the "after" of a before/after report: χ²/dof, ATE
-where there is ground truth, the residual figures side by side, and the added parameter's
-estimate ± 3σ over time against its truth when a ``truth.json`` lies next to the data set
-(the simulator writes one).
+and takes the first recommended finding that no other absorbs (the verdict's) as the "after" of a
+before/after report: χ²/dof, ATE where there is ground truth, the residual figures side by side, and
+the added parameter's estimate ±1σ / ±3σ over time against its truth when a ``truth.json`` lies next
+to the data set (the simulator writes one).
 
 ``diagnosis.json`` holds the keys of CONVENTIONS §6; extensions (documented here):
-top level ``chi2_per_dof_gated`` (the filter's own, landmarks the 95 % gate accepted),
-``dof``, ``gated_fraction``, ``ate_m``, ``alpha``, ``per_test_threshold``, ``chi2_band``,
+top level ``verdict``, ``headline`` (the report's first sentence), ``groups`` (each head finding
+and the findings that absorb the same misfit), ``dataset`` (name, root, span, images, IMU samples,
+simulation parameters with a truth.json), ``run`` (command line, rvio2-gtsam version, estimator,
+window, initialization, noise), ``chi2_per_dof_gated`` (the filter's own, landmarks the 95 % gate
+accepted), ``dof``, ``gated_fraction``, ``ate_m``, ``alpha``, ``per_test_threshold``, ``chi2_band``,
 ``observable_ratio``, ``skipped`` (effects not applicable), ``signature`` (residual summary
-numbers, residuals.signature), ``after`` (the refit with the first-ranked finding), ``figures``,
-``seconds``; per effect ``log10_p``, ``nominal``, ``sigma_ratio``, ``finding``, ``explains_data`` (the refit's χ²/dof is inside the band), ``diverged``,
-``refit`` (its χ²/dof ungated and gated, gated fraction, ATE), ``truth`` (with a truth.json), ``error``.
+numbers, residuals.signature), ``after`` (the refit with the verdict's effect), ``figures``,
+``captions`` (what each figure answers), ``seconds``; per effect ``params``, ``units``
+(factors.effects), ``log10_p``, ``nominal``, ``sigma_ratio``, ``finding``, ``recommended``,
+``absorbed_by`` (the head whose refit explains the same misfit better, or null) and
+``absorbed_share``, ``status`` (the report's words), ``explains_data`` (the refit's χ²/dof is
+inside the band), ``diverged``, ``plausible``, ``predictive_gain``, ``likelihood_ratio``,
+``refit`` (its χ²/dof ungated and gated, gated fraction, ATE), ``truth`` (with a truth.json),
+``error``. Every ``sigma`` is 1σ.
 ``chi2_per_dof`` is the **ungated** camera innovation χ²/dof of the base fit (every landmark that
 triangulated), the honest comparison of model and measurements (recording.py).
 """
 from __future__ import annotations
 
+import datetime
 import html
 import json
 import math
-from dataclasses import dataclass
+import re
+import shlex
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,15 +49,19 @@ from .recording import FitRecord
 from .residuals import figures as residual_figures
 from .residuals import signature
 
+ESTIMATOR = "square-root filter (R-VIO2, rvio2 run --estimator filter), recording innovations and residuals"
+
 
 @dataclass
 class Diagnosis:
     dataset_root: str
     candidates: Candidates
-    after_name: str | None  # the first-ranked finding, added in the "after" fit
+    after_name: str | None  # the verdict's effect (first recommended finding no other absorbs), added in the "after" fit
     truth: dict | None  # effect name -> true value (truth.json), if known
     ate_base: float | None
     ate_after: float | None
+    data: dict = field(default_factory=dict)  # data_summary(dataset): span, images, IMU samples, ...
+    run: dict = field(default_factory=dict)  # estimator settings of the fits (window, init, options)
 
     @property
     def model(self) -> Model:
@@ -76,20 +92,63 @@ def read_truth(dataset_root) -> dict | None:
         return None
 
 
+def dataset_name(root) -> str:
+    """The data set's name for a reader: its folder, with the temporary folder an output is built in
+    (``.NAME.partial-XXXX``, outputs.atomic_output_dir, e.g. ``rvio2 demo``'s data set) replaced by
+    the folder it becomes (``NAME``); prefixed by its parent when the folder's own name says little
+    (``dataset``, ``data``, ``mav0``) or the parent was such a temporary folder."""
+    parts, partial = [], False
+    for part in Path(str(root)).parts:
+        m = re.match(r"^\.(.+)\.partial-", part)
+        partial |= m is not None
+        parts.append(m.group(1) if m else part)
+    parts = [x for x in parts if x not in ("/", "", ".")]
+    if not parts:
+        return str(root)
+    name = parts[-1]
+    if len(parts) > 1 and (name in ("dataset", "data", "mav0") or partial):
+        name = f"{parts[-2]}/{name}"
+    return name
+
+
+def data_summary(dataset) -> dict:
+    """What the data set holds: name, root, span of the IMU [s], images, IMU samples, track
+    observations, position measurements, ground truth, and the simulation (truth.json)."""
+    out = {"name": dataset_name(dataset.root), "root": str(dataset.root)}
+    t = np.asarray(dataset.imu.t_ns, dtype=np.int64)
+    out["span_s"] = float((t[-1] - t[0]) * 1e-9) if len(t) > 1 else 0.0
+    out["imu_samples"] = int(len(t))
+    out["images"] = int(len(dataset.images.t_ns)) if dataset.images is not None else 0
+    out["track_observations"] = int(len(dataset.tracks.t_ns)) if dataset.tracks is not None else 0
+    out["tracks"] = int(len(np.unique(dataset.tracks.feature_id))) if dataset.tracks is not None else 0
+    out["position_measurements"] = int(len(dataset.position.t_ns)) if dataset.position is not None else 0
+    out["groundtruth"] = dataset.groundtruth is not None
+    tj = Path(str(dataset.root)) / "truth.json"
+    if tj.is_file():
+        try:
+            t = json.loads(tj.read_text())
+            out["simulated"] = {k: t[k] for k in ("trajectory", "duration_s", "seed", "hidden_effects", "generator") if k in t}
+        except (ValueError, TypeError):
+            pass
+    return out
+
+
 def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
              options: dict | None = None, truth: dict | None = None, progress: bool = False) -> Diagnosis:
-    """Fit, test every candidate effect, pick the first-ranked finding as the "after"."""
+    """Fit, test every candidate effect, pick the verdict's effect (the first recommended finding
+    that no other absorbs) as the "after"."""
     from ..estimator.run import ate_against_groundtruth
 
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress)
     if truth is None:
         truth = read_truth(dataset.root)
-    first = next((t for t in cand.tests if t.recommended), None)
+    first = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
     a0 = ate_against_groundtruth(cand.base.result, dataset)
     after = None if first is None else first.name
     a1 = None if after is None else ate_against_groundtruth(cand.refits[after].result, dataset)
+    run = {"estimator": "filter", "window": int(window), "init": init, "workers": workers, "options": dict(options or {})}
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
-                     None if a1 is None else float(a1.rmse_m))
+                     None if a1 is None else float(a1.rmse_m), data_summary(dataset), run)
 
 
 def _f(x):
@@ -99,18 +158,201 @@ def _f(x):
     return x if math.isfinite(x) else None
 
 
-def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> dict:
+# ------------------------------------------------------------------------------ words and numbers
+def units_of(name: str) -> str:
+    """The unit of an effect's parameters (factors.effects); dimensionless ones say so."""
+    return get_effect(name).units or "dimensionless"
+
+
+def model_words(effects) -> str:
+    """A model for a reader: ``nominal calibration`` or ``nominal calibration + time_offset, ...``."""
+    effects = list(effects)
+    return "nominal calibration" + (" + " + ", ".join(effects) if effects else " (no effect estimated)")
+
+
+def _decimals(sigma: float) -> int | None:
+    """Decimals that show ``sigma`` to two significant digits; None when fixed notation would need more than 7."""
+    if not (np.isfinite(sigma) and sigma > 0):
+        return None
+    d = max(0, 1 - int(math.floor(math.log10(sigma))))
+    return d if d <= 7 else None
+
+
+def fmt_num(v: float, sigma: float | None = None) -> str:
+    """``v`` at the precision of ``sigma`` (two significant digits of σ), else 5 significant digits."""
+    if v is None or not np.isfinite(v):
+        return "–"
+    d = _decimals(sigma) if sigma is not None else None
+    if d is None:
+        return f"{v:.5g}"
+    return f"{v:.{d}f}"
+
+
+def fmt_pm(v: float, sigma: float) -> str:
+    """``v ± σ`` (1σ) with σ to two significant digits and ``v`` to the same decimal; a common power
+    of ten when fixed notation would need more than 7 decimals."""
+    if v is None or not np.isfinite(v):
+        return "–"
+    if sigma is None or not np.isfinite(sigma) or sigma <= 0:
+        return f"{v:.5g}"
+    d = _decimals(sigma)
+    if d is not None:
+        return f"{v:.{d}f} ± {sigma:.{d}f}"
+    es = int(math.floor(math.log10(sigma)))
+    e = int(math.floor(math.log10(abs(v)))) if v != 0 and abs(v) > sigma else es
+    k = max(0, e - es + 1)
+    return f"({v / 10 ** e:.{k}f} ± {sigma / 10 ** e:.{k}f})e{e}"
+
+
+def _p_text(e: dict) -> str:
+    p, lp = e.get("p_value"), e.get("log10_p")
+    if p is not None and p > 1e-300:
+        return f"{p:.2g}"
+    if lp is not None:
+        return f"10^{lp:.0f}"
+    return "–"
+
+
+def _p_html(e: dict) -> str:
+    t = _p_text(e)
+    if t.startswith("10^"):
+        return f"10<sup>{html.escape(t[3:].replace('-', '−'))}</sup>"
+    return html.escape(t)
+
+
+def status_words(t, c: Candidates) -> str:
+    """What the diagnosis concludes about one candidate, in words (report table, terminal, json)."""
+    if t.error is not None:
+        return "refit failed"
+    if getattr(t, "absorbed_by", None):
+        share = getattr(t, "absorbed_share", float("nan"))
+        pct = ("" if not np.isfinite(share) else f" ({t.absorbed_by}'s refit removes all it explains)" if share >= 1
+               else f" ({t.absorbed_by}'s refit removes {100 * share:.0f} % of what it explains)")
+        return f"absorbs the same misfit as {t.absorbed_by}{pct}"
+    if t.recommended:
+        return "recommended: explains the data" if t.explains_data else "recommended: explains part of the misfit"
+    if t.finding:
+        why = ("its refit predicts the measurements worse" if not t.predictive_gain > 0 else
+               "its refit predicts the second half of the data worse" if not t.predictive_gain_late > 0 else
+               f"its refit's ATE is {t.ate_ratio:.2f}× the model's" if np.isfinite(t.ate_ratio) and t.ate_ratio > 1 else
+               "its estimate is implausible")
+        return f"significant, not recommended: {why}" + ("" if t.plausible else " (implausible estimate)")
+    if not t.observable:
+        return "not informed by this motion (unobservable)"
+    if t.diverged:
+        return "refit diverged: not evidence"
+    if t.p_value < c.threshold:
+        return "significant"
+    return "not significant"
+
+
+def headline(d: Diagnosis, js: dict) -> str:
+    """The report's first sentence: the verdict in words, naming an effect only when its refit explains
+    the data (or, said so, part of the misfit)."""
+    c = d.candidates
+    lo, hi = c.band
+    chi = js["chi2_per_dof"]
+    band = f"the band {lo:.2f}–{hi:.2f} a correct model gives"
+    v = js["verdict"]
+    if v == "consistent":
+        return f"Consistent: no candidate effect is recommended and χ²/dof {chi:.3f} is inside {band}."
+    if v.startswith("add ") and "after" in js:
+        name, a = js["after"]["added"], js["after"]
+        absorbed = [e["name"] for e in js["effects"] if e.get("absorbed_by") == name]
+        also = (f" {len(absorbed)} other significant effect{'s' if len(absorbed) > 1 else ''} "
+                f"({', '.join(absorbed)}) absorb{'' if len(absorbed) > 1 else 's'} the same misfit "
+                f"(listed under {name}, not as findings of {'their' if len(absorbed) > 1 else 'its'} own).") \
+            if absorbed else ""
+        others = [g["head"] for g in js.get("groups", []) if g["head"] != name and g["recommended"]]
+        if others:
+            also += (f" Also recommended, for a different part of the misfit: {', '.join(others)} (diagnose again "
+                     f"after adding {name}).")
+        if v == f"add {name}":
+            return (f"Add {name}: its refit explains the data (χ²/dof {chi:.3f} → {a['chi2_per_dof']:.3f}, inside "
+                    f"{band}) and predicts the measurements better.{also}")
+        return (f"No candidate explains the misfit: χ²/dof is {chi:.3f}, and no refit brings it inside {band}. "
+                f"The best, {name}, predicts the measurements better (χ²/dof → {a['chi2_per_dof']:.3f}): a step, "
+                f"not the explanation. Add it and diagnose again; what remains is a second effect or something no "
+                f"candidate is (see the noise tests and the figures).{also}")
+    sig = [e["name"] for e in js["effects"] if e.get("finding")]
+    return (f"No candidate explains the misfit: χ²/dof {chi:.3f} is outside {band}, and no significant effect's "
+            f"refit predicts the data better" + (f" ({len(sig)} {'are' if len(sig) > 1 else 'is'} significant, "
+                                                   f"absorbing part of a misfit without explaining it)" if sig else "")
+            + ". Look at the noise tests and the figures.")
+
+
+def groups(tests) -> list[dict]:
+    """``[{"head": NAME, "absorbed": [NAME, ...]}]`` for every finding that no other absorbs, in rank order."""
+    out = []
+    for t in tests:
+        if t.finding and getattr(t, "absorbed_by", None) is None and t.error is None:
+            out.append({"head": t.name, "recommended": bool(t.recommended),
+                        "absorbed": [x.name for x in tests if getattr(x, "absorbed_by", None) == t.name]})
+    return out
+
+
+def _command(command) -> str:
+    """The command line of this run (``command`` as given, else ``sys.argv`` with the program as ``rvio2``)."""
+    if command is None:
+        argv = list(sys.argv)
+        if not argv:
+            return ""
+        if Path(argv[0]).name in ("rvio2", "main.py", "__main__.py"):
+            argv[0] = "rvio2"
+        command = argv
+    return command if isinstance(command, str) else shlex.join(map(str, command))
+
+
+def _version() -> str:
+    from .. import __version__
+
+    try:
+        import subprocess
+
+        r = subprocess.run(["git", "-C", str(Path(__file__).resolve().parent), "describe", "--always", "--dirty"],
+                           capture_output=True, text=True, timeout=5)
+        if r.returncode == 0 and r.stdout.strip():
+            return f"{__version__} (git {r.stdout.strip()})"
+    except (OSError, ValueError, Exception):  # noqa: BLE001 - no git: the version alone
+        pass
+    return __version__
+
+
+def run_metadata(d: Diagnosis, command=None) -> dict:
+    m = d.model
+    b = d.base.result
+    used = float((b.t_ns[-1] - b.t_ns[0]) * 1e-9) if len(b.t_ns) > 1 else 0.0
+    run = dict(d.run)
+    run.update({"command": _command(command), "version": _version(),
+                "estimator_description": ESTIMATOR, "estimated_span_s": used, "estimated_images": int(len(b.t_ns)),
+                "pixel_noise_px": float(m.pixel_noise),
+                "imu_noise": {"gyro_noise_density": m.imu_noise.gyro_noise_density,
+                              "gyro_random_walk": m.imu_noise.gyro_random_walk,
+                              "accel_noise_density": m.imu_noise.accel_noise_density,
+                              "accel_random_walk": m.imu_noise.accel_random_walk},
+                "fits": 1 + len(d.candidates.refits), "seconds": round(d.candidates.seconds, 1),
+                "written": datetime.datetime.now().isoformat(timespec="seconds")})
+    return run
+
+
+# ------------------------------------------------------------------------------ diagnosis.json
+def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, command=None) -> dict:
     c = d.candidates
     b = d.base
     effects = []
     for t in c.tests:
+        e = get_effect(t.name)
+        absorbed_by = getattr(t, "absorbed_by", None)
         entry = {"name": t.name, "statistic": _f(t.statistic), "dof": int(t.dof), "p_value": _f(t.p_value),
                  "observable": bool(t.observable), "estimate": list(map(float, t.estimate)),
                  "sigma": list(map(float, t.sigma)),
-                 "explanation": explanation(t.name, t.observable, t.finding),
+                 "explanation": explanation(t.name, t.observable, t.finding, absorbed_by=absorbed_by),
+                 "params": list(e.params), "units": e.units,
                  "log10_p": _f(t.log10_p), "nominal": list(map(float, t.nominal)),
                  "sigma_ratio": list(map(float, t.sigma_ratio)), "finding": bool(t.finding),
                  "recommended": bool(t.recommended),
+                 "absorbed_by": absorbed_by, "absorbed_share": _f(getattr(t, "absorbed_share", None)),
+                 "status": status_words(t, c),
                  "predictive_gain": {"all": _f(t.predictive_gain), "second_half": _f(t.predictive_gain_late),
                                      "ate_ratio": _f(t.ate_ratio)},
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
@@ -127,24 +369,23 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
                                      "nominal value, beyond what "
                                      "a sensor of this kind shows; the effect most likely absorbs a misfit of another "
                                      "kind (look at the effects ranked above it).")
-        if t.finding and not t.recommended and t.error is None:
-            why = ("its refit predicts the measurements worse" if not t.predictive_gain > 0 else
-                   "its refit predicts the second half of the data worse" if not t.predictive_gain_late > 0 else
-                   f"its refit's ATE is {t.ate_ratio:.2f}× the model's" if t.ate_ratio > 1 else "it is implausible")
-            entry["explanation"] += f" Significant but not recommended: {why}, so it absorbs a misfit it does not explain."
+        if t.finding and not t.recommended and t.error is None and absorbed_by is None:
+            entry["explanation"] += f" {status_words(t, c).capitalize()}, so it absorbs a misfit it does not explain."
         if d.truth is not None and t.name in d.truth:
-            entry["truth"] = d.truth[t.name].tolist()
+            entry["truth"] = np.asarray(d.truth[t.name], dtype=float).reshape(-1).tolist()
         effects.append(entry)
     out = {"verdict": c.verdict, "model": list(d.model.effects), "chi2_per_dof": _f(b.chi2_per_dof_ungated),
            "consistent": bool(c.consistent), "pixel_noise_px": float(d.model.pixel_noise),
-           "effects": effects,
+           "effects": effects, "groups": groups(c.tests),
            "noise_tests": [{"name": n.name, "statistic": _f(n.statistic), "p_value": _f(n.p_value),
                             "log10_p": _f(n.log10_p), "estimate": _f(n.estimate), "expected": _f(n.expected),
                             "significant": n.significant, "explanation": n.explanation} for n in c.noise_tests],
            "chi2_per_dof_gated": _f(b.result.chi2_per_dof), "dof": int(b.chi2_ungated[1]),
            "gated_fraction": _f(b.gated_fraction), "ate_m": _f(d.ate_base), "alpha": c.alpha,
            "per_test_threshold": c.threshold, "chi2_band": list(c.band), "observable_ratio": OBSERVABLE_RATIO,
-           "skipped": c.skipped, "seconds": round(c.seconds, 1)}
+           "skipped": c.skipped, "seconds": round(c.seconds, 1),
+           "dataset": dict(d.data) if d.data else {"name": dataset_name(d.dataset_root), "root": d.dataset_root},
+           "run": run_metadata(d, command)}
     if camera is not None:
         out["signature"] = signature(b, camera)
     if d.after is not None:
@@ -158,65 +399,269 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None) -> di
         if camera is not None:
             out["after"]["signature"] = signature(a, camera)
         if d.truth is not None and name in d.truth:
-            out["after"]["truth"] = d.truth[name].tolist()
+            out["after"]["truth"] = np.asarray(d.truth[name], dtype=float).reshape(-1).tolist()
+    out["headline"] = headline(d, out)
     if figures:
         out["figures"] = figures
+        out["captions"] = {k: v for k, v in captions(d, out).items() if k in figures}
     return out
 
 
+# ------------------------------------------------------------------------------ figures of the tests
+def _style(t) -> tuple[str, str, str]:
+    """(colour, hatch, legend group) of a candidate in the test figures."""
+    if t.error is not None:
+        return "white", "", "refit failed"
+    if getattr(t, "absorbed_by", None):
+        return "#f2a7a0", "", "↳ absorbs the same misfit as the one it is under"
+    if t.recommended:
+        return "tab:red", "", "recommended"
+    if t.finding:
+        return "tab:orange", "", "significant, not recommended"
+    if not t.observable:
+        return "0.82", "//", "unobservable"
+    if t.diverged:
+        return "0.6", "xx", "refit diverged: not evidence"
+    return "tab:blue", "", "not significant"
+
+
+def _legend(ax, tests, extra=()):
+    """The bar styles that occur, above the axes (never over a bar)."""
+    from matplotlib.patches import Patch
+
+    seen = {}
+    for t in tests:
+        col, hatch, lab = _style(t)
+        seen.setdefault(lab, Patch(facecolor=col, hatch=hatch, edgecolor="0.3", label=lab))
+    ax.legend(handles=list(extra) + list(seen.values()), fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.01),
+              ncol=3, framealpha=0.9)
+
+
+def _names(tests):
+    return [("   ↳ " if getattr(t, "absorbed_by", None) else "") + t.name for t in tests]
+
+
 def effect_figure(d: Diagnosis, path: Path) -> None:
-    """−log10 p of every candidate, observable or not, with the Bonferroni threshold."""
+    """−log10 p of every candidate's Wald test on a log axis (no cap), the per-test threshold drawn,
+    and what each test means (recommended, absorbed, diverged, unobservable) in the bar's style."""
     plt = pyplot()
     tests = d.candidates.tests
-    fig, ax = plt.subplots(figsize=(8, 0.35 * len(tests) + 1.4))
-    names = [t.name for t in tests][::-1]
-    vals = [(-t.log10_p if t.log10_p is not None and np.isfinite(t.log10_p) else 0.0) for t in tests][::-1]
-    cap = 60.0
-    colors = [("tab:red" if t.finding else "tab:gray" if (not t.observable or t.diverged) else "tab:blue")
-              for t in tests][::-1]
-    ax.barh(names, np.minimum(vals, cap), color=colors)
-    for i, v in enumerate(vals):
-        if v > cap:
-            ax.text(cap, i, f" {v:.3g}", va="center", fontsize=7)
-    ax.axvline(-math.log10(d.candidates.threshold), color="k", ls="--", lw=0.8)
-    ax.set_xlabel("−log10 p (Wald test of the refit's estimate; capped at 60); dashed: Bonferroni threshold")
-    ax.set_title("effect tests: red = finding, blue = observable, gray = unobservable or diverged", fontsize=8)
-    ax.tick_params(labelsize=7)
+    thr = -math.log10(d.candidates.threshold)
+    floor = 0.1
+    fig, ax = plt.subplots(figsize=(9, 0.42 * len(tests) + 2.3))
+    y = np.arange(len(tests))[::-1]
+    vals = [(-t.log10_p if t.log10_p is not None and np.isfinite(t.log10_p) else float("nan")) for t in tests]
+    shown = [max(v, floor) if np.isfinite(v) else floor for v in vals]
+    for yi, t, v, sv in zip(y, tests, vals, shown):
+        col, hatch, _ = _style(t)
+        ax.barh(yi, sv, color=col, hatch=hatch, edgecolor="0.3", lw=0.5)
+        txt = ("refit failed" if t.error is not None else "–" if not np.isfinite(v) else
+               f"< {floor:g}" if v < floor else f"{v:,.0f}" if v >= 100 else f"{v:.3g}")
+        if t.error is None and not t.observable:
+            txt += "  (unobservable: never a finding)"
+        elif t.diverged and t.error is None:
+            txt += "  (diverged: not evidence)"
+        ax.text(sv * 1.08, yi, txt, va="center", fontsize=7)
+    ax.set_xscale("log")
+    top = max(max(shown), thr)
+    ax.set_xlim(floor, top * 15)
+    ax.axvline(thr, color="k", ls="--", lw=0.9)
+    ax.text(thr * 1.05, y[0] + 0.55, f"threshold p = {d.candidates.threshold:.1g}\n(α = {d.candidates.alpha:g}, "
+            f"Bonferroni)", fontsize=7, va="bottom")
+    ax.set_yticks(y)
+    ax.set_yticklabels(_names(tests), fontsize=8)
+    ax.set_ylim(-0.7, len(tests) - 0.3 + 0.8)
+    ax.set_xlabel("−log10 p of the Wald test of the refit's estimate against nominal (log axis; < 0.1 drawn at 0.1)")
+    ax.grid(axis="x", alpha=0.3)
+    _legend(ax, tests)
+    ax.set_title("Which candidate effects does the data want? (significance of each refit's estimate)", fontsize=10,
+                 pad=38)
+    save_figure(fig, path)
+
+
+def refit_figure(d: Diagnosis, path: Path) -> None:
+    """The ungated χ²/dof of every refit against the model's and the band a correct model gives,
+    annotated with the predictive gain (out of sample)."""
+    plt = pyplot()
+    c = d.candidates
+    tests = c.tests
+    fig, ax = plt.subplots(figsize=(9.5, 0.42 * len(tests) + 2.6))
+    y = np.arange(len(tests))[::-1]
+    base = c.base.chi2_per_dof_ungated
+    vals = [t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else float("nan") for t in tests]
+    ok = [v for v in vals if np.isfinite(v)] + [base, c.band[0], c.band[1]]
+    lo, hi = min(ok) / 1.15, max(ok) * 1.6
+    log = hi / lo > 4
+    left = lo if log else 0.0
+    ax.axvspan(c.band[0], c.band[1], color="tab:green", alpha=0.25, lw=0, zorder=3,
+               label=f"band a correct model gives ({c.band[0]:.2f}–{c.band[1]:.2f})")
+    ax.axvline(base, color="k", lw=1.0, ls="--", zorder=3, label=f"the model without any candidate: {base:.3f}")
+    for yi, t, v in zip(y, tests, vals):
+        col, hatch, _ = _style(t)
+        if not np.isfinite(v):
+            ax.text(left * 1.05 if log else 0.02, yi, "refit failed", va="center", fontsize=7)
+            continue
+        ax.barh(yi, v - left, left=left, color=col, hatch=hatch, edgecolor="0.3", lw=0.5)
+        g = t.predictive_gain
+        gain = "" if not np.isfinite(g) else f"   gain {g:+,.0f}" + (
+            f" (2nd half {t.predictive_gain_late:+,.0f})" if np.isfinite(t.predictive_gain_late) else "")
+        ax.text(v * (1.03 if log else 1.0) + (0 if log else 0.01 * hi), yi, f"{v:.3f}{gain}", va="center", fontsize=7,
+                zorder=4, bbox=dict(facecolor="white", edgecolor="none", alpha=0.75, pad=0.5))
+    if log:
+        from matplotlib.ticker import FormatStrFormatter, LogLocator
+
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_locator(LogLocator(subs=(2, 3, 5)))
+        ax.xaxis.set_minor_formatter(FormatStrFormatter("%g"))
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+    ax.set_xlim(left, hi * (1.7 if log else 1.35))
+    ax.set_yticks(y)
+    ax.set_yticklabels(_names(tests), fontsize=8)
+    ax.set_xlabel("ungated χ²/dof of the refit's innovations, the effect added" + (" (log axis)" if log else "")
+                  + "\ngain: predictive gain, all data (second half); > 0: the refit predicts the data better")
+    ax.grid(axis="x", alpha=0.3)
+    _legend(ax, tests, extra=ax.get_legend_handles_labels()[0])
+    ax.set_title("Which refit explains the data? (χ²/dof after adding each candidate)", fontsize=10, pad=48)
     save_figure(fig, path)
 
 
 def estimate_figure(d: Diagnosis, path: Path) -> None:
-    """The added parameter's estimate ± 3σ over time, with its truth when known (Fig. 4 style)."""
+    """The added parameter's estimate over time with its ±1σ and ±3σ bands and its truth when known,
+    the axis scaled to the converged estimate and its band (the prior's early transient is clipped and
+    said so)."""
     plt = pyplot()
     name = d.after_name
     e = get_effect(name)
     res = d.after.result
     t = (res.t_ns - res.t_ns[0]) * 1e-9
-    scale, unit = {"time_offset": (1e3, "ms"), "rolling_shutter": (1e3, "ms"), "extrinsic_rotation": (np.degrees(1.0), "deg"),
-                   "extrinsic_translation": (100.0, "cm")}.get(name, (1.0, e.units or "-"))
     n = e.dim
-    fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.6 * n + 1.0), sharex=True, squeeze=False)
+    unit = e.units or "dimensionless"
+    truth = None if d.truth is None or name not in d.truth else np.asarray(d.truth[name], dtype=float)
+    fig, axes = plt.subplots(n, 1, figsize=(8.5, 1.9 * n + 1.2), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
-        v = res.effects[name][:, i] * scale
-        s = res.effect_sigmas[name][:, i] * scale
-        ax.plot(t, v, color="tab:blue", label="estimate")
-        ax.fill_between(t, v - 3 * s, v + 3 * s, color="tab:blue", alpha=0.2, label="± 3σ")
-        if d.truth is not None and name in d.truth:
-            ax.axhline(d.truth[name][i] * scale, color="k", ls="--", lw=0.9, label="truth")
-        ax.set_ylabel(f"{e.params[i]} [{unit}]", fontsize=8)
-        lo, hi = np.percentile(v[len(v) // 10:] - 3 * s[len(v) // 10:], 1), np.percentile(v[len(v) // 10:] + 3 * s[len(v) // 10:], 99)
-        if d.truth is not None and name in d.truth:
-            lo, hi = min(lo, d.truth[name][i] * scale), max(hi, d.truth[name][i] * scale)
-        pad = 0.2 * (hi - lo + 1e-12)
-        ax.set_ylim(lo - pad, hi + pad)
+        v = np.asarray(res.effects[name][:, i], dtype=float)
+        s = np.asarray(res.effect_sigmas[name][:, i], dtype=float)
+        ax.fill_between(t, v - 3 * s, v + 3 * s, color="tab:blue", alpha=0.12, lw=0, label="±3σ")
+        ax.fill_between(t, v - s, v + s, color="tab:blue", alpha=0.3, lw=0, label="±1σ")
+        ax.plot(t, v, color="tab:blue", lw=1.2, label="estimate")
+        s_end = float(s[-1]) if np.isfinite(s[-1]) and s[-1] > 0 else float(np.nanmax(np.abs(v)) or 1.0)
+        conv = np.flatnonzero(s <= 4.0 * s_end)
+        k0 = int(conv[0]) if conv.size else 0
+        lo = float(np.min(v[k0:] - 3 * s[k0:]))
+        hi = float(np.max(v[k0:] + 3 * s[k0:]))
+        if truth is not None:
+            ax.axhline(truth[i], color="k", ls="--", lw=1.0, label="truth")
+            lo, hi = min(lo, truth[i]), max(hi, truth[i])
+        nominal = float(e.nominal_value(d.model.nominal)[i])
+        pad = 0.08 * (hi - lo if hi > lo else abs(hi) + 1e-12)
+        lo, hi = lo - pad, hi + pad
+        if lo <= nominal <= hi:
+            ax.axhline(nominal, color="0.4", ls=":", lw=1.0, label="nominal")
+        ax.set_ylim(lo, hi)
+        if k0 > 0:
+            ax.axvspan(t[0], t[k0], color="0.85", lw=0, zorder=0)
+            ax.text(t[k0], lo, f" σ > 4× its final value before {t[k0]:.1f} s (clipped)", fontsize=7, va="bottom",
+                    color="0.2", bbox=dict(facecolor="white", edgecolor="none", alpha=0.8, pad=1))
+        if unit and " " not in unit and "/" not in unit and unit != "dimensionless":
+            from matplotlib.ticker import EngFormatter
+
+            ax.yaxis.set_major_formatter(EngFormatter(unit=unit))
+        txt = f"final {fmt_pm(v[-1], s[-1])} {unit} (±1σ)"
+        if truth is not None:
+            txt += f"; truth {fmt_num(truth[i], s[-1])} ({(v[-1] - truth[i]) / s[-1]:+.1f}σ)"
+        if not lo <= nominal <= hi:
+            txt += f"; nominal {nominal:g} {unit} off the axis"
+        ax.set_title(f"{e.params[i]}: {txt}", fontsize=8, loc="left")
+        ax.set_ylabel(e.params[i] + ("" if unit and " " not in unit and "/" not in unit and unit != "dimensionless"
+                                     else f" [{unit}]"), fontsize=8)
+        ax.grid(alpha=0.3)
         if i == 0:
-            ax.legend(fontsize=7, loc="upper right")
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"{name} added: estimate ± 3σ over time", fontsize=9)
+            ax.legend(fontsize=7, loc="upper right", ncol=5)
+    axes[-1, 0].set_xlabel("time since the first update [s]")
+    fig.suptitle(f"Does the added {name} converge{' to the truth' if truth is not None else ''}? "
+                 "Its estimate over time", fontsize=10)
     save_figure(fig, path)
 
 
+# ------------------------------------------------------------------------------ captions
+def captions(d: Diagnosis, js: dict) -> dict[str, str]:
+    """One caption per figure: the question it answers and how to read it."""
+    c = d.candidates
+    after = js.get("after", {}).get("added")
+    row_has = [n for n in ("time_offset", "rolling_shutter") if n in c.refits]
+    row = ("Time offset or rolling shutter? The apparent time offset τ = −Σ(r·v)/Σ|v|² per band of image rows "
+           "(r the camera residual, v the feature's image velocity), ±1 standard error (landmark-clustered). A time offset t_d gives r ≈ −v·t_d, the same τ at "
+           "every row; a rolling shutter t_r gives r ≈ −v·(row/H)·t_r, a τ rising from 0 at the top row to t_r at the "
+           "bottom. The triangulation of each landmark absorbs most of either (τ is a fraction of the true offset), "
+           "and more at the top and bottom rows where tracks are short, so the shape of the model's own curve "
+           "does not tell the two apart.")
+    if row_has:
+        row += (" Read the refits: " + " and ".join(f"+{n}" for n in row_has) + " are the fits with that effect "
+                "added. The effect whose refit leaves a flat line at 0 is the one in the data; what is left after "
+                "adding a time offset is the part only a rolling shutter produces (a line rising with the row), what "
+                "is left after adding a rolling shutter when the data have a time offset is a line falling with the "
+                "row (it over-corrects the bottom and under-corrects the top).")
+    fits = "before (the model) and after (+" + after + ")" if after else "the model"
+    out = {
+        "effect_tests": (f"Which candidates does the data want? −log10 p of each refit's Wald test against the nominal "
+                         f"value, on a log axis (not capped); dashed: the per-test threshold p = {c.threshold:.1g} "
+                         f"(family-wise α = {c.alpha:g}, Bonferroni over {len(c.tests)}). A long bar is significance, "
+                         "not explanation: diverged refits (hatched ×) have large statistics that mean nothing, and "
+                         "the findings indented under another (↳, light red) absorb the same misfit as it: its refit "
+                         "removes at least half of what theirs explain of the model's residual, and explains the data "
+                         "better."),
+        "refits": ("Which refit explains the data? The ungated χ²/dof of the model with each candidate added; "
+                   "dashed: the model without any; green: the band a correct model gives. The numbers are the "
+                   "predictive gain (base minus refit −2 log-likelihood of the one-step-ahead innovations, > 0: the "
+                   "refit predicts better; all data and second half). Only a refit inside the band explains the data; "
+                   "one that moves χ²/dof but stays outside explains part of the misfit."),
+        "estimate": (f"Does the added {after} converge, and to the truth? Its estimate over time with ±1σ (dark) and "
+                     "±3σ (light) bands" + (", truth dashed" if d.truth and after in d.truth else "")
+                     + "; the axis is scaled to the converged estimate and its band, the early part where σ is still "
+                     "more than 4× its final value is shaded and clipped.") if after else "",
+        "residual_field": (f"Where in the image is the camera residual systematic? The mean residual ẑ − z per image "
+                           f"cell (16 × 10; cells with fewer than 5 observations left out) for {fits}; arrows on one "
+                           "scale, colour = the mean vector's length [px] (colour bar). A rotation-like field: "
+                           "extrinsic rotation; one arrow everywhere: principal point; radial: focal length or "
+                           "distortion. Residuals along the image motion (time offset, rolling shutter) average out "
+                           "here, because the motion changes direction."),
+        "residual_vs_row": row,
+        "residual_vs_radius": (f"Focal length or distortion? The radial (solid) and tangential (dashed) residual "
+                               f"component against the distance from the principal point, mean ±1 standard error "
+                               f"(landmark-clustered) per bin of ≥ 20 observations, for {fits}; right: the RMS. A "
+                               "focal-length error grows linearly with the radius, radial distortion with its cube "
+                               "and higher powers, tangential distortion shows in the tangential component."),
+        "residual_vs_speed": (f"Does the residual follow the image motion? The component along (solid) and across "
+                              f"(dashed) the feature's image velocity against its image speed, mean ±1 standard error "
+                              f"per equal-count bin (x = the bin's median speed), for {fits}; right: the RMS. A time "
+                              "offset or a rolling shutter gives an along-motion residual growing with the speed."),
+        "imu_residuals": (f"Does the IMU residual grow with the angular rate or the specific force? The whitened IMU "
+                          f"rotation and velocity residual of each step at the updated state against the interval's "
+                          f"mean angular rate and specific force per IMU axis, mean ±1 standard error per equal-count "
+                          f"bin, for {fits}. At the updated state the filter has absorbed most of the IMU term "
+                          "(values of a few hundredths of σ are normal); a trend clear of its error bars is the "
+                          "signature of gyro or accelerometer intrinsics and g-sensitivity."),
+        "innovations": (f"When does the model fail? Left: the χ²/dof of each step's landmark innovations (every "
+                        f"landmark that triangulated, gated or not; 1 = the noise model). Right: the fraction the 95 % "
+                        f"χ² gate rejects (10-step moving mean; 5 % expected) for {fits}. A missing effect shows as "
+                        "bursts during fast motion."),
+        "chi2_per_term": (f"Is each measurement term consistent with its noise model, second by second? χ²/dof of the "
+                          f"ungated innovations of each second against the two-sided 95 % range of χ²(dof)/dof for "
+                          f"that second's dof (gray), for {fits}; the legend counts the seconds outside. The IMU term "
+                          "has no panel: in a filter its residual at the updated state is ≈ 0 by construction (the "
+                          "new state absorbs it), which tests nothing; the smoother's IMU χ² is in rvio2 run's "
+                          "summary.json (chi2_by_term)."),
+        "position_residuals": (f"Does the position sensor agree with the estimate? Position residual ẑ − z per axis "
+                               f"of the sensor's frame over time, at the estimate, for {fits}."),
+        "imu_residuals_time": (f"Is the IMU term's residual structured in time? The whitened IMU residual (rotation, "
+                               f"position, velocity; per axis) at the updated state over time, for {fits}."),
+    }
+    return out
+
+
+# ------------------------------------------------------------------------------ report.html
 def _lr_text(e: dict) -> str:
     lr = e.get("likelihood_ratio") or {}
     if lr.get("statistic") is None:
@@ -224,86 +669,218 @@ def _lr_text(e: dict) -> str:
     return f"{lr['statistic']:.4g} ({lr['log10_p']:.1f})" if lr.get("log10_p") is not None else f"{lr['statistic']:.4g}"
 
 
+def _gain_text(e: dict) -> str:
+    g = e.get("predictive_gain") or {}
+    if g.get("all") is None:
+        return "–"
+    return f"{g['all']:+,.0f}" + (f" / {g['second_half']:+,.0f}" if g.get("second_half") is not None else "")
+
+
+def _row_class(e: dict) -> str:
+    if e.get("absorbed_by"):
+        return "absorbed"
+    if e.get("recommended"):
+        return "recommended"
+    if e["finding"]:
+        return "finding"
+    if not e["observable"] or e["diverged"] or e.get("error"):
+        return "weak"
+    return ""
+
+
+def _effect_rows(js: dict) -> str:
+    esc = html.escape
+    rows = []
+    for i, e in enumerate(js["effects"], 1):
+        name = esc(e["name"])
+        name = f"&nbsp;&nbsp;↳ {name}" if e.get("absorbed_by") else f"<b>{name}</b>"
+        ref = e["refit"]["chi2_per_dof"]
+        rows.append(f"<tr class='{_row_class(e)}'><td>{i}</td><td>{name}</td><td>{esc(e.get('status', ''))}</td>"
+                    f"<td class='n'>{(e['statistic'] if e['statistic'] is not None else float('nan')):.4g} ({e['dof']})</td>"
+                    f"<td class='n'>{_p_html(e)}</td><td class='n'>{esc(_lr_text(e))}</td>"
+                    f"<td class='n'>{'–' if ref is None else f'{ref:.3f}'}{' ✓' if e['explains_data'] else ''}</td>"
+                    f"<td class='n'>{esc(_gain_text(e))}</td></tr>")
+    return "".join(rows)
+
+
+def _estimate_rows(js: dict, has_truth: bool) -> str:
+    esc = html.escape
+    rows = []
+    for e in js["effects"]:
+        n = len(e["estimate"])
+        unit = e.get("units") or "dimensionless"
+        for j in range(n):
+            v, s = e["estimate"][j], e["sigma"][j]
+            nom = e["nominal"][j] if j < len(e.get("nominal", [])) else None
+            ratio = e["sigma_ratio"][j] if j < len(e.get("sigma_ratio", [])) else None
+            first = j == 0
+            cells = (f"<td rowspan='{n}'><b>{esc(e['name'])}</b></td>" if first else "")
+            cells += (f"<td>{esc(e['params'][j] if 'params' in e else str(j + 1))}</td><td>{esc(unit)}</td>"
+                      f"<td class='n'>{esc(fmt_num(nom, s) if nom is not None else '–')}</td>"
+                      f"<td class='n'>{esc(fmt_pm(v, s)) if e.get('error') is None else 'refit failed'}</td>")
+            if has_truth:
+                tv = e["truth"][j] if "truth" in e else None
+                dev = "–" if tv is None or not s else f"{(v - tv) / s:+.1f}"
+                cells += f"<td class='n'>{esc(fmt_num(tv, s)) if tv is not None else '–'}</td><td class='n'>{dev}</td>"
+            cells += f"<td class='n'>{'–' if ratio is None else f'{ratio:.2g}'}</td>"
+            rows.append(f"<tr class='{_row_class(e)}'>{cells}</tr>")
+    return "".join(rows)
+
+
+def _metadata_html(js: dict) -> str:
+    esc = html.escape
+    ds, run = js.get("dataset", {}), js.get("run", {})
+    rows = [("command", f"<code>{esc(run.get('command') or '–')}</code>"),
+            ("rvio2-gtsam version", esc(run.get("version", "–"))),
+            ("data set", f"{esc(ds.get('name', '–'))} <span class='dim'>({esc(ds.get('root', ''))})</span>")]
+    if "span_s" in ds:
+        parts = [f"{ds['span_s']:.1f} s of IMU data", f"{ds.get('images', 0)} images",
+                 f"{ds.get('imu_samples', 0)} IMU samples"]
+        if ds.get("track_observations"):
+            parts.append(f"{ds['track_observations']} track observations of {ds.get('tracks', 0)} tracks")
+        if ds.get("position_measurements"):
+            parts.append(f"{ds['position_measurements']} position measurements")
+        parts.append("ground truth" if ds.get("groundtruth") else "no ground truth")
+        rows.append(("data", esc(", ".join(parts))))
+    sim = ds.get("simulated")
+    if sim:
+        hidden = sim.get("hidden_effects") or {}
+        hid = "; ".join(f"{k} = {', '.join(f'{x:g}' for x in v)} {units_of(k) if k in _known() else ''}".strip()
+                        for k, v in hidden.items()) or "none"
+        rows.append(("simulation", esc(f"{sim.get('trajectory', '?')} motion, {sim.get('duration_s', '?')} s, seed "
+                                       f"{sim.get('seed', '?')}; hidden: {hid} (truth.json)")))
+    if run:
+        est = (f"{run.get('estimator_description', ESTIMATOR)}; window {run.get('window', '–')}, initialization "
+               f"{run.get('init', '–')}; {run.get('fits', '?')} fits (the model and one refit per candidate) in "
+               f"{run.get('seconds', '?')} s")
+        if run.get("estimated_span_s") is not None:
+            est += f"; estimated span {run['estimated_span_s']:.1f} s ({run.get('estimated_images', '?')} images)"
+        rows.append(("estimator", esc(est)))
+        imu = run.get("imu_noise") or {}
+        if imu:
+            rows.append(("noise model", esc(
+                f"pixel σ {run.get('pixel_noise_px', js.get('pixel_noise_px')):.3g} px; gyro "
+                f"{imu['gyro_noise_density']:.3g} rad/s/√Hz (walk {imu['gyro_random_walk']:.3g}), accel "
+                f"{imu['accel_noise_density']:.3g} m/s²/√Hz (walk {imu['accel_random_walk']:.3g})")))
+        rows.append(("written", esc(run.get("written", ""))))
+    return "<table class='meta'>" + "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows) + "</table>"
+
+
+def _known():
+    from factors.effects import EFFECT_NAMES
+
+    return EFFECT_NAMES
+
+
+def _before_after_html(js: dict) -> str:
+    if "after" not in js:
+        return ""
+    esc = html.escape
+    a = js["after"]
+    name = a["added"]
+    e = get_effect(name)
+    unit = e.units or "dimensionless"
+    ate = lambda x: "–" if x is None else f"{100 * x:.2f} cm"  # noqa: E731
+    nominal = next((x["nominal"] for x in js["effects"] if x["name"] == name), None)
+    est = "<br>".join(f"{esc(p)} = {esc(fmt_pm(v, s))} {esc(unit)}" for p, v, s in zip(e.params, a["estimate"], a["sigma"]))
+    nom = "<br>".join(f"{esc(p)} = {esc(fmt_num(v, s))} {esc(unit)}" for p, v, s in
+                      zip(e.params, nominal or [], a["sigma"])) if nominal else "nominal"
+    truth = ("<tr><td>truth (truth.json)</td><td colspan='2'>" + "<br>".join(
+        f"{esc(p)} = {esc(fmt_num(v, s))} {esc(unit)}" for p, v, s in zip(e.params, a["truth"], a["sigma"]))
+        + "</td></tr>") if "truth" in a else ""
+    return (f"<h2>Before / after adding <code>{esc(name)}</code></h2><table>"
+            "<tr><th></th><th>before</th><th>after</th></tr>"
+            f"<tr><td>model</td><td>{esc(model_words(js['model']))}</td><td>{esc(model_words(a['model']))}</td></tr>"
+            f"<tr><td>χ²/dof (ungated: every landmark that triangulated)</td><td class='n'>{js['chi2_per_dof']:.3f}</td>"
+            f"<td class='n'>{a['chi2_per_dof']:.3f}</td></tr>"
+            f"<tr><td>χ²/dof (gated: the filter's own)</td><td class='n'>{js['chi2_per_dof_gated']:.3f}</td>"
+            f"<td class='n'>{a['chi2_per_dof_gated']:.3f}</td></tr>"
+            f"<tr><td>landmarks rejected by the 95 % gate</td><td class='n'>{100 * (js['gated_fraction'] or 0.0):.1f} %</td>"
+            f"<td class='n'>{100 * (a['gated_fraction'] or 0.0):.1f} %</td></tr>"
+            + (f"<tr><td>ATE (position-and-yaw aligned)</td><td class='n'>{ate(js['ate_m'])}</td>"
+               f"<td class='n'>{ate(a['ate_m'])}</td></tr>" if js.get("ate_m") is not None else "")
+            + f"<tr><td>{esc(name)} (estimate ±1σ)</td><td>{nom}</td><td>{est}</td></tr>{truth}</table>")
+
+
 def _html(d: Diagnosis, js: dict, figs: dict) -> str:
     esc = html.escape
     c = d.candidates
-    rows = []
-    for i, e in enumerate(js["effects"], 1):
-        p = e["p_value"]
-        lp = e.get("log10_p")
-        ptxt = f"{p:.2e}" if p and p > 0 else (f"1e{lp:.0f}" if lp is not None else "–")
-        est = ", ".join(f"{v:.5g} ± {s:.2g}" for v, s in zip(e["estimate"], e["sigma"]))
-        truth = ", ".join(f"{v:.5g}" for v in e["truth"]) if "truth" in e else ""
-        flag = ("recommended" if e.get("recommended") else "finding" if e["plausible"] else "finding (implausible)") if e["finding"] else (
-            "unobservable" if not e["observable"] else ("diverged" if e["diverged"] else ""))
-        rows.append(f"<tr class='{flag}'><td>{i}</td><td><b>{esc(e['name'])}</b></td><td>{e['statistic'] or 0:.4g}</td>"
-                    f"<td>{e['dof']}</td><td>{ptxt}</td><td>{_lr_text(e)}</td>"
-                    f"<td>{'yes' if e['observable'] else 'no'}</td><td>{flag}</td>"
-                    f"<td>{esc(est)}</td><td>{esc(truth)}</td>"
-                    f"<td>{(e['refit']['chi2_per_dof'] or float('nan')):.3f}{' ✓' if e['explains_data'] else ''}</td></tr>")
-    expl = "".join(f"<li><b>{esc(e['name'])}</b>: {esc(e['explanation'])}</li>" for e in js["effects"])
-    before_after = ""
-    if "after" in js:
-        a = js["after"]
-        ate = lambda x: "–" if x is None else f"{x:.4f} m"  # noqa: E731
-        est = ", ".join(f"{v:.5g} ± {3 * s:.2g} (3σ)" for v, s in zip(a["estimate"], a["sigma"]))
-        truth = (", ".join(f"{v:.5g}" for v in a["truth"])) if "truth" in a else "unknown"
-        before_after = (f"<h2>Before / after adding <code>{esc(a['added'])}</code></h2><table>"
-                        "<tr><th></th><th>before</th><th>after</th></tr>"
-                        f"<tr><td>model</td><td>{esc(str(js['model']))}</td><td>{esc(str(a['model']))}</td></tr>"
-                        f"<tr><td>χ²/dof (ungated)</td><td>{js['chi2_per_dof']:.3f}</td><td>{a['chi2_per_dof']:.3f}</td></tr>"
-                        f"<tr><td>χ²/dof (gated, the filter's)</td><td>{js['chi2_per_dof_gated']:.3f}</td>"
-                        f"<td>{a['chi2_per_dof_gated']:.3f}</td></tr>"
-                        f"<tr><td>landmarks rejected by the gate</td><td>{100 * (js['gated_fraction'] or 0.0):.1f} %</td>"
-                        f"<td>{100 * (a['gated_fraction'] or 0.0):.1f} %</td></tr>"
-                        f"<tr><td>ATE</td><td>{ate(js['ate_m'])}</td><td>{ate(a['ate_m'])}</td></tr>"
-                        f"<tr><td>estimate</td><td>nominal</td><td>{esc(est)} (truth: {esc(truth)})</td></tr></table>")
-    fig_html = "".join(f"<h3>{esc(k)}</h3><a href='{esc(v)}'><img src='{esc(v)}' style='max-width:100%'></a>"
-                       for k, v in figs.items())
-    verdict = {"consistent": "consistent: no effect is recommended and χ²/dof is inside the band",
-               "no candidate explains the misfit": "not consistent, and no candidate effect explains the misfit "
-               "(none is significant and predicts the data better); see the noise tests"}.get(js["verdict"], esc(js["verdict"]))
-    noise = "".join(f"<li><b>{esc(n['name'])}</b> (p = {n['p_value']:.2g}): {esc(n['explanation'])}</li>"
+    name = js.get("dataset", {}).get("name") or dataset_name(d.dataset_root)
+    has_truth = any("truth" in e for e in js["effects"])
+    noise = "".join(f"<li><b>{esc(n['name'])}</b> (p = {_p_html(n)}): {esc(n['explanation'])}</li>"
                     for n in js.get("noise_tests", []))
-    return f"""<!doctype html><html><head><meta charset='utf-8'><title>rvio2 diagnosis</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px}}table{{border-collapse:collapse}}
-td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px}}tr.recommended{{background:#fbb}}tr.finding{{background:#fee}}tr.unobservable,tr.diverged{{color:#888}}</style>
-</head><body><h1>Diagnosis of {esc(d.dataset_root)}</h1>
-<p>Model: {esc(str(js['model']) if js['model'] else 'nominal (no effect estimated)')}; square-root filter.
-χ²/dof of the camera innovations (every landmark that triangulated) {js['chi2_per_dof']:.3f} over {js['dof']} dof
-(accepted band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * (js['gated_fraction'] or 0.0):.1f} % of the landmarks fail the 95 % gate.
-<b>Verdict: {verdict}.</b></p><p>Noise model (pixel σ {js['pixel_noise_px']:.3g} px):</p><ul>{noise}</ul>
-<p>Each candidate effect of CONVENTIONS §5 not in the model was added and the data refitted; the statistic is the Wald
-test of the final estimate against the nominal value with the refit's posterior covariance (χ², dof = dimension).
-A finding needs p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates) and an observable
-parameter (posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component). Files: <a href='diagnosis.json'>diagnosis.json</a>.</p>
-<p>The likelihood-ratio column refits nothing new: it compares the two fits' prediction-error log-likelihoods on the
-landmarks and positions both used (statistic, log10 p).</p>
-<h2>Effect tests (most evident first)</h2><table><tr><th>#</th><th>effect</th><th>Wald χ²</th><th>dof</th><th>p</th>
-<th>LR χ² (log10 p)</th>
-<th>observable</th><th></th><th>estimate ± σ</th><th>truth</th><th>χ²/dof of the refit (✓ inside the band)</th></tr>{''.join(rows)}</table>
-{before_after}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
+    caps = js.get("captions", {})
+    fig_html = "".join(
+        f"<figure id='{esc(k)}'><a href='{esc(v)}'><img src='{esc(v)}' alt='{esc(k)}'></a>"
+        f"<figcaption><b>{esc(v)}.</b> {esc(caps.get(k, ''))}</figcaption></figure>" for k, v in figs.items())
+    expl = "".join(f"<li><b>{esc(e['name'])}</b>: {esc(e['explanation'])}</li>" for e in js["effects"])
+    skipped = "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>" for k, v in js.get("skipped", {}).items())
+    truth_head = "<th>truth</th><th>(estimate − truth)/σ</th>" if has_truth else ""
+    model = esc(model_words(js["model"]))
+    return f"""<!doctype html><html><head><meta charset='utf-8'><title>Diagnosis of {esc(name)}</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px;line-height:1.35}}
+table{{border-collapse:collapse;margin:6px 0}}td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px;vertical-align:top}}
+th{{background:#f4f4f4;text-align:left}}td.n{{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}}
+tr.recommended{{background:#fbb}}tr.absorbed{{background:#fde8e6}}tr.finding{{background:#fff0dd}}tr.weak{{color:#888}}
+table.meta th{{width:160px}}.dim{{color:#888}}.headline{{font-size:16px;padding:8px;border-left:4px solid #c33;background:#faf6f6}}
+figure{{margin:18px 0}}figure img{{max-width:100%;border:1px solid #eee}}figcaption{{font-size:13px;color:#333}}</style>
+</head><body><h1>Diagnosis of {esc(name)}</h1>
+<p class='headline'><b>{esc(js['headline'])}</b></p>
+<p>Model: {model}. χ²/dof of the camera innovations (every landmark that triangulated, ungated)
+{js['chi2_per_dof']:.3f} over {js['dof']} dof (band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * (js['gated_fraction'] or 0.0):.1f} %
+of the landmarks fail the 95 % gate. Verdict (diagnosis.json): <code>{esc(js['verdict'])}</code>.</p>
+<h2>Run</h2>{_metadata_html(js)}
+<h2>Noise model</h2><p>Pixel σ {js['pixel_noise_px']:.3g} px.</p><ul>{noise}</ul>
+<h2>Effect tests (most evident first)</h2>
+<p>Each candidate effect of CONVENTIONS §5 not in the model was added and the data refitted. The statistic is the Wald
+test of the refit's final estimate against the nominal value with the refit's posterior covariance (χ², dof = the
+effect's dimension); LR is the likelihood-ratio test of the same refit (statistic, log10 p). A finding needs
+p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates), an observable parameter
+(posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component) and a refit that did not diverge; it is recommended
+when its refit also predicts the data better (predictive gain &gt; 0 on all data and on the second half).
+Findings whose explained part of the model's residual a better refit removes as well (at least half of it, measured per
+camera observation) are listed under it (↳, "absorbs the same misfit as"): what they explain, that one explains.
+Files: <a href='diagnosis.json'>diagnosis.json</a>.</p>
+<table><tr><th>#</th><th>effect</th><th>conclusion</th><th>Wald χ² (dof)</th><th>p</th><th>LR χ² (log10 p)</th>
+<th>refit χ²/dof (✓ inside the band)</th><th>predictive gain (all / second half)</th></tr>{_effect_rows(js)}</table>
+<h2>Estimates of every refit (±1σ)</h2>
+<p>Each candidate's parameters as its refit estimated them, in the units of factors/effects.py, with the nominal
+value the test compares against{'; truth from truth.json next to the data set' if has_truth else ''}.
+σ_post/σ_prior &lt; {OBSERVABLE_RATIO} on every parameter = informed by the data.</p>
+<table><tr><th>effect</th><th>parameter</th><th>unit</th><th>nominal</th><th>estimate ±1σ</th>{truth_head}
+<th>σ_post/σ_prior</th></tr>{_estimate_rows(js, has_truth)}</table>
+{('<p>Not tested (not applicable to this data set):</p><ul>' + skipped + '</ul>') if skipped else ''}
+{_before_after_html(js)}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
 
 
-def write_diagnosis(out_dir, d: Diagnosis, camera) -> dict:
-    """diagnosis.json, the figures and report.html, atomically (nothing partial on failure)."""
+def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
+    """diagnosis.json, the figures and report.html, atomically (nothing partial on failure).
+    ``command``: the command line to record (a string or argv list; default ``sys.argv``)."""
     from ..outputs import atomic_output_dir
 
     with atomic_output_dir(out_dir) as tmp:
         fits = {"before": d.base}
         if d.after is not None:
             fits[f"after (+{d.after_name})"] = d.after
-        figs = residual_figures(fits, camera, tmp) if camera is not None else {}  # camera-less: IMU + position
+        figs = {}
+        if d.candidates.tests:
+            effect_figure(d, tmp / "effect_tests.png")
+            refit_figure(d, tmp / "refits.png")
+            figs.update(effect_tests="effect_tests.png", refits="refits.png")
+        if d.after is not None:
+            estimate_figure(d, tmp / "estimate.png")
+            figs["estimate"] = "estimate.png"
+        if camera is not None:  # camera-less: IMU + position
+            row = dict(fits)
+            for n in ("time_offset", "rolling_shutter"):
+                if n in d.candidates.refits and n != d.after_name:
+                    row[f"+{n} (refit)"] = d.candidates.refits[n]
+            figs.update(residual_figures(fits, camera, tmp, row_fits=row))
         if any("position_residuals" in f.result.extra for f in fits.values()):
             from .position_figures import position_figures
 
             figs.update(position_figures(fits, tmp))
-        effect_figure(d, tmp / "effect_tests.png")
-        figs = {"effect_tests": "effect_tests.png", **figs}
-        if d.after is not None:
-            estimate_figure(d, tmp / "estimate.png")
-            figs["estimate"] = "estimate.png"
-        js = diagnosis_json(d, figs, camera)
+        js = diagnosis_json(d, figs, camera, command=command)
         (tmp / "diagnosis.json").write_text(json.dumps(js, indent=1))
         (tmp / "report.html").write_text(_html(d, js, figs))
     return js
@@ -312,20 +889,24 @@ def write_diagnosis(out_dir, d: Diagnosis, camera) -> dict:
 def summary_lines(js: dict) -> list[str]:
     """A short text summary for the terminal."""
     lines = [f"verdict: {js['verdict']}"]
+    if js.get("headline"):
+        lines.append(f"  {js['headline']}")
     for n in js.get("noise_tests", []):
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
-    lines += [f"model {js['model'] or '(nominal)'}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
-             f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
+    lines += [f"model {model_words(js['model'])}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
+              f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
     for i, e in enumerate(js["effects"], 1):
         lp = e.get("log10_p")
-        mark = ("RECOMMENDED" if e.get("recommended") else
-                "finding, not recommended" + ("" if e["plausible"] else " (implausible)")) if e["finding"] else (
-            "unobservable" if not e["observable"] else "diverged" if e["diverged"] else "")
-        lines.append(f"  {i:2d}. {e['name']:22s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
+        mark = e.get("status") or ""
+        name = ("  ↳ " if e.get("absorbed_by") else "") + e["name"]
+        lines.append(f"  {i:2d}. {name:24s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
                      f"log10 p={lp if lp is None else round(lp, 1)} LR={_lr_text(e)} {mark}")
     if "after" in js:
         a = js["after"]
-        lines.append(f"after adding {a['added']}: chi2/dof {a['chi2_per_dof']:.3f} (gated {a['chi2_per_dof_gated']:.3f}), "
-                     f"ATE {js['ate_m']} -> {a['ate_m']} m, estimate {np.round(a['estimate'], 6).tolist()} "
-                     f"± {np.round(a['sigma'], 6).tolist()}" + (f" (truth {np.round(a['truth'], 6).tolist()})" if 'truth' in a else ""))
+        unit = get_effect(a["added"]).units
+        est = ", ".join(fmt_pm(v, s) for v, s in zip(a["estimate"], a["sigma"]))
+        ate = "" if js.get("ate_m") is None or a.get("ate_m") is None else f", ATE {js['ate_m']:.4f} -> {a['ate_m']:.4f} m"
+        lines.append(f"after adding {a['added']}: chi2/dof {a['chi2_per_dof']:.3f} (gated {a['chi2_per_dof_gated']:.3f})"
+                     f"{ate}, estimate {est} {unit} (±1σ)"
+                     + (f" (truth {', '.join(f'{v:g}' for v in a['truth'])})" if 'truth' in a else ""))
     return lines
