@@ -36,6 +36,9 @@ from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation  # no
 from rvio2_gtsam.sim.track_truth import track_truth  # noqa: E402
 
 HIDDEN = {"rolling_shutter": [0.03], "time_offset": [0.01]}
+EXACT_NOISE_PX = 1.0  # the simulator's own track model (rvio2 simulate without --images): true pixel + 1 px
+SOURCE_LABEL = {"images": "front end on the images", "exact": "exact tracks (true pixels)",
+                "exact1px": "exact tracks + 1 px noise"}
 
 
 def cli(*argv) -> tuple[int, str]:
@@ -45,7 +48,9 @@ def cli(*argv) -> tuple[int, str]:
     return code, err.getvalue()
 
 
-def run_filter(dataset: Path, out: Path, effects: list[str]) -> dict:
+def run_filter(dataset: Path, out: Path, effects: list[str], reuse: bool = False) -> dict:
+    if reuse and (out / "summary.json").exists():
+        return json.loads((out / "summary.json").read_text())
     argv = ["run", dataset, "--estimator", "filter", "--out", out]
     for e in effects:
         argv += ["--with", e]
@@ -98,17 +103,20 @@ def main() -> int:
 
     tt = track_truth(sim, tracks)
     q = tt.quality()
-    exact_ds = work / "exact"
-    if exact_ds.exists():
-        shutil.rmtree(exact_ds)
-    shutil.copytree(images_ds, exact_ds, ignore=shutil.ignore_patterns("*.png"))
-    write_tracks(exact_ds / "mav0" / "cam0" / "tracks.csv", tt.exact_tracks())
+    sources = {"images": images_ds}
+    for name, px in (("exact", 0.0), ("exact1px", EXACT_NOISE_PX)):
+        ds = work / name
+        if ds.exists():
+            shutil.rmtree(ds)
+        shutil.copytree(images_ds, ds, ignore=shutil.ignore_patterns("*.png"))
+        write_tracks(ds / "mav0" / "cam0" / "tracks.csv", tt.exact_tracks(px, np.random.default_rng(args.seed)))
+        sources[name] = ds
 
     runs = {}
-    for source, ds in (("images", images_ds), ("exact tracks", exact_ds)):
+    for source, ds in sources.items():
         for label, effects in (("nominal", []), ("+ rolling_shutter + time_offset", list(HIDDEN))):
-            key = f"{source}, {label}"
-            runs[key] = run_filter(ds, work / f"run_{source.split()[0]}_{len(effects)}", effects)
+            key = f"{SOURCE_LABEL[source]}, {label}"
+            runs[key] = run_filter(ds, work / f"run_{source}_{len(effects)}", effects, args.reuse)
             print(key, runs[key]["ate_m"], flush=True)
 
     # the loop as a user runs it: diagnose, add the recommended effect, diagnose again, until consistent
@@ -116,11 +124,11 @@ def main() -> int:
     for r in range(len(HIDDEN) + 1):
         out = work / f"diagnose_{r}"
         argv = ["diagnose", images_ds, "--out", out] + [x for e in model for x in ("--with", e)]
-        code, err = cli(*argv)
+        code, err = (0, "") if args.reuse and (out / "diagnosis.json").exists() else cli(*argv)
         if code != 0:
             rounds.append({"model": list(model), "error": err.strip().splitlines()[-1] if err.strip() else code})
             break
-        d = json.loads((out / "diagnosis.json").read_text())
+        d = json.loads((out / "diagnosis.json").read_text())  # (reused with --reuse when present)
         rounds.append({"model": list(model), "diag": d})
         print(f"diagnose round {r}: {d.get('verdict')}", flush=True)
         first = next((e["name"] for e in d["effects"] if e.get("recommended")), None)
@@ -168,10 +176,14 @@ def main() -> int:
         lines.append(f"| {key} | {s['ate_m']:.3f} | {s['ate_deg']:.2f} | {s['chi2_per_dof']:.2f} | "
                      f"{px if px is not None else '—'} | {ms('rolling_shutter')} | {ms('time_offset')} | "
                      f"{s['ms_per_step']:.1f} |")
-    a = runs["images, + rolling_shutter + time_offset"]["ate_m"]
-    b = runs["exact tracks, + rolling_shutter + time_offset"]["ate_m"]
-    lines += ["", f"ATE from images / ATE from exact tracks (full model): **{a / b:.2f}×**; "
-              f"images → trajectory: {fe_ms + runs['images, + rolling_shutter + time_offset']['ms_per_step']:.0f} "
+    full = "+ rolling_shutter + time_offset"
+    from_images = runs[f"{SOURCE_LABEL['images']}, {full}"]
+    a = from_images["ate_m"]
+    b = runs[f"{SOURCE_LABEL['exact1px']}, {full}"]["ate_m"]
+    c = runs[f"{SOURCE_LABEL['exact']}, {full}"]["ate_m"]
+    lines += ["", f"ATE from the images / ATE from the same tracks at their true pixels + 1 px noise (the "
+              f"simulator's track model), full model: **{a / b:.2f}×**; against noise-free true pixels: "
+              f"{a / c:.2f}×. Images → trajectory: {fe_ms + from_images['ms_per_step']:.0f} "
               "ms/frame (front end + filter).", ""]
     lines += ["## The diagnosis loop on the images", "",
               "`rvio2 diagnose` (square-root filter, noise measured), then the recommended effect added with "

@@ -164,17 +164,18 @@ def _summary(argv) -> dict:
 def test_loop_from_rendered_images(rendered_run, tmp_path):
     """Rolling shutter and t_d hidden in rendered images, tracked by the front end: adding both to the
     model makes the error fall and recovers them; the ATE from the front end's tracks is within 1.5×
-    the ATE from the same tracks at their true pixels (benchmarks/images_loop.py: the full-size run and
-    the diagnosis naming them)."""
+    the ATE from the same tracks at their true pixels + 1 px noise, the simulator's track model
+    (benchmarks/images_loop.py: the full-size run and the diagnosis naming them)."""
     from rvio2_gtsam.io.euroc import write_dataset
     from rvio2_gtsam.sim.track_truth import track_truth
 
     sim, tracks = rendered_run
     sets = {}
-    for name, t in (("images", tracks), ("exact", track_truth(sim, tracks).exact_tracks())):
+    exact = track_truth(sim, tracks).exact_tracks(1.0, np.random.default_rng(0))  # the simulator's track model
+    for name, t in (("images", tracks), ("exact", exact)):
         sets[name] = tmp_path / name
         write_dataset(sets[name], dataclasses.replace(sim.dataset, tracks=t), omit=("timeshift_cam_imu", "readout_time"))
-    common = ["--estimator", "filter", "--pixel-noise", "0.5", "--imu-noise", "declared"]
+    common = ["--estimator", "filter", "--pixel-noise", "1", "--imu-noise", "declared"]
     full = ["--with", "rolling_shutter", "--with", "time_offset"]
     nominal = _summary(["run", sets["images"], *common, "--out", tmp_path / "r0"])
     fixed = _summary(["run", sets["images"], *common, *full, "--out", tmp_path / "r1"])
@@ -183,4 +184,5 @@ def test_loop_from_rendered_images(rendered_run, tmp_path):
     assert fixed["chi2_per_dof"] < nominal["chi2_per_dof"]
     assert abs(fixed["effects"]["rolling_shutter"]["value"][0] - 0.03) < 0.003
     assert abs(fixed["effects"]["time_offset"]["value"][0] - 0.01) < 0.002
-    assert fixed["ate_m"] <= 1.5 * exact["ate_m"] + 0.005
+    print("ATE m: nominal", nominal["ate_m"], "full", fixed["ate_m"], "exact + 1 px", exact["ate_m"])
+    assert fixed["ate_m"] <= 1.5 * exact["ate_m"]

@@ -27,9 +27,11 @@ class TrackTruth:
     first: np.ndarray  # (N,) bool: the observation that anchors its track
     error_px: np.ndarray  # (N,) |uv − uv_true|; inf where the anchored point is not visible
 
-    def exact_tracks(self) -> Tracks:
-        """The same tracks with every observation at its true pixel; observations whose point is not
-        visible, or that are outliers (the track jumped to another point), end their track there."""
+    def exact_tracks(self, pixel_noise: float = 0.0, rng: np.random.Generator | None = None) -> Tracks:
+        """The same tracks with every observation at its true pixel (plus white Gaussian noise of σ
+        ``pixel_noise`` px per coordinate, the simulator's track model, when asked); observations whose
+        point is not visible, or that are outliers (the track jumped to another point), end their
+        track there."""
         keep = np.isfinite(self.error_px) & ((self.error_px <= INLIER_PX) | self.first)
         fid = self.tracks.feature_id
         # a track is cut at its first outlier (its later pixels belong to another point)
@@ -39,7 +41,10 @@ class TrackTruth:
         cut = np.array([int(f) in bad_fids and int(t) >= bad_fids[int(f)]
                         for f, t in zip(fid, self.tracks.t_ns)], dtype=bool)
         m = ~cut
-        return Tracks(t_ns=self.tracks.t_ns[m].copy(), feature_id=fid[m].copy(), uv=self.uv_true[m].copy())
+        uv = self.uv_true[m].copy()
+        if pixel_noise > 0:
+            uv += pixel_noise * (rng or np.random.default_rng(0)).standard_normal(uv.shape)
+        return Tracks(t_ns=self.tracks.t_ns[m].copy(), feature_id=fid[m].copy(), uv=uv)
 
     def quality(self) -> dict:
         """Inlier error RMS [px], outlier fraction, track lifetimes [images], features per image."""
