@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+
 from .help import HelpFormatter, effects_help, plain
 
 
@@ -20,7 +21,7 @@ def add_parser(sub) -> None:
                        formatter_class=HelpFormatter)
     p.add_argument("--out", type=Path, default=Path("rvio2_demo"), help="output folder (default ./rvio2_demo)")
     p.add_argument("--duration", type=float, default=15.0, help="seconds of data, rest included (default 15)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
     p.add_argument("--effect", default="time_offset=0.01", metavar="NAME=VALUE[,VALUE...]",
                    help="the hidden effect (default time_offset=0.01)")
     p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
@@ -29,7 +30,9 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from factors.effects import get_effect
+
+    from ..diagnosis.report import diagnose, fmt_pm, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..io import read_dataset
     from ..outputs import atomic_output_dir
@@ -50,7 +53,7 @@ def run(args) -> int:
         write_simulation(sim, tmp / "dataset")
         ds = read_dataset(tmp / "dataset")
         model = model_for(ds)
-        print("2. diagnose the nominal model (base fit + one refit per effect of CONVENTIONS §5)")
+        print("2. diagnose the nominal model with the square-root filter (base fit + one refit per candidate effect)")
         d = diagnose(ds, model, workers=args.workers, progress=True)
         js = write_diagnosis(tmp / "diagnosis", d, model.nominal.camera)
         print("\n".join(summary_lines(js)[:-1] if "after" in js else summary_lines(js)))
@@ -61,13 +64,16 @@ def run(args) -> int:
             a = js["after"]
             print(f"3. add the first-ranked effect: model.with_effect({d.after_name!r})  "
                   f"(rvio2 run {args.out}/dataset --estimator filter --with {d.after_name})")
-            print("4. refit, before -> after:")
-            print(f"   chi2/dof (ungated) {js['chi2_per_dof']:.3f} -> {a['chi2_per_dof']:.3f}; "
-                  f"gated {js['chi2_per_dof_gated']:.3f} -> {a['chi2_per_dof_gated']:.3f}; "
-                  f"gate rejections {100 * js['gated_fraction']:.0f}% -> {100 * a['gated_fraction']:.0f}%")
-            print(f"   ATE {js['ate_m']:.4f} m -> {a['ate_m']:.4f} m")
+            print("4. refit, before → after:")
+            print(f"   χ²/dof (ungated) {js['chi2_per_dof']:.3g} → {a['chi2_per_dof']:.3g}; "
+                  f"gated {js['chi2_per_dof_gated']:.3g} → {a['chi2_per_dof_gated']:.3g}; "
+                  f"landmarks gated {100 * js['gated_fraction']:.0f} % → {100 * a['gated_fraction']:.0f} %")
+            print(f"   ATE {js['ate_m']:.3g} m → {a['ate_m']:.3g} m")
             tr = a.get("truth")
-            print(f"   {d.after_name} = {a['estimate']} ± {a['sigma']} (1σ); truth {tr}")
+            unit = get_effect(d.after_name).units
+            est = ", ".join(fmt_pm(v, s) for v, s in zip(a["estimate"], a["sigma"]))
+            print(f"   {d.after_name} = {est} {unit} (±1σ)"
+                  + (f"; truth {', '.join(f'{v:g}' for v in tr)} {unit}" if tr is not None else ""))
         summary = {"hidden": {name: value}, "first_ranked": first, "added": d.after_name,
                    "found_hidden": d.after_name == name, "chi2_per_dof_before": js["chi2_per_dof"],
                    "chi2_per_dof_after": js.get("after", {}).get("chi2_per_dof"),
@@ -100,7 +106,7 @@ def _run_real(args, name, value) -> int:
         ds = read_dataset(tmp / "dataset")
         model, noise = noise_model(ds, model_for(ds))
         print("\n".join("   " + x for x in noise_lines(noise)))
-        print("2. diagnose the nominal model (base fit + one refit per effect)")
+        print("2. diagnose the nominal model with the square-root filter (base fit + one refit per candidate effect)")
         d = diagnose(ds, model, workers=args.workers, progress=True)
         js = write_diagnosis(tmp / "diagnosis", d, model.nominal.camera)
         print("\n".join(summary_lines(js)))

@@ -40,7 +40,7 @@ def add_parser(sub) -> None:
     p.add_argument("--trajectory", default="handheld",
                    help=f"one of {', '.join(MOTIONS)}, or a TUM trajectory file (default handheld)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds, rest included (default 60)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE[,VALUE...]",
                    help="hide an effect (repeatable; NAME and value counts below)")
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")

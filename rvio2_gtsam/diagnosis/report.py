@@ -893,20 +893,31 @@ def summary_lines(js: dict) -> list[str]:
         lines.append(f"  {js['headline']}")
     for n in js.get("noise_tests", []):
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
-    lines += [f"model {model_words(js['model'])}: chi2/dof {js['chi2_per_dof']:.3f} (gated {js['chi2_per_dof_gated']:.3f}), "
-              f"{100 * (js['gated_fraction'] or 0.0):.0f}% gated, consistent: {js['consistent']}"]
+    lines += [f"model {model_words(js['model'])}: χ²/dof {js['chi2_per_dof']:.3g} (gated {js['chi2_per_dof_gated']:.3g}), "
+              f"{100 * (js['gated_fraction'] or 0.0):.0f} % of landmarks gated, consistent: {'yes' if js['consistent'] else 'no'}"]
+    lines += ["  candidate effects, most evident first (Wald test of the refit's estimate; refit χ²/dof; ±1σ):",
+              f"  {'#':>2}  {'effect':26s} {'Wald χ²':>9} {'dof':>3} {'log10 p':>9} {'refit χ²/dof':>12}  "
+              f"{'estimate ±1σ [unit]':36s} status"]
     for i, e in enumerate(js["effects"], 1):
         lp = e.get("log10_p")
-        mark = e.get("status") or ""
-        name = ("  ↳ " if e.get("absorbed_by") else "") + e["name"]
-        lines.append(f"  {i:2d}. {name:24s} W={e['statistic'] or 0:11.4g} dof={e['dof']} "
-                     f"log10 p={lp if lp is None else round(lp, 1)} LR={_lr_text(e)} {mark}")
+        name = ("↳ " if e.get("absorbed_by") else "") + e["name"]
+        refit = (e.get("refit") or {}).get("chi2_per_dof")
+        unit = get_effect(e["name"]).units
+        est = ", ".join(fmt_pm(v, s) for v, s in zip(e["estimate"][:3], e["sigma"][:3]))
+        if len(e["estimate"]) > 3:
+            est += ", …"
+        est = (est + (f" [{unit}]" if unit else "")) if e["estimate"] else "–"
+        if len(est) > 36:
+            est = est[:35] + "…"
+        stat = "–" if e["statistic"] is None else f"{e['statistic']:.3g}"
+        lines.append(f"  {i:2d}. {name:26s} {stat:>9} {e['dof']:>3} {'–' if lp is None else f'{lp:.3g}':>9} "
+                     f"{'–' if refit is None else f'{refit:.3g}':>12}  {est:36s} {e.get('status') or ''}")
     if "after" in js:
         a = js["after"]
         unit = get_effect(a["added"]).units
         est = ", ".join(fmt_pm(v, s) for v, s in zip(a["estimate"], a["sigma"]))
-        ate = "" if js.get("ate_m") is None or a.get("ate_m") is None else f", ATE {js['ate_m']:.4f} -> {a['ate_m']:.4f} m"
-        lines.append(f"after adding {a['added']}: chi2/dof {a['chi2_per_dof']:.3f} (gated {a['chi2_per_dof_gated']:.3f})"
+        ate = "" if js.get("ate_m") is None or a.get("ate_m") is None else f", ATE {js['ate_m']:.3g} → {a['ate_m']:.3g} m"
+        lines.append(f"after adding {a['added']}: χ²/dof {a['chi2_per_dof']:.3g} (gated {a['chi2_per_dof_gated']:.3g})"
                      f"{ate}, estimate {est} {unit} (±1σ)"
                      + (f" (truth {', '.join(f'{v:g}' for v in a['truth'])})" if 'truth' in a else ""))
     return lines
