@@ -67,7 +67,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("docs/results/images_loop.md"))
     ap.add_argument("--work", type=Path, default=None, help="keep the data sets here")
-    ap.add_argument("--reuse", action="store_true", help="reuse the images rendered in --work by an earlier run")
+    ap.add_argument("--reuse", action="store_true",
+                    help="reuse what an earlier run with the same arguments left in --work (images, runs, diagnoses)")
+    ap.add_argument("--max-rounds", type=int, default=len(HIDDEN) + 1, help="diagnosis rounds at most")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="images_loop_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -121,7 +123,7 @@ def main() -> int:
 
     # the loop as a user runs it: diagnose, add the recommended effect, diagnose again, until consistent
     rounds, model = [], []
-    for r in range(len(HIDDEN) + 1):
+    for r in range(args.max_rounds):
         out = work / f"diagnose_{r}"
         argv = ["diagnose", images_ds, "--out", out] + [x for e in model for x in ("--with", e)]
         code, err = (0, "") if args.reuse and (out / "diagnosis.json").exists() else cli(*argv)

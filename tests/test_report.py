@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -267,3 +268,27 @@ def test_numbers_and_names_for_a_reader():
     assert dataset_name("/x/.rvio2_demo.partial-ab12/dataset") == "rvio2_demo/dataset"
     assert dataset_name("/tmp/h12/v101") == "v101"
     assert dataset_name("/data/V1_01_easy/mav0") == "V1_01_easy/mav0"
+
+
+# ------------------------------------------------------------------------------ in a real browser
+def test_report_renders_in_a_headless_browser(report, tmp_path):
+    """report.html in Debian's Chromium (installed by .ci/run): every image loads and decodes, the
+    verdict line is on the page, and a screenshot is drawn (with RVIO2_SCREENSHOTS=DIR it is kept there)."""
+    import os
+
+    from rvio2_gtsam.diagnosis.browser import check_page, find_chromium, screenshot
+
+    if find_chromium() is None:
+        pytest.skip("no Chromium on PATH (Debian package chromium; .ci/run installs it)")
+    _, js, out = report
+    page = check_page(out / "report.html")
+    figures = sorted((out).glob("*.png"))
+    assert len(page["images"]) >= len(figures) >= 5
+    assert all(i["ok"] and i["width"] > 100 for i in page["images"]), [i for i in page["images"] if not i["ok"]]
+    assert {i["src"] for i in page["images"]} >= {f.name for f in figures}
+    headline = js["headline"].split(":")[0]  # "Add time_offset: its refit explains the data ..."
+    assert js["verdict"].split()[0] == "add" and headline.lower().startswith(js["verdict"].lower())
+    assert headline in page["text"][:300], page["text"][:300]  # the verdict comes first
+    keep = os.environ.get("RVIO2_SCREENSHOTS")
+    png = screenshot(out / "report.html", Path(keep or tmp_path) / "report_synthetic.png", height=3000)
+    assert png.stat().st_size > 50_000
