@@ -442,7 +442,7 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
                          float(far / len(d2)), 1.0 - TAIL_QUANTILE, sig_tails,
                          f"{100 * far / len(d2):.1f} % of the landmarks lie beyond the {100 * TAIL_QUANTILE:g} % "
                          f"quantile of their χ² ({100 * (1 - TAIL_QUANTILE):.1f} % expected): "
-                         + ("heavy tails — outlier tracks the gate and the robust losses must absorb; no §5 effect "
+                         + ("heavy tails — outlier tracks the gate and the robust losses must absorb; no candidate effect "
                             "removes them unless its refit also shrinks this fraction." if sig_tails else
                             "no heavy tails.")))
     return out

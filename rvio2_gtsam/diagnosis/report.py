@@ -832,7 +832,7 @@ of the landmarks fail the 95 % gate. Verdict (diagnosis.json): <code>{esc(js['ve
 <h2>Run</h2>{_metadata_html(js)}
 <h2>Noise model</h2><p>Pixel σ {js['pixel_noise_px']:.3g} px.</p><ul>{noise}</ul>
 <h2>Effect tests (most evident first)</h2>
-<p>Each candidate effect of CONVENTIONS §5 not in the model was added and the data refitted. The statistic is the Wald
+<p>Each candidate effect (docs/effects.md) not in the model was added and the data refitted. The statistic is the Wald
 test of the refit's final estimate against the nominal value with the refit's posterior covariance (χ², dof = the
 effect's dimension); LR is the likelihood-ratio test of the same refit (statistic, log10 p). A finding needs
 p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates), an observable parameter
