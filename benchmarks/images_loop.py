@@ -70,6 +70,10 @@ def main() -> int:
     ap.add_argument("--reuse", action="store_true",
                     help="reuse what an earlier run with the same arguments left in --work (images, runs, diagnoses)")
     ap.add_argument("--max-rounds", type=int, default=len(HIDDEN) + 1, help="diagnosis rounds at most")
+    ap.add_argument("--diagnosis", type=Path, action="append", default=[], metavar="DIR",
+                    help="also tabulate the diagnosis.json of an earlier `rvio2 diagnose` (e.g. on a smaller "
+                         "rendering), labelled with its folder")
+    ap.add_argument("--diagnosis-note", default="", help="a line saying how those diagnoses were made")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="images_loop_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -172,9 +176,10 @@ def main() -> int:
         def ms(name):
             if name not in eff:
                 return "—"
-            return f"{1e3 * eff[name]['value'][0]:.1f} ± {1e3 * eff[name]['sigma'][0]:.1f}"
+            return f"{1e3 * eff[name]['value'][0]:.2f} ± {1e3 * eff[name]['sigma'][0]:.2f}"
 
         px = (s.get("noise") or {}).get("pixel", {}).get("sigma_px")
+        px = None if px is None else float(f"{px:.2g}")
         lines.append(f"| {key} | {s['ate_m']:.3f} | {s['ate_deg']:.2f} | {s['chi2_per_dof']:.2f} | "
                      f"{px if px is not None else '—'} | {ms('rolling_shutter')} | {ms('time_offset')} | "
                      f"{s['ms_per_step']:.1f} |")
@@ -206,6 +211,28 @@ def main() -> int:
             sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
             lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
                          f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | {'yes' if e.get('recommended') else ''} |")
+        lines.append("")
+    if args.diagnosis_note:
+        lines += [args.diagnosis_note, ""]
+    for folder in args.diagnosis:
+        d = json.loads((folder / "diagnosis.json").read_text())
+        src = (d.get("run") or {}).get("command") or f"rvio2 diagnose (folder {folder})"
+        lines += [f"Earlier diagnosis `{folder.name}` (model: {' + '.join(d['model']) or 'nominal'}; {src}): "
+                  f"verdict **{d.get('verdict', '?')}**, χ²/dof {d['chi2_per_dof']:.2f}", "",
+                  "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | refit χ²/dof | recommended |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for i, e in enumerate(d["effects"][:5], 1):
+            lp = e.get("log10_p")
+            est = ", ".join(f"{v:.4g}" for v in e["estimate"])
+            sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
+            refit = (e.get("refit") or {}).get("chi2_per_dof")
+            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
+                         f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | "
+                         f"{'—' if refit is None else f'{refit:.3g}'} | {'yes' if e.get('recommended') else ''} |")
+        if d.get("after"):
+            a = d["after"]
+            lines += ["", f"After adding {a['added']}: χ²/dof {a['chi2_per_dof']:.3g}, ATE "
+                      f"{d.get('ate_m') or float('nan'):.3g} → {a.get('ate_m') or float('nan'):.3g} m."]
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
