@@ -186,7 +186,7 @@ class EffectTest:
     gated_fraction: float = float("nan")
     ate_m: float | None = None
     finding: bool = False
-    explains_data: bool = False  # the refit's ungated χ²/dof is inside the consistency band
+    explains_data: bool = False  # the refit's ungated χ²/dof is inside the consistency band, or below it
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
     plausible: bool = True  # every component within PLAUSIBLE_PRIOR_SIGMAS prior σ of the nominal value
     prior_sigmas_from_nominal: float = float("nan")  # max_i |θ̂_i − θ₀_i| / σ_prior
@@ -534,7 +534,9 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
                              and not (np.isfinite(t.ate_ratio) and t.ate_ratio > ATE_TOLERANCE))
     band = consistency_band(base.chi2_ungated[1])
     for t in tests:
-        t.explains_data = bool(t.error is None and not t.diverged and band[0] <= t.chi2_per_dof_ungated <= band[1])
+        # below the band counts: the refit removed the misfit, and the rest is a pixel σ assumed too large
+        # (measured while the misfit was in the residuals); the report says so
+        t.explains_data = bool(t.error is None and not t.diverged and t.chi2_per_dof_ungated <= band[1])
     group_findings(tests, base, refits)
     c = base.chi2_per_dof_ungated
     consistent = (not any(t.recommended for t in tests)) and bool(band[0] <= c <= band[1])

@@ -268,6 +268,11 @@ def headline(d: Diagnosis, js: dict) -> str:
             also += (f" Also recommended, for a different part of the misfit: {', '.join(others)} (diagnose again "
                      f"after adding {name}).")
         if v == f"add {name}":
+            if a["chi2_per_dof"] < lo:  # below the band: the misfit is gone; the σ was measured with it in
+                return (f"Add {name}: its refit explains the data (χ²/dof {chi:.3f} → {a['chi2_per_dof']:.3f}, "
+                        f"below {band}: the pixel σ of {js.get('pixel_noise_px') or float('nan'):.3g} px was "
+                        f"measured while the misfit was in the residuals; with {name} added, --pixel-noise "
+                        f"measure gives the smaller σ) and predicts the measurements better.{also}")
             return (f"Add {name}: its refit explains the data (χ²/dof {chi:.3f} → {a['chi2_per_dof']:.3f}, inside "
                     f"{band}) and predicts the measurements better.{also}")
         return (f"No candidate explains the misfit: χ²/dof is {chi:.3f}, and no refit brings it inside {band}. "
