@@ -1,5 +1,5 @@
 """``rvio2 diagnose DATASET [--with NAME]... --out DIR`` (CONVENTIONS §6): fit the model with the
-square-root filter, refit it with every effect of §5 it does not hold (in parallel on the local
+square-root filter, refit it with every effect of docs/effects.md it does not hold (in parallel on the local
 cores), test each (Wald test, observability, Bonferroni-corrected decision) and write
 ``DIR/diagnosis.json``, the figures (PNG) and ``DIR/report.html`` with the before/after of adding
 the first-ranked finding. See rvio2_gtsam/diagnosis/ for the statistics."""

@@ -32,7 +32,7 @@ def plain(doc: str | None) -> str:
 
 def effects_help() -> str:
     """One line per effect: NAME=values (count, units): meaning — for --effect/--with help epilogs."""
-    lines = ["effects (NAME=VALUE[,VALUE...]; absolute values as docs/conventions.md §5 defines them):"]
+    lines = ["effects (NAME=VALUE[,VALUE...]; values as docs/effects.md defines them):"]
     for name, e in EFFECTS.items():
         units = f" [{e.units}]" if e.units else ""
         lines.append(f"  {name}: {e.dim} value{'s' if e.dim > 1 else ''} ({', '.join(e.params)}){units}")

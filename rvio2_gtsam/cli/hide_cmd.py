@@ -4,7 +4,7 @@ effects (CONVENTIONS §5) in a data set's real measurements, exactly, leaving it
 
 Writes the modified data set to DIR (CONVENTIONS §4; image files are not carried over: the tracks no
 longer match them) and ``DIR/hidden.json``: ``{EFFECT: [value applied], ..., "dropped": {reason: count},
-"source": DATASET}``. Values as §5 defines them: time_offset and extrinsic_rotation relative to the
+"source": DATASET}``. Values as docs/effects.md defines them: time_offset and extrinsic_rotation relative to the
 declared calibration, camera intrinsics absolute, gyro/accel_intrinsics the absolute upper-triangular
 D (nominal identity), gyro_g_sensitivity T_g column-major. Hidable: time_offset, extrinsic_rotation,
 focal_length, principal_point, radial_distortion, tangential_distortion, gyro_intrinsics,

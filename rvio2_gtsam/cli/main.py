@@ -23,8 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rvio2", formatter_class=HelpFormatter,
         description="rvio2-gtsam: square-root robocentric visual-inertial odometry (R-VIO2) on GTSAM, with a\n"
                     "simulator and a diagnosis that names the physical effect a model is missing.",
-        epilog="Start with: rvio2 demo. Every command: rvio2 COMMAND --help. Data format, frames, effects and\n"
-               "output files: docs/conventions.md. Bad input: one line FILE[:LINE]: problem, exit code 2.")
+        epilog="Start with: rvio2 demo. Every command: rvio2 COMMAND --help. Data format: docs/data_format.md;\n"
+               "frames and time: docs/conventions.md; effects: docs/effects.md; output files: docs/outputs.md.\nBad input: one line FILE[:LINE]: problem, exit code 2.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module in COMMANDS.items():
         module.add_parser(sub)
