@@ -620,7 +620,7 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
         "refits": ("Which refit explains the data? The ungated χ²/dof of the model with each candidate added; "
                    "dashed: the model without any; green: the band a correct model gives. The numbers are the "
                    "predictive gain (base minus refit −2 log-likelihood of the one-step-ahead innovations, > 0: the "
-                   "refit predicts better; all data and second half). Only a refit inside the band explains the data; "
+                   "refit predicts better; all data and second half). Only a refit inside the band (or below it: the misfit gone, the σ measured with it in) explains the data; "
                    "one that moves χ²/dof but stays outside explains part of the misfit."),
         "estimate": (f"Does the added {after} converge, and to the truth? Its estimate over time with ±1σ (dark) and "
                      "±3σ (light) bands" + (", truth dashed" if d.truth and after in d.truth else "")
