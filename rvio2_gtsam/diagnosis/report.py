@@ -92,6 +92,11 @@ def read_truth(dataset_root) -> dict | None:
         return None
 
 
+def final_path(root) -> str:
+    """``root`` with a temporary output folder (``.NAME.partial-XXXX``) replaced by the folder it becomes."""
+    return str(Path(*[re.sub(r"^\.(.+)\.partial-.*$", r"\1", part) for part in Path(str(root)).parts]))
+
+
 def dataset_name(root) -> str:
     """The data set's name for a reader: its folder, with the temporary folder an output is built in
     (``.NAME.partial-XXXX``, outputs.atomic_output_dir, e.g. ``rvio2 demo``'s data set) replaced by
@@ -114,7 +119,7 @@ def dataset_name(root) -> str:
 def data_summary(dataset) -> dict:
     """What the data set holds: name, root, span of the IMU [s], images, IMU samples, track
     observations, position measurements, ground truth, and the simulation (truth.json)."""
-    out = {"name": dataset_name(dataset.root), "root": str(dataset.root)}
+    out = {"name": dataset_name(dataset.root), "root": final_path(dataset.root)}
     t = np.asarray(dataset.imu.t_ns, dtype=np.int64)
     out["span_s"] = float((t[-1] - t[0]) * 1e-9) if len(t) > 1 else 0.0
     out["imu_samples"] = int(len(t))
@@ -389,7 +394,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
            "gated_fraction": _f(b.gated_fraction), "ate_m": _f(d.ate_base), "alpha": c.alpha,
            "per_test_threshold": c.threshold, "chi2_band": list(c.band), "observable_ratio": OBSERVABLE_RATIO,
            "skipped": c.skipped, "seconds": round(c.seconds, 1),
-           "dataset": dict(d.data) if d.data else {"name": dataset_name(d.dataset_root), "root": d.dataset_root},
+           "dataset": dict(d.data) if d.data else {"name": dataset_name(d.dataset_root), "root": final_path(d.dataset_root)},
            "run": run_metadata(d, command)}
     if camera is not None:
         out["signature"] = signature(b, camera)
