@@ -60,6 +60,26 @@ def run_filter(dataset: Path, out: Path, effects: list[str], reuse: bool = False
     return json.loads((out / "summary.json").read_text())
 
 
+def diagnosis_table(d: dict, title: str) -> list[str]:
+    """A diagnosis.json as Markdown: verdict, the five most evident candidates, the after."""
+    lines = [f"{title}: verdict **{d.get('verdict', '?')}**, χ²/dof {d['chi2_per_dof']:.2f}", "",
+             "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | refit χ²/dof | recommended |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for i, e in enumerate(d["effects"][:5], 1):
+        lp = e.get("log10_p")
+        est = ", ".join(f"{v:.4g}" for v in e["estimate"])
+        sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
+        refit = (e.get("refit") or {}).get("chi2_per_dof")
+        lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
+                     f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | "
+                     f"{'—' if refit is None else f'{refit:.3g}'} | {'yes' if e.get('recommended') else ''} |")
+    if d.get("after"):
+        a = d["after"]
+        lines += ["", f"After adding {a['added']}: χ²/dof {a['chi2_per_dof']:.3g}, ATE "
+                  f"{d.get('ate_m') or float('nan'):.3g} → {a.get('ate_m') or float('nan'):.3g} m."]
+    return lines + [""]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scale", type=float, default=1.0)
@@ -200,40 +220,15 @@ def main() -> int:
         if "diag" not in rd:
             lines += [f"Round {r} (model: {model_txt}): `rvio2 diagnose` failed: {rd['error']}", ""]
             continue
-        d = rd["diag"]
-        lines += [f"Round {r} (model: {model_txt}): verdict **{d.get('verdict', '?')}**, χ²/dof "
-                  f"{d['chi2_per_dof']:.2f}", "",
-                  "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | recommended |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for i, e in enumerate(d["effects"][:5], 1):
-            lp = e.get("log10_p")
-            est = ", ".join(f"{v:.4g}" for v in e["estimate"])
-            sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
-            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
-                         f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | {'yes' if e.get('recommended') else ''} |")
-        lines.append("")
+        lines += diagnosis_table(rd["diag"], f"Round {r} (model: {model_txt})")
     if args.diagnosis_note:
         lines += [args.diagnosis_note, ""]
     for folder in args.diagnosis:
         d = json.loads((folder / "diagnosis.json").read_text())
         src = (d.get("run") or {}).get("command") or f"rvio2 diagnose (folder {folder})"
-        lines += [f"Earlier diagnosis `{folder.name}` (model: {' + '.join(d['model']) or 'nominal'}; {src}): "
-                  f"verdict **{d.get('verdict', '?')}**, χ²/dof {d['chi2_per_dof']:.2f}", "",
-                  "| rank | effect | statistic | dof | log10 p | estimate | ±1σ | refit χ²/dof | recommended |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        for i, e in enumerate(d["effects"][:5], 1):
-            lp = e.get("log10_p")
-            est = ", ".join(f"{v:.4g}" for v in e["estimate"])
-            sig = ", ".join(f"{v:.2g}" for v in e["sigma"])
-            refit = (e.get("refit") or {}).get("chi2_per_dof")
-            lines.append(f"| {i} | {e['name']} | {e['statistic']:.3g} | {e['dof']} | "
-                         f"{'—' if lp is None else f'{lp:.1f}'} | {est} | {sig} | "
-                         f"{'—' if refit is None else f'{refit:.3g}'} | {'yes' if e.get('recommended') else ''} |")
-        if d.get("after"):
-            a = d["after"]
-            lines += ["", f"After adding {a['added']}: χ²/dof {a['chi2_per_dof']:.3g}, ATE "
-                      f"{d.get('ate_m') or float('nan'):.3g} → {a.get('ate_m') or float('nan'):.3g} m."]
-        lines.append("")
+        lines += diagnosis_table(d, f"Earlier diagnosis `{folder.name}` (model: {' + '.join(d['model']) or 'nominal'}; "
+                                    f"{src})")
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out} (work folder {work})")
