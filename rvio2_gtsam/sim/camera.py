@@ -26,6 +26,12 @@ def landmarks_in_camera(traj: Trajectory, calib: Calibration, p_G_L: np.ndarray,
     return (p_I - calib.p_I_C) @ calib.R_IC
 
 
+def exposure_time(calib: Calibration, t_cam, v) -> np.ndarray:
+    """IMU time [s] at which raw pixel row ``v`` of the image stamped ``t_cam`` was exposed:
+    ``t_cam + t_d + (v/H) t_r`` (CONVENTIONS §2)."""
+    return t_cam + calib.t_d + np.asarray(v) / calib.camera.height * calib.t_r
+
+
 def project_rolling(traj: Trajectory, calib: Calibration, p_G_L: np.ndarray,
                     t_cam: float) -> tuple[np.ndarray, np.ndarray]:
     """Raw pixels ``uv`` (N,2) of points ``p_G_L`` (N,3) in the image stamped ``t_cam`` [s], each at
@@ -48,7 +54,7 @@ def project_rolling(traj: Trajectory, calib: Calibration, p_G_L: np.ndarray,
         uv = uv_new
         if converged:
             break
-        t[ok] = t0 + np.clip(uv[ok, 1], 0.0, cam.height) / cam.height * calib.t_r
+        t[ok] = exposure_time(calib, t_cam, np.clip(uv[ok, 1], 0.0, cam.height))
     inside = ok & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
     return uv, inside
 

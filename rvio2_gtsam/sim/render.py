@@ -18,6 +18,7 @@ import numpy as np
 from factors.calibration import Calibration
 from factors.camera_model import undistort
 
+from .camera import exposure_time
 from .room import TexturedRoom
 from .trajectory import Trajectory
 
@@ -57,8 +58,7 @@ class Renderer:
 
     def row_times(self, t_cam: float) -> np.ndarray:
         """IMU time [s] of each sample row of the image stamped ``t_cam`` (CONVENTIONS §2)."""
-        c = self.calib
-        return t_cam + c.t_d + self.sample_v / c.camera.height * c.t_r
+        return exposure_time(self.calib, t_cam, self.sample_v)
 
     def radiance(self, t_rows: np.ndarray) -> np.ndarray:
         """Texture value [0, 1] of every sample, each sample row seen from its pose at ``t_rows``."""
@@ -102,7 +102,7 @@ class Renderer:
         (each from its own row's pose), and the face each lies on (N,); NaN where no preimage."""
         c = self.calib
         uv = np.asarray(uv, dtype=float).reshape(-1, 2)
-        t = t_cam + c.t_d + uv[:, 1] / c.camera.height * c.t_r
+        t = exposure_time(c, t_cam, uv[:, 1])
         R_GI = self.traj.rotation(t).as_matrix()
         R_GC = R_GI @ c.R_IC
         p_G_C = self.traj.position(t) + R_GI @ c.p_I_C

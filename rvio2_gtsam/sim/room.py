@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import MIN_HALF_HEIGHT_M, WALL_MARGIN_M
+from .scene import room_box
 
 TEXTURE_SCALES_M = (0.9, 0.33, 0.12)  # block edge lengths of the texture lattices [m]
 TEXTURE_WEIGHTS = (0.45, 0.35, 0.20)  # contrast of each scale (sum 1)
@@ -141,11 +141,7 @@ def textured_room(positions: np.ndarray, rng: np.random.Generator) -> TexturedRo
     """The room around ``positions`` (N,3) of the path (the same box as ``scene.room_landmarks``),
     with ``PILLARS`` pillars from floor to ceiling placed at random in the band between the path and
     the walls."""
-    lo = positions.min(axis=0) - WALL_MARGIN_M
-    hi = positions.max(axis=0) + WALL_MARGIN_M
-    centre_z = 0.5 * (lo[2] + hi[2])
-    half_z = max(0.5 * (hi[2] - lo[2]) - WALL_MARGIN_M + MIN_HALF_HEIGHT_M, MIN_HALF_HEIGHT_M)
-    lo[2], hi[2] = centre_z - half_z, centre_z + half_z
+    lo, hi = room_box(positions)
     path_lo = positions.min(axis=0) - PILLAR_CLEARANCE_M
     path_hi = positions.max(axis=0) + PILLAR_CLEARANCE_M
     p_lo, p_hi = [], []

@@ -11,14 +11,21 @@ LAYER_DEPTHS_M = (0.0, 0.6, 1.4)  # depth layers in front of each wall
 DENSITY_PER_M2 = 6.0  # landmarks per m² of wall, per layer
 
 
-def room_landmarks(positions: np.ndarray, rng: np.random.Generator,
-                   density: float = DENSITY_PER_M2) -> np.ndarray:
-    """Landmarks ``p_G_L`` (M,3) on the faces of a box around ``positions`` (N,3), in layers."""
+def room_box(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The room's corners ``lo, hi`` (3,) around the path ``positions`` (N,3): walls ``WALL_MARGIN_M``
+    beyond it, floor and ceiling at least ``MIN_HALF_HEIGHT_M`` from it."""
     lo = positions.min(axis=0) - WALL_MARGIN_M
     hi = positions.max(axis=0) + WALL_MARGIN_M
     centre_z = 0.5 * (lo[2] + hi[2])
     half_z = max(0.5 * (hi[2] - lo[2]) - WALL_MARGIN_M + MIN_HALF_HEIGHT_M, MIN_HALF_HEIGHT_M)
     lo[2], hi[2] = centre_z - half_z, centre_z + half_z
+    return lo, hi
+
+
+def room_landmarks(positions: np.ndarray, rng: np.random.Generator,
+                   density: float = DENSITY_PER_M2) -> np.ndarray:
+    """Landmarks ``p_G_L`` (M,3) on the faces of a box around ``positions`` (N,3), in layers."""
+    lo, hi = room_box(positions)
     points = []
     for axis in range(3):
         others = [a for a in range(3) if a != axis]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..types import Tracks
-from .camera import project_rolling
+from .camera import exposure_time, project_rolling
 
 INLIER_PX = 3.0  # an observation further than this from its true pixel is an outlier
 
@@ -96,7 +96,7 @@ def track_truth(sim, tracks: Tracks) -> TrackTruth:
         uv = np.full((len(rows), 2), np.nan)
         if finite.any():
             uv_f, inside = project_rolling(sim.trajectory, calib, pts[finite], t_rel)
-            t_rows = t_rel + calib.t_d + np.clip(uv_f[:, 1], 0, calib.camera.height) / calib.camera.height * calib.t_r
+            t_rows = exposure_time(calib, t_rel, np.clip(uv_f[:, 1], 0, calib.camera.height))
             seen = inside.copy()
             if inside.any():
                 seen[inside] = r.visible(t_rows[inside], pts[finite][inside])
