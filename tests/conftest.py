@@ -1,7 +1,17 @@
 """Shared fixtures: simulated data sets (cached per session) and the ../shared data folder."""
 from __future__ import annotations
 
+import os
+
+# One BLAS thread, as the package sets when it is imported first (factors/_threads.py); test modules
+# import numpy before the package, so set it here, before any of them.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import contextlib
+import io
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -18,3 +28,54 @@ def shared_path(*parts) -> Path:
     if not p.exists():
         pytest.skip(f"needs {p} (the project's ../shared reference data), which is absent here")
     return p
+
+
+# ------------------------------------------------------------------ shared simulations
+_SIMULATIONS: dict = {}
+
+
+def simulated(**config):
+    """``simulate(SimConfig(**config))``, built once per test session (per xdist worker) and shared.
+
+    Callers must not modify the returned Simulation or its data set (``copy.deepcopy`` first)."""
+    from rvio2_gtsam.sim.simulate import SimConfig, simulate
+
+    key = repr(sorted(config.items()))
+    if key not in _SIMULATIONS:
+        _SIMULATIONS[key] = simulate(SimConfig(**config))
+    return _SIMULATIONS[key]
+
+
+# ------------------------------------------------------------------ the command line, in process
+@dataclass
+class CliRun:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def rvio2(*args) -> CliRun:
+    """``rvio2 ARGS`` in this process (rvio2_gtsam.cli.main.main): its exit code, stdout and stderr.
+
+    Saves the ~2 s of imports a subprocess costs per call; tests/test_cli_help.py keeps one real
+    subprocess (the entry point)."""
+    from rvio2_gtsam.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse: --help (0) and usage errors (2)
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return CliRun(int(code or 0), out.getvalue(), err.getvalue())
+
+
+def one_line_error(r: CliRun, *words: str) -> str:
+    """Assert the CLI contract for bad input: exit code exactly 2, one line on stderr holding every
+    word in ``words``; return that line."""
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert len(lines) == 1, r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]

@@ -1,4 +1,5 @@
-"""``rvio2 simulate`` through the real command line: outputs, one-line errors, nothing partial."""
+"""``rvio2 simulate``: outputs (through the real entry point, a subprocess), one-line errors with exit
+code 2 (in process), nothing partial."""
 from __future__ import annotations
 
 import json
@@ -7,16 +8,17 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import one_line_error, rvio2
 
 
-def rvio2(*args, cwd=None):
+def rvio2_process(*args):
     return subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd)
+                          capture_output=True, text=True)
 
 
 def test_simulate_writes_the_conventions_layout(tmp_path):
     out = tmp_path / "ds"
-    r = rvio2("simulate", "--out", out, "--duration", 4, "--seed", 1, "--effect", "time_offset=0.005",
+    r = rvio2_process("simulate", "--out", out, "--duration", 4, "--seed", 1, "--effect", "time_offset=0.005",
               "--effect", "extrinsic_translation=0.01,0,-0.02")
     assert r.returncode == 0, r.stderr
     for rel in ["mav0/imu0/data.csv", "mav0/imu0/sensor.yaml", "mav0/cam0/data.csv", "mav0/cam0/sensor.yaml",
@@ -41,10 +43,7 @@ def test_simulate_writes_the_conventions_layout(tmp_path):
 ])
 def test_bad_arguments_give_one_line_and_write_nothing(tmp_path, args, expected):
     out = tmp_path / "ds"
-    r = rvio2("simulate", "--out", out, "--duration", 4, *args)
-    assert r.returncode != 0
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and expected in lines[0], r.stderr
+    one_line_error(rvio2("simulate", "--out", out, "--duration", 4, *args), expected)
     assert not out.exists() and not list(tmp_path.iterdir())
 
 
@@ -52,21 +51,18 @@ def test_bad_tum_file_names_file_and_line(tmp_path):
     bad = tmp_path / "traj.txt"
     bad.write_text("# t x y z qx qy qz qw\n0.0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n")
     out = tmp_path / "ds"
-    r = rvio2("simulate", "--out", out, "--trajectory", bad, "--duration", 4)
-    assert r.returncode != 0
-    assert f"{bad}:4" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    one_line_error(rvio2("simulate", "--out", out, "--trajectory", bad, "--duration", 4), f"{bad}:4: ", "duplicated timestamp 100000000 (same as line 3)")
     assert not out.exists()
 
 
 def test_missing_tum_file(tmp_path):
-    r = rvio2("simulate", "--out", tmp_path / "ds", "--trajectory", tmp_path / "nope.txt")
-    assert r.returncode != 0 and "nope.txt" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    one_line_error(rvio2("simulate", "--out", tmp_path / "ds", "--trajectory", tmp_path / "nope.txt"),
+                   str(tmp_path / "nope.txt"), "file not found")
 
 
 def test_failed_run_leaves_existing_output_untouched(tmp_path):
     out = tmp_path / "ds"
     assert rvio2("simulate", "--out", out, "--duration", 4).returncode == 0
     before = (out / "mav0/imu0/data.csv").read_bytes()
-    r = rvio2("simulate", "--out", out, "--duration", 4, "--effect", "bogus=1")
-    assert r.returncode != 0
+    one_line_error(rvio2("simulate", "--out", out, "--duration", 4, "--effect", "bogus=1"), "unknown effect 'bogus'")
     assert (out / "mav0/imu0/data.csv").read_bytes() == before

@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import one_line_error, rvio2
 from scipy.stats import chi2
 
 from factors.effects import EFFECT_NAMES, get_effect
@@ -85,15 +86,14 @@ def test_band_and_explanations():
 
 
 def test_unknown_effect_in_with_exits_2_with_one_line(tmp_path):
-    r = _rvio2("diagnose", tmp_path / "nowhere", "--with", "time_ofset", "--out", tmp_path / "out")
-    assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and "time_ofset" in r.stderr and "time_offset" in r.stderr
+    r = rvio2("diagnose", tmp_path / "nowhere", "--with", "time_ofset", "--out", tmp_path / "out")
+    one_line_error(r, "unknown effect 'time_ofset'", "time_offset")
     assert not (tmp_path / "out").exists()
 
 
 def test_missing_dataset_exits_2_and_writes_nothing(tmp_path):
-    r = _rvio2("diagnose", tmp_path / "nowhere", "--out", tmp_path / "out")
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "nowhere" in r.stderr
+    r = rvio2("diagnose", tmp_path / "nowhere", "--out", tmp_path / "out")
+    one_line_error(r, f"{tmp_path / 'nowhere'}: data set folder not found")
     assert not (tmp_path / "out").exists()
 
 

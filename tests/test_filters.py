@@ -1,24 +1,25 @@
 """The square-root filter and the EKF on small cases (the studies are benchmarks/mc_filters.py,
-benchmarks/calib_online.py --estimator filter, benchmarks/bench_filters.py)."""
+benchmarks/calib_online.py --estimator filter, benchmarks/bench_filters.py; the reported
+uncertainty against the errors is tests/test_consistency.py)."""
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
+import copy
 
 import numpy as np
 import pytest
+from conftest import one_line_error, rvio2, simulated
 
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.estimator.run import ate_against_groundtruth, run_estimator
-from rvio2_gtsam.evaluation.crosscheck import crosscheck
+from rvio2_gtsam.evaluation.crosscheck import crosscheck, read_covariance_csv
+from rvio2_gtsam.filter.srf import SquareRootFilter
 from rvio2_gtsam.io.euroc import write_dataset
-from rvio2_gtsam.sim.simulate import SimConfig, simulate
+from rvio2_gtsam.types import Tracks
 
 
 @pytest.fixture(scope="module")
 def sim():
-    return simulate(SimConfig(duration=6.0, seed=4))
+    return simulated(duration=6.0, seed=4)
 
 
 @pytest.fixture(scope="module")
@@ -48,44 +49,105 @@ def test_difference_to_the_oracle_is_small(oracle, runs):
         assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, (it, s)
 
 
-def test_adaptive_relinearization_iterates_only_the_large_updates(oracle, runs):
+@pytest.fixture(scope="module")
+def sampled(sim):
+    """Start from the truth plus a draw from the prior: the first updates correct a large error."""
+    ds, model = sim.dataset, model_for(sim.dataset)
+    kw = dict(init="sampled", init_seed=3)
+    return {"adaptive": run_estimator("filter", ds, model, **kw),
+            0: run_estimator("filter", ds, model, iterations=0, relinearize_above=None, **kw),
+            3: run_estimator("filter", ds, model, iterations=3, relinearize_above=None, **kw)}
+
+
+def test_adaptive_relinearization_triggers_on_large_updates_and_moves_toward_the_iterated_filter(sampled):
+    """From the truth the corrections are small and nothing is iterated; from a prior draw the first
+    updates are large: the adaptive rule iterates those (and only a few), and the estimate moves
+    from the 0-iteration filter's to the 3-iteration filter's."""
+    ad, f0, f3 = sampled["adaptive"], sampled[0], sampled[3]
+    n = ad.extra["relinearized_steps"]
+    assert 1 <= n <= 0.1 * len(ad.t_ns), n
+    assert f0.extra["relinearized_steps"] == f3.extra["relinearized_steps"] == 0  # None: never
+    d_ad = np.linalg.norm(ad.p_G_I - f3.p_G_I, axis=1).mean()
+    d_0 = np.linalg.norm(f0.p_G_I - f3.p_G_I, axis=1).mean()
+    # measured (seed 4, init_seed 3): 2 steps iterated; mean |Δp| to the 3-iteration filter 0.27 mm, the
+    # 0-iteration filter's 6.2 mm
+    assert np.linalg.norm(ad.p_G_I - f0.p_G_I, axis=1).mean() > 1e-3  # the iterations changed the result
+    assert d_ad < 0.2 * d_0, (d_ad, d_0)
+
+
+def test_adaptive_relinearization_does_not_iterate_small_updates(oracle, runs):
     ad = runs["adaptive"]
-    steps = len(ad.t_ns)
-    assert 0 <= ad.extra["relinearized_steps"] <= 0.1 * steps  # a few updates, not every one
+    assert ad.extra["relinearized_steps"] <= 0.05 * len(ad.t_ns)
     s = crosscheck(oracle, ad.trajectory()).summary()
     assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, s
 
 
-def test_float32_filter_stays_close_to_float64(sim, runs):
-    r32 = run_estimator("filter", sim.dataset, model_for(sim.dataset), init="groundtruth", dtype=np.float32,
-                        relinearize_above=None)
+def test_float32_filter_runs_in_float32_and_stays_close_to_float64(sim, runs):
+    """The square-root factor is stored and triangularized in float32 (not silently in float64):
+    the trajectory differs from float64's by round-off, above float64's and well below the error."""
+    f = SquareRootFilter(sim.dataset, model_for(sim.dataset), init="groundtruth", dtype=np.float32,
+                         relinearize_above=None)
+    r32 = f.run()
+    assert f.R.dtype == np.float32
+    diff = np.abs(r32.p_G_I - runs[0].p_G_I).max()
+    assert 1e-7 < diff < 1e-3, diff  # float32 round-off (eps 1.2e-7 relative), not float64's 1e-16
     a64 = ate_against_groundtruth(runs[0], sim.dataset).rmse_m
     a32 = ate_against_groundtruth(r32, sim.dataset).rmse_m
     assert abs(a32 - a64) < 0.02 * a64 + 1e-3
 
 
-def _rvio2(*args):
-    return subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", *map(str, args)], capture_output=True, text=True)
+def test_chi2_gate_rejects_gross_outliers_and_keeps_the_estimate(sim, runs):
+    """Every 10th landmark gets one observation moved by 30 px: the χ² gate drops those
+    landmarks (counted against the clean run's gate), χ²/dof and the trajectory stay clean."""
+    ds = copy.deepcopy(sim.dataset)
+    tr = ds.tracks
+    fids = np.unique(tr.feature_id)[::10]
+    rows = np.array([np.flatnonzero(tr.feature_id == f)[len(np.flatnonzero(tr.feature_id == f)) // 2] for f in fids])
+    uv = tr.uv.copy()
+    uv[rows] += np.array([30.0, -30.0]) / np.sqrt(2)
+    ds.tracks = Tracks(tr.t_ns, tr.feature_id, uv)
+    bad = run_estimator("filter", ds, model_for(ds), init="groundtruth", iterations=0, relinearize_above=None)
+    clean = runs[0]
+    assert bad.skipped["chi2_gate"] >= clean.skipped["chi2_gate"] + 0.5 * len(fids), (bad.skipped, clean.skipped)
+    assert bad.chi2_per_dof < 1.1 * clean.chi2_per_dof, (bad.chi2_per_dof, clean.chi2_per_dof)
+    a_bad, a_clean = (ate_against_groundtruth(r, sim.dataset).rmse_m for r in (bad, clean))
+    assert a_bad < 1.5 * a_clean + 0.005, (a_bad, a_clean)
 
 
-def test_cli_run_filter_ekf_and_crosscheck(sim, tmp_path):
-    write_dataset(tmp_path / "ds", sim.dataset)
+@pytest.fixture(scope="module")
+def short():
+    return simulated(duration=3.0, seed=4)
+
+
+def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):
+    write_dataset(tmp_path / "ds", short.dataset)
+    import json
+
     for est in ("filter", "ekf"):
-        r = _rvio2("run", tmp_path / "ds", "--estimator", est, "--init", "groundtruth", "--out", tmp_path / est)
+        r = rvio2("run", tmp_path / "ds", "--estimator", est, "--init", "groundtruth", "--out", tmp_path / est)
         assert r.returncode == 0, r.stderr
         s = json.loads((tmp_path / est / "summary.json").read_text())
         assert s["estimator"] == est and s["ate_m"] < 0.05
-    r = _rvio2("crosscheck", tmp_path / "ds", "--estimate", tmp_path / "filter" / "trajectory.tum",
-               "--covariance", tmp_path / "filter" / "covariance.csv", "--init", "groundtruth", "--out", tmp_path / "cc")
+    # covariance.csv holds the estimator's covariance (same run in process), at the trajectory's stamps
+    res = run_estimator("filter", short.dataset, model_for(short.dataset), init="groundtruth")
+    t, cov_t, cov_p = read_covariance_csv(tmp_path / "filter" / "covariance.csv")
+    traj = np.loadtxt(tmp_path / "filter" / "trajectory.tum", comments="#")
+    assert len(t) == len(res.t_ns) == len(traj)
+    np.testing.assert_array_equal(t, res.t_ns)
+    np.testing.assert_allclose(cov_p, res.cov_p, rtol=1e-6, atol=0)
+    np.testing.assert_allclose(cov_t, res.cov_theta, rtol=1e-6, atol=0)
+    r = rvio2("crosscheck", tmp_path / "ds", "--estimate", tmp_path / "filter" / "trajectory.tum",
+              "--covariance", tmp_path / "filter" / "covariance.csv", "--init", "groundtruth", "--out", tmp_path / "cc")
     assert r.returncode == 0, r.stderr
     cc = json.loads((tmp_path / "cc" / "crosscheck.json").read_text())
-    assert cc["steps"] > 100 and cc["mean_d2_position"] < 3.0 and (tmp_path / "cc" / "crosscheck.png").is_file()
+    assert cc["steps"] > 40 and cc["mean_d2_position"] < 3.0 and (tmp_path / "cc" / "crosscheck.png").is_file()
     bad = tmp_path / "bad_cov.csv"
     lines = (tmp_path / "filter" / "covariance.csv").read_text().splitlines()
     fields = lines[3].split(",")
     fields[1] = "-1.0"  # a negative variance on the orientation diagonal
     lines[3] = ",".join(fields)
     bad.write_text("\n".join(lines) + "\n")
-    r = _rvio2("crosscheck", tmp_path / "ds", "--estimate", tmp_path / "filter" / "trajectory.tum",
-               "--covariance", bad, "--out", tmp_path / "cc2")
-    assert r.returncode == 2 and f"{bad}:4" in r.stderr and not (tmp_path / "cc2").exists()
+    r = rvio2("crosscheck", tmp_path / "ds", "--estimate", tmp_path / "filter" / "trajectory.tum",
+              "--covariance", bad, "--out", tmp_path / "cc2")
+    one_line_error(r, f"{bad}:4: ", "cov_theta is not positive definite")
+    assert not (tmp_path / "cc2").exists()

@@ -4,6 +4,7 @@ scheduler address is given) for studies larger than one machine. Each run return
 picklable record: ATE, χ²/dof, the NEES of orientation and position at every image, timing."""
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -22,6 +23,7 @@ class RunSpec:
     estimator: str = "smoother"
     trajectory: str = "handheld"
     duration: float = 20.0
+    features: int | None = None  # landmarks in view (None: sim.defaults.FEATURES)
     effects_hidden: dict = field(default_factory=dict)
     model_effects: tuple = ()
     initial_values: dict = field(default_factory=dict)
@@ -46,6 +48,8 @@ class RunRecord:
     skipped: dict
     pos_err: np.ndarray  # |p_est − p_true| per image [m], no alignment
     ori_err_deg: np.ndarray  # orientation error angle per image [deg]
+    sigma_position: np.ndarray | None = None  # √trace(cov_p) per image [m]
+    sigma_orientation_deg: np.ndarray | None = None  # √trace(cov_theta) per image [deg]
 
 
 def run_one(spec: RunSpec) -> RunRecord:
@@ -54,8 +58,9 @@ def run_one(spec: RunSpec) -> RunRecord:
     from ..estimator.run import ate_against_groundtruth, run_estimator
     from ..sim.simulate import SimConfig, simulate
 
+    extra = {} if spec.features is None else {"features": spec.features}
     sim = simulate(SimConfig(trajectory=spec.trajectory, duration=spec.duration, seed=spec.seed,
-                             effects=spec.effects_hidden))
+                             effects=spec.effects_hidden, **extra))
     ds = sim.dataset
     model = model_for(ds, spec.model_effects, spec.initial_values)
     res = run_estimator(spec.estimator, ds, model, window=spec.window, init=spec.init, init_seed=spec.seed,
@@ -73,7 +78,9 @@ def run_one(spec: RunSpec) -> RunRecord:
                      float(a.rmse_deg), float(res.chi2_per_dof), float(res.ms_per_step),
                      {k: v for k, v in res.effects.items()}, {k: v for k, v in res.effect_sigmas.items()},
                      true_eff, dict(res.skipped), np.linalg.norm(pe.dp, axis=1),
-                     np.degrees(np.linalg.norm(pe.dtheta, axis=1)))
+                     np.degrees(np.linalg.norm(pe.dtheta, axis=1)),
+                     np.sqrt(np.trace(res.cov_p, axis1=1, axis2=2)),
+                     np.degrees(np.sqrt(np.trace(res.cov_theta, axis1=1, axis2=2))))
 
 
 def run_many(specs: list[RunSpec], workers: int | None = None, dask_address: str | None = None,
@@ -91,7 +98,10 @@ def run_many(specs: list[RunSpec], workers: int | None = None, dask_address: str
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         return [run_one(s) for s in tqdm(specs, disable=None if progress else True)]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # "spawn": fresh interpreters that import numpy with the package's one BLAS thread
+    # (factors/_threads.py); forked children of a parent that imported numpy first inherit its BLAS
+    # threads and oversubscribe the cores (16 filter runs: 108 s forked from such a parent, 12 s spawned).
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(tqdm(pool.map(run_one, specs), total=len(specs), disable=None if progress else True))
 
 
