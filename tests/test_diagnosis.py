@@ -5,12 +5,9 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-
 import numpy as np
 import pytest
-from conftest import one_line_error, rvio2
+from conftest import one_line_error, rvio2, simulated
 from scipy.stats import chi2
 
 from factors.effects import EFFECT_NAMES, get_effect
@@ -20,16 +17,11 @@ from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
 from rvio2_gtsam.diagnosis.recording import FitRecord, LandmarkRecord, RecordingFilter
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.filter.srf import SquareRootFilter
-from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+from rvio2_gtsam.sim.simulate import SimConfig, simulate
 
 SECTION6_KEYS = {"model", "chi2_per_dof", "consistent", "effects"}
 EFFECT_KEYS = {"name", "statistic", "dof", "p_value", "observable", "estimate", "sigma", "explanation"}
 DURATION = 8.0  # s: 1.5 s rest + ramp + ~5.5 s of handheld motion
-
-
-def _rvio2(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout)
 
 
 # ------------------------------------------------------------------------------ fast unit tests
@@ -97,40 +89,44 @@ def test_missing_dataset_exits_2_and_writes_nothing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-# ------------------------------------------------------------------------------ hidden time offset (CLI)
+# ------------------------------------------------------------------------------ the demo: a hidden time offset (CLI)
 @pytest.fixture(scope="module")
-def hidden_td(tmp_path_factory):
-    root = tmp_path_factory.mktemp("diag_td")
-    sim = simulate(SimConfig(duration=DURATION, seed=3, effects={"time_offset": [0.010]}))
-    write_simulation(sim, root / "ds")
-    r = _rvio2("diagnose", root / "ds", "--out", root / "out")
+def demo(tmp_path_factory):
+    """``rvio2 demo --duration 8``: simulate a hidden 10 ms time offset, diagnose through the data set
+    as written and read back, add the first-ranked effect, refit (the README's first command, short)."""
+    root = tmp_path_factory.mktemp("demo")
+    r = rvio2("demo", "--duration", DURATION, "--out", root / "demo")
     assert r.returncode == 0, r.stderr[-2000:]
-    return root / "out", json.loads((root / "out" / "diagnosis.json").read_text())
+    out = root / "demo"
+    return (out, r.stdout, json.loads((out / "demo.json").read_text()),
+            json.loads((out / "diagnosis" / "diagnosis.json").read_text()))
 
 
-@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
-def test_diagnosis_json_has_the_section6_keys(hidden_td):
-    out, js = hidden_td
+def test_diagnosis_json_and_report_have_their_fields(demo):
+    out, _, _, js = demo
+    d = out / "diagnosis"
     assert SECTION6_KEYS <= set(js) and js["model"] == []
     section5 = {n for n in EFFECT_NAMES if get_effect(n).sensor in ("imu", "camera")}  # no position sensor here
-    assert len(js["effects"]) == 11 and {e["name"] for e in js["effects"]} == section5
+    assert len(js["effects"]) == len(section5) and {e["name"] for e in js["effects"]} == section5
     for e in js["effects"]:
         assert EFFECT_KEYS <= set(e), e["name"]
-        assert len(e["estimate"]) == len(e["sigma"]) == e["dof"]
-        assert isinstance(e["observable"], bool) and e["explanation"]
-    assert (out / "report.html").is_file()
+        assert len(e["estimate"]) == len(e["sigma"]) == e["dof"] and all(s > 0 for s in e["sigma"])
+        assert isinstance(e["observable"], bool) and e["explanation"] and 0.0 <= e["p_value"] <= 1.0
+    html = (d / "report.html").read_text()
+    assert js["figures"]
     for f in js["figures"].values():
-        assert (out / f).is_file() and f in (out / "report.html").read_text()
+        assert (d / f).is_file() and (d / f).stat().st_size > 10_000 and f in html
+    assert js["verdict"] in html and "time_offset" in html
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
 
 
-@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
-def test_hidden_time_offset_is_ranked_first_and_its_estimate_is_true(hidden_td):
-    _, js = hidden_td
+def test_hidden_time_offset_is_ranked_first_and_the_error_falls(demo):
+    _, stdout, summary, js = demo
     first = js["effects"][0]
     assert first["name"] == "time_offset" and first["observable"] and first["finding"]
     assert first["p_value"] < 1e-3 and not js["consistent"]
     assert abs(first["estimate"][0] - 0.010) < 3 * first["sigma"][0]
+    assert first["sigma"][0] < 0.002  # a 10 ms offset measured to better than 2 ms, not merely "within 3σ"
     assert js["verdict"] == "add time_offset" and first["absorbed_by"] is None
     for e in js["effects"][1:]:  # issue 12: the other findings absorb the same misfit, listed under it
         assert e["absorbed_by"] in (None, "time_offset"), e["name"]
@@ -138,19 +134,22 @@ def test_hidden_time_offset_is_ranked_first_and_its_estimate_is_true(hidden_td):
             assert e["absorbed_by"] == "time_offset", e["name"]
     a = js["after"]
     assert a["added"] == "time_offset" and a["chi2_per_dof"] < js["chi2_per_dof"]
-    assert 0.9 <= a["chi2_per_dof"] <= 1.1
-    assert a["ate_m"] < js["ate_m"]
-    assert a["truth"] == [0.010]
+    lo, hi = js["chi2_band"]
+    assert lo <= a["chi2_per_dof"] <= hi, (a["chi2_per_dof"], (lo, hi))
+    assert a["ate_m"] < 0.8 * js["ate_m"], (a["ate_m"], js["ate_m"])
+    assert summary["found_hidden"] and summary["added"] == "time_offset" and summary["truth"] == [0.010]
+    assert summary["chi2_per_dof_after"] < summary["chi2_per_dof_before"] and summary["ate_m_after"] < summary["ate_m_before"]
+    for step in ("1. simulate", "2. diagnose", "3. add the first-ranked effect", "4. refit", "ATE"):
+        assert step in stdout, step
 
 
 # ------------------------------------------------------------------------------ clean data (library)
 @pytest.fixture(scope="module")
 def clean():
-    sim = simulate(SimConfig(duration=DURATION, seed=5))
+    sim = simulated(duration=DURATION, seed=5)
     return sim, run_effect_tests(sim.dataset, model_for(sim.dataset))
 
 
-@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_clean_data_is_consistent(clean):
     _, c = clean
     lo, hi = c.band
@@ -159,7 +158,6 @@ def test_clean_data_is_consistent(clean):
     assert c.consistent
 
 
-@pytest.mark.slow  # runs `rvio2 diagnose` (11 refits): minutes on 2 cores; run with -m slow
 def test_recording_filter_is_the_square_root_filter(clean):
     sim, _ = clean  # the first 60 steps of both filters, with an effect held (the estimate must not change)
     model = model_for(sim.dataset, ["time_offset"])
@@ -170,15 +168,6 @@ def test_recording_filter_is_the_square_root_filter(clean):
     np.testing.assert_allclose(mine.p_G_I, plain.p_G_I, atol=1e-12)
     np.testing.assert_allclose(mine.effects["time_offset"], plain.effects["time_offset"], atol=1e-15)
     assert mine.skipped == plain.skipped and len(rec._lm) >= mine.skipped["chi2_gate"]
-
-
-@pytest.mark.slow
-def test_demo_runs(tmp_path):
-    r = _rvio2("demo", "--out", tmp_path / "demo", timeout=900)
-    assert r.returncode == 0, r.stderr[-2000:]
-    s = json.loads((tmp_path / "demo" / "demo.json").read_text())
-    assert s["found_hidden"] and s["chi2_per_dof_after"] < s["chi2_per_dof_before"]
-    assert (tmp_path / "demo" / "diagnosis" / "report.html").is_file()
 
 
 def test_planar_motion_reproduces_the_degenerate_motions_of_tables_2_and_3():

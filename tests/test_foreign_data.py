@@ -12,6 +12,8 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+from conftest import rvio2, simulated
 
 from rvio2_gtsam.sim.simulate import SimConfig, simulate
 
@@ -57,6 +59,55 @@ def _write_foreign(root, ds):
         f"distortion_coefficients: [{', '.join(f'{v:.10g}' for v in c.distortion_coefficients)}]\r\n")
 
 
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory):
+    root = tmp_path_factory.mktemp("foreign")
+    sim = simulated(duration=8.0, seed=4, effects={"time_offset": [0.01]})
+    _write_foreign(root / "foreign", sim.dataset)
+    return sim, root / "foreign"
+
+
+def test_foreign_data_reads_as_the_data_it_was_written_from(foreign):
+    """Every stamp exact, every value to the precision the foreign writer printed, the calibration
+    from its OpenCV YAML; ``rvio2 check`` accepts it."""
+    from rvio2_gtsam.io import read_dataset
+
+    sim, path = foreign
+    ds, ref = read_dataset(path), sim.dataset
+    np.testing.assert_array_equal(ds.imu.t_ns, ref.imu.t_ns)
+    np.testing.assert_allclose(ds.imu.gyro, ref.imu.gyro, rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(ds.imu.accel, ref.imu.accel, rtol=1e-11, atol=1e-14)
+    np.testing.assert_array_equal(ds.images.t_ns, ref.images.t_ns)
+    np.testing.assert_array_equal(ds.tracks.t_ns, ref.tracks.t_ns)
+    np.testing.assert_array_equal(ds.tracks.feature_id, ref.tracks.feature_id)
+    assert np.max(np.abs(ds.tracks.uv - ref.tracks.uv)) <= 5e-5 + 1e-9  # printed with 4 decimals
+    np.testing.assert_allclose(ds.camera_sensor.intrinsics, ref.camera_sensor.intrinsics, atol=5e-7)
+    np.testing.assert_allclose(ds.camera_sensor.distortion_coefficients, ref.camera_sensor.distortion_coefficients,
+                               rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(ds.camera_sensor.T_BS), np.asarray(ref.camera_sensor.T_BS), atol=1e-14)
+    assert ds.groundtruth is None
+    r = rvio2("check", path)
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_estimate_from_foreign_data_is_the_estimate_from_the_original(foreign, tmp_path):
+    from rvio2_gtsam.estimator.model import model_for
+    from rvio2_gtsam.estimator.run import run_estimator
+
+    sim, path = foreign
+    r = rvio2("run", path, "--estimator", "filter", "--with", "time_offset", "--pixel-noise", 1.0, "--imu-noise", "declared",
+              "--out", tmp_path / "run")
+    assert r.returncode == 0, r.stderr
+    est = np.loadtxt(tmp_path / "run" / "trajectory.tum", comments="#")
+    ref = run_estimator("filter", sim.dataset, model_for(sim.dataset, ["time_offset"]))
+    assert len(est) == len(ref.t_ns)
+    assert np.max(np.abs(est[:, 1:4] - ref.p_G_I)) < 1e-3  # the pixels were rounded to 1e-4 px
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    td = summary["effects"]["time_offset"]
+    assert abs(td["value"][0] - 0.01) < 3 * td["sigma"][0], td
+
+
+@pytest.mark.slow  # a whole diagnosis (12 fits); the default suite's is tests/test_diagnosis.py (the demo)
 def test_diagnosis_names_the_effect_in_foreign_data(tmp_path):
     sim = simulate(SimConfig(duration=10.0, seed=4, effects={"time_offset": [0.01]}))
     _write_foreign(tmp_path / "foreign", sim.dataset)
