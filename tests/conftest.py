@@ -79,3 +79,15 @@ def one_line_error(r: CliRun, *words: str) -> str:
     for w in words:
         assert w in lines[0], (w, lines[0])
     return lines[0]
+
+
+# ------------------------------------------------------------------ order: the longest files first
+# With pytest-xdist (``-n auto --dist loadfile``, pyproject.toml) each file runs on one worker, in
+# collection order; starting the long ones first keeps one worker from finishing alone.
+LONG_FIRST = ["test_notebooks.py", "test_consistency.py", "test_diagnosis.py", "test_filters.py", "test_smoother.py",
+              "test_render.py", "test_studies.py", "test_rolling_shutter.py", "test_real_v101.py"]
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))
