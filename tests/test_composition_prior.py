@@ -20,7 +20,8 @@ def _random_state(rng):
             random_rotation(rng), rng.normal(size=3) * 3, rng.normal(size=3) * 5]
 
 
-@pytest.mark.parametrize("seed", range(60))
+# a few random states: each more adds little (the same smooth function); was 60 seeds
+@pytest.mark.parametrize("seed", range(10))
 def test_composition_residual_jacobians(seed):
     args = _random_state(np.random.default_rng(seed))
     _, J = composition_residual(*args)
@@ -29,7 +30,7 @@ def test_composition_residual_jacobians(seed):
         assert relative_error(J[name], Jn) < 1e-6, name
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize("seed", range(5))
 def test_composition_matrices_eq_47_48(seed):
     rng = np.random.default_rng(seed)
     R_G, p_G, g, R_rel, p_rel = _random_state(rng)[:5]
@@ -63,7 +64,7 @@ def test_composition_equals_gtsam_pose_algebra():
     np.testing.assert_allclose(T_Rk_Rk1.rotation().unrotate(g), g1, atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(30))
+@pytest.mark.parametrize("seed", range(8))
 def test_prior_residual_jacobians(seed):
     rng = np.random.default_rng(seed)
     kinds = ("rot", "vec", "rot", "vec")

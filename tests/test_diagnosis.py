@@ -12,7 +12,7 @@ from scipy.stats import chi2
 
 from factors.effects import EFFECT_NAMES, get_effect
 from rvio2_gtsam.diagnosis.effect_tests import (EffectTest, consistency_band, likelihood_ratio, log10_chi2_sf,
-                                                rank, run_effect_tests)
+                                                rank, run_effect_tests, wald_test)
 from rvio2_gtsam.diagnosis.explanations import SIGNATURES, explanation
 from rvio2_gtsam.diagnosis.recording import FitRecord, LandmarkRecord, RecordingFilter
 from rvio2_gtsam.estimator.model import model_for
@@ -47,6 +47,38 @@ def test_likelihood_ratio_uses_the_common_innovations_and_the_laplace_term():
     d, P = np.array([1.0, -3.0]), np.diag([0.04, 0.09])
     lr2, _, _ = likelihood_ratio(base, refit, d, P0, P)
     assert lr2 == pytest.approx(lr + math.log(36.0 / 0.0036) + 1 / 4 + 9 / 9)
+
+
+def test_wald_statistic_is_the_mahalanobis_distance_from_nominal():
+    """W = (θ − θ₀)ᵀ P⁻¹ (θ − θ₀), p = χ²_sf(W, dim), σ = √diag P, observable when σ/σ_prior < the
+    ratio: computed by hand for a 2-parameter effect (focal_length, nominal from the model)."""
+    from types import SimpleNamespace
+
+    from rvio2_gtsam.diagnosis.effect_tests import OBSERVABLE_RATIO
+
+    sim = simulated(duration=3.0, seed=1)
+    model = model_for(sim.dataset)
+    e = get_effect("focal_length")
+    theta0 = np.asarray(e.nominal_value(model.nominal), float)
+    d = np.array([0.8, -0.3])
+    P = np.array([[0.04, 0.01], [0.01, 0.09]])
+    res = SimpleNamespace(effects={"focal_length": (theta0 + d)[None]}, chi2_per_dof=1.0)
+    refit = SimpleNamespace(result=res, effect_cov={"focal_length": P}, chi2_per_dof_ungated=1.0,
+                            gated_fraction=0.0, seconds=0.0)
+    t = wald_test("focal_length", model, refit)
+    W = float(d @ np.linalg.solve(P, d))
+    assert t.statistic == pytest.approx(W, rel=1e-12) and t.dof == 2
+    assert t.p_value == pytest.approx(chi2.sf(W, 2), rel=1e-9)
+    assert t.sigma == pytest.approx(np.sqrt(np.diag(P)).tolist(), rel=1e-12)
+    assert t.observable == bool(np.all(np.sqrt(np.diag(P)) / e.prior_sigma < OBSERVABLE_RATIO))
+    assert t.estimate == pytest.approx((theta0 + d).tolist())
+
+
+def test_decision_threshold_is_bonferroni_over_the_candidates():
+    from rvio2_gtsam.diagnosis.effect_tests import ALPHA, decision_threshold
+
+    assert decision_threshold(ALPHA, 11) == pytest.approx(ALPHA / 11)
+    assert decision_threshold(ALPHA, 1) == pytest.approx(ALPHA)
 
 
 def test_log10_p_is_accurate_and_finite_beyond_underflow():

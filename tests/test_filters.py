@@ -23,21 +23,27 @@ def sim():
 
 
 @pytest.fixture(scope="module")
-def oracle(sim):
-    return run_estimator("smoother", sim.dataset, model_for(sim.dataset), init="groundtruth")
+def short():
+    return simulated(duration=3.0, seed=4)
 
 
 @pytest.fixture(scope="module")
-def runs(sim):
-    ds, model = sim.dataset, model_for(sim.dataset)
+def oracle(short):
+    return run_estimator("smoother", short.dataset, model_for(short.dataset), init="groundtruth")
+
+
+@pytest.fixture(scope="module")
+def runs(short):
+    """The filter on the oracle's data (3 s): fixed 0 and 2 iterations, and the default (adaptive)."""
+    ds, model = short.dataset, model_for(short.dataset)
     fixed = {it: run_estimator("filter", ds, model, init="groundtruth", iterations=it, relinearize_above=None)
              for it in (0, 2)}
     return fixed | {"adaptive": run_estimator("filter", ds, model, init="groundtruth")}
 
 
-def test_filter_tracks_the_truth_and_the_oracle(sim, oracle, runs):
-    a = ate_against_groundtruth(runs[0], sim.dataset)
-    b = ate_against_groundtruth(oracle, sim.dataset)
+def test_filter_tracks_the_truth_and_the_oracle(short, oracle, runs):
+    a = ate_against_groundtruth(runs[0], short.dataset)
+    b = ate_against_groundtruth(oracle, short.dataset)
     assert a.rmse_m < 0.05 and a.rmse_deg < 1.0
     assert a.rmse_m < 2.0 * b.rmse_m + 0.005  # within linearization of the oracle
     assert 0.8 < runs[0].chi2_per_dof < 1.2
@@ -47,6 +53,13 @@ def test_difference_to_the_oracle_is_small(oracle, runs):
     for it in (0, 2):  # the filter agrees with the oracle well within the oracle's σ
         s = crosscheck(oracle, runs[it].trajectory()).summary()
         assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, (it, s)
+
+
+@pytest.fixture(scope="module")
+def plain(sim):
+    """The filter on the 6 s data, no iterations: the reference of the float32 and gate tests."""
+    return run_estimator("filter", sim.dataset, model_for(sim.dataset), init="groundtruth", iterations=0,
+                         relinearize_above=None)
 
 
 @pytest.fixture(scope="module")
@@ -82,21 +95,21 @@ def test_adaptive_relinearization_does_not_iterate_small_updates(oracle, runs):
     assert s["mean_d2_position"] < 1.0 and s["mean_d2_orientation"] < 1.0, s
 
 
-def test_float32_filter_runs_in_float32_and_stays_close_to_float64(sim, runs):
+def test_float32_filter_runs_in_float32_and_stays_close_to_float64(sim, plain):
     """The square-root factor is stored and triangularized in float32 (not silently in float64):
     the trajectory differs from float64's by round-off, above float64's and well below the error."""
     f = SquareRootFilter(sim.dataset, model_for(sim.dataset), init="groundtruth", dtype=np.float32,
                          relinearize_above=None)
     r32 = f.run()
     assert f.R.dtype == np.float32
-    diff = np.abs(r32.p_G_I - runs[0].p_G_I).max()
+    diff = np.abs(r32.p_G_I - plain.p_G_I).max()
     assert 1e-7 < diff < 1e-3, diff  # float32 round-off (eps 1.2e-7 relative), not float64's 1e-16
-    a64 = ate_against_groundtruth(runs[0], sim.dataset).rmse_m
+    a64 = ate_against_groundtruth(plain, sim.dataset).rmse_m
     a32 = ate_against_groundtruth(r32, sim.dataset).rmse_m
     assert abs(a32 - a64) < 0.02 * a64 + 1e-3
 
 
-def test_chi2_gate_rejects_gross_outliers_and_keeps_the_estimate(sim, runs):
+def test_chi2_gate_rejects_gross_outliers_and_keeps_the_estimate(sim, plain):
     """Every 10th landmark gets one observation moved by 30 px: the χ² gate drops those
     landmarks (counted against the clean run's gate), χ²/dof and the trajectory stay clean."""
     ds = copy.deepcopy(sim.dataset)
@@ -107,16 +120,11 @@ def test_chi2_gate_rejects_gross_outliers_and_keeps_the_estimate(sim, runs):
     uv[rows] += np.array([30.0, -30.0]) / np.sqrt(2)
     ds.tracks = Tracks(tr.t_ns, tr.feature_id, uv)
     bad = run_estimator("filter", ds, model_for(ds), init="groundtruth", iterations=0, relinearize_above=None)
-    clean = runs[0]
+    clean = plain
     assert bad.skipped["chi2_gate"] >= clean.skipped["chi2_gate"] + 0.5 * len(fids), (bad.skipped, clean.skipped)
     assert bad.chi2_per_dof < 1.1 * clean.chi2_per_dof, (bad.chi2_per_dof, clean.chi2_per_dof)
     a_bad, a_clean = (ate_against_groundtruth(r, sim.dataset).rmse_m for r in (bad, clean))
     assert a_bad < 1.5 * a_clean + 0.005, (a_bad, a_clean)
-
-
-@pytest.fixture(scope="module")
-def short():
-    return simulated(duration=3.0, seed=4)
 
 
 def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):

@@ -179,3 +179,32 @@ def test_same_seed_same_data():
     c = simulate(SimConfig(duration=4.0, seed=4)).dataset
     assert np.array_equal(a.imu.gyro, b.imu.gyro) and np.array_equal(a.tracks.uv, b.tracks.uv)
     assert not np.array_equal(a.imu.gyro, c.imu.gyro)
+
+
+def test_time_offset_and_readout_convention_in_numbers():
+    """CONVENTIONS §2 pinned with numbers, independent of the code that uses it: with t_d = +10 ms
+    and t_r = 30 ms, row 240 of 480 of the image stamped 1.000 s (camera clock) was exposed at IMU
+    time 1.000 + 0.010 + 0.015 s; and the simulated pixel of a landmark is its projection from the
+    trajectory's pose at that IMU time (the IMU clock is the trajectory's)."""
+    import copy
+
+    from factors.camera_model import project
+    from rvio2_gtsam.sim.camera import exposure_time, landmarks_in_camera, project_rolling
+    from conftest import simulated
+
+    sim = simulated(duration=3.0, seed=1)
+    c = copy.deepcopy(sim.nominal)
+    c.t_d, c.t_r = 0.010, 0.030
+    assert c.camera.height == 480
+    assert exposure_time(c, 1.0, 240) == pytest.approx(1.025, abs=1e-15)
+    assert exposure_time(c, 1.0, 0) == pytest.approx(1.010, abs=1e-15)
+    # a landmark 3 m ahead of the camera at IMU time 1.010 s: seen where the pose at 1.010 s puts it
+    R = sim.trajectory.rotation([1.010]).as_matrix()[0]
+    p = sim.trajectory.position([1.010])[0]
+    point = p + R @ (c.p_I_C + c.R_IC @ np.array([0.1, -0.05, 3.0]))
+    p_C = landmarks_in_camera(sim.trajectory, c, point[None], np.array([1.010]))
+    np.testing.assert_allclose(p_C[0], [0.1, -0.05, 3.0], atol=1e-12)
+    c.t_r = 0.0  # global shutter: the image stamped 1.000 s shows the point where the 1.010 s pose puts it
+    uv, ok = project_rolling(sim.trajectory, c, point[None], 1.0)
+    assert ok[0]
+    np.testing.assert_allclose(uv[0], project(c.camera, np.array([[0.1, -0.05, 3.0]]))[0], atol=1e-9)

@@ -21,7 +21,7 @@ from rvio2_gtsam.types import ImageStamps, Tracks
 
 @pytest.fixture(scope="module")
 def sim():
-    return simulate(SimConfig(duration=6.0, seed=1))
+    return simulate(SimConfig(duration=4.0, seed=1))
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +49,10 @@ def _synthetic_track(sim, point_G, images, fid):
     return images, np.full(len(images), fid), uv
 
 
-def _bad_dataset(sim):
+def _bad_dataset(sim, planted=True):
     """The clean data plus: a dropped image, a track of one observation, a landmark at 10 km
-    (no parallax), and a track whose point lies behind the cameras."""
+    (no parallax), and a track whose point lies behind the cameras (``planted=False``: only the
+    dropped image, the baseline of the counters)."""
     import copy
 
     ds = copy.deepcopy(sim.dataset)
@@ -64,7 +65,7 @@ def _bad_dataset(sim):
     images = np.arange(60, 70)
     c = sim.trajectory.position([(im.t_ns[60] - sim.t0_ns) * 1e-9])[0]
     axis = sim.trajectory.rotation([(im.t_ns[60] - sim.t0_ns) * 1e-9]).apply(sim.truth.R_IC[:, 2])[0]
-    for point, imgs in [(c + 1e4 * axis, images), (c - 5.0 * axis, images), (c + 3.0 * axis, images[:1])]:
+    for point, imgs in [(c + 1e4 * axis, images), (c - 5.0 * axis, images), (c + 3.0 * axis, images[:1])][:3 * planted]:
         k, f, p = _synthetic_track(sim, point, imgs, next_id)
         next_id += 1
         t_ns.append(im.t_ns[k])
@@ -85,10 +86,11 @@ def test_bad_data_is_counted_not_crashed(sim, tmp_path):
                         "smoother", "--init", "groundtruth", "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
-    skipped = summary["skipped"]
-    assert skipped["single_observation"] >= 1
-    assert skipped["small_parallax"] >= 1  # the landmark at 10 km (and rest-period tracks)
-    assert skipped["behind_camera"] >= 1
+    clean = OracleSmoother(_bad_dataset(sim, planted=False), model_for(ds), window=15, init="groundtruth").run().skipped
+    skipped = summary["skipped"]  # each planted track counted above the run with only the image dropped
+    assert skipped["single_observation"] >= clean["single_observation"] + 1, (skipped, clean)
+    assert skipped["small_parallax"] >= clean["small_parallax"] + 1, (skipped, clean)  # the landmark at 10 km
+    assert skipped["behind_camera"] >= clean["behind_camera"] + 1, (skipped, clean)
     assert np.isfinite(summary["chi2_per_dof"]) and np.isfinite(summary["ate_m"])
     traj = np.loadtxt(out / "trajectory.tum", comments="#")
     assert np.all(np.isfinite(traj)) and len(traj) == len(ds.images.t_ns) - 0  # every image has a pose

@@ -139,6 +139,11 @@ GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation
 ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
 
 
+def decision_threshold(alpha: float, n_candidates: int) -> float:
+    """Per-test p threshold: the family-wise error ``alpha`` over the candidates (Bonferroni)."""
+    return alpha / max(n_candidates, 1)
+
+
 def consistency_band(dof: int) -> tuple[float, float]:
     """Accepted range of the base fit's ungated χ²/dof.
 
@@ -519,7 +524,7 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         t = wald_test(name, model, f, dataset, base=base)
         t.diverged = diverged(base, f)
         tests.append(t)
-    threshold = alpha / max(len(names), 1)
+    threshold = decision_threshold(alpha, len(names))
     for t in tests:
         t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
     ate0 = _ate(base.result, dataset)
