@@ -111,6 +111,18 @@ CATALOGUE = [
            "    return t_cam - calib.t_d + np.asarray(v) / calib.camera.height * calib.t_r",
            "time offset with the wrong sign in the simulator's exposure time",
            ("tests/test_simulator.py", "tests/test_render.py", "tests/test_diagnosis.py")),
+    # --- sensor models
+    Mutant("distortion_k2_sign", "factors/camera_model.py", "    d = 1.0 + r2 * (k1 + k2 * r2)\n",
+           "    d = 1.0 + r2 * (k1 - k2 * r2)\n", "sign of k2 in the radial-tangential distortion",
+           ("tests/test_camera_model.py",)),
+    Mutant("accel_bias_sign", "factors/imu_term.py", "    a_raw = accel - b_a\n", "    a_raw = accel + b_a\n",
+           "accelerometer bias added instead of subtracted", ("tests/test_imu_term.py", "tests/test_real_imu.py")),
+    Mutant("g_sensitivity_sign", "factors/imu_term.py", "    w_raw = gyro - b_g - a @ calib.T_g.T\n",
+           "    w_raw = gyro - b_g + a @ calib.T_g.T\n", "sign of the gyro's g-sensitivity T_g",
+           ("tests/test_imu_term.py", "tests/test_simulator.py")),
+    Mutant("gravity_velocity_dt", "factors/imu_term.py", "        Rv1 - (v0 + g * T + dv),",
+           "        Rv1 - (v0 + g * T * 0.5 + dv),", "gravity's velocity change over an interval halved",
+           ("tests/test_imu_term.py",)),
     # --- the diagnosis
     Mutant("ranking_reversed", "rvio2_gtsam/diagnosis/effect_tests.py", "    ordered = sorted(tests, key=key)",
            "    ordered = sorted(tests, key=key, reverse=True)", "the ranking of the candidate effects reversed",
@@ -168,7 +180,7 @@ def _pytest(copy: Path, args: list[str], timeout: float) -> tuple[str | None, fl
 def _check_import(copy: Path) -> None:
     env = dict(os.environ, PYTHONPATH=str(copy))
     r = subprocess.run([sys.executable, "-c", "import rvio2_gtsam, factors; print(rvio2_gtsam.__file__, factors.__file__)"],
-                       cwd=ROOT, env=env, capture_output=True, text=True)
+                       cwd=copy.parent, env=env, capture_output=True, text=True)  # not the repo: PYTHONPATH must win
     if str(copy) not in r.stdout:
         raise SystemExit(f"the copy is not what gets imported: {r.stdout} {r.stderr}")
 
@@ -189,6 +201,22 @@ def run_mutant(m: Mutant, workdir: Path, full: bool, timeout: float) -> dict:
         stage = "whole suite"
     shutil.rmtree(copy, ignore_errors=True)
     return {"mutant": m, "killer": killer, "seconds": dt, "stage": stage, "tail": tail}
+
+
+def _previous_rows(path: Path) -> dict:
+    """Rows of an existing table (name -> {"killer", "seconds", "stage"}), for --update."""
+    rows = {}
+    by_name = {m.name: m for m in CATALOGUE}
+    if not path.is_file():
+        return rows
+    for line in path.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0] in by_name:
+            k = cells[3]
+            killer = None if k.startswith("survived") or k.startswith("**survived") else k.strip("`")
+            stage = "whole suite" if "whole suite" in k else "targeted"
+            rows[cells[0]] = {"mutant": by_name[cells[0]], "killer": killer, "seconds": float(cells[4]), "stage": stage}
+    return rows
 
 
 def table(rows: list[dict]) -> str:
@@ -219,6 +247,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-full", action="store_true", help="do not run the whole suite for survivors of their targeted tests")
     p.add_argument("--timeout", type=float, default=900.0, help="seconds per targeted pytest run")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mutants.md")
+    p.add_argument("--update", action="store_true",
+                   help="keep the rows of the existing --out table for the mutants not run now")
     args = p.parse_args(argv)
     if args.list:
         for m in CATALOGUE:
@@ -239,6 +269,9 @@ def main(argv=None) -> int:
                   flush=True)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
+    if args.update:
+        merged = _previous_rows(args.out) | {r["mutant"].name: r for r in rows}
+        rows = [merged[m.name] for m in CATALOGUE if m.name in merged]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(table(rows))
     print(f"wrote {args.out}")

@@ -162,9 +162,11 @@ def test_leica_bad_input_names_file_and_line(tmp_path, mutate, line, words):
 
 def test_cli_check_and_run_reject_bad_leica(tmp_path):
     path = _write_imu_leica(tmp_path, _rows().replace(",2.0,0.5\n", ",nan,0.5\n", 1))
-    out = subprocess.run([sys.executable, "-m", "rvio2_gtsam.cli.main", "run", str(tmp_path), "--estimator", "filter",
-                          "--out", str(tmp_path / "out")], capture_output=True, text=True)
-    assert out.returncode == 2 and f"{path}:2:" in out.stderr and not (tmp_path / "out").exists()
+    from conftest import one_line_error, rvio2
+
+    for cmd in (["check", tmp_path], ["run", tmp_path, "--estimator", "filter", "--out", tmp_path / "out"]):
+        one_line_error(rvio2(*cmd), f"{path}:2: ", "non-finite")
+    assert not (tmp_path / "out").exists()
 
 
 # ---------------------------------------------------------------- simulated IMU + position
