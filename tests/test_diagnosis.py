@@ -137,7 +137,7 @@ def demo(tmp_path_factory):
 def test_diagnosis_json_and_report_have_their_fields(demo):
     out, _, _, js = demo
     d = out / "diagnosis"
-    assert SECTION6_KEYS <= set(js) and js["model"] == []
+    assert SECTION6_KEYS <= set(js) and js["model"] == [] and js["held"] == []
     section5 = {n for n in EFFECT_NAMES if get_effect(n).sensor in ("imu", "camera")}  # no position sensor here
     assert len(js["effects"]) == len(section5) and {e["name"] for e in js["effects"]} == section5
     for e in js["effects"]:

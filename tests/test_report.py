@@ -292,3 +292,32 @@ def test_report_renders_in_a_headless_browser(report, tmp_path):
     keep = os.environ.get("RVIO2_SCREENSHOTS")
     png = screenshot(out / "report.html", Path(keep or tmp_path) / "report_synthetic.png", height=3000)
     assert png.stat().st_size > 50_000
+
+
+def test_held_effects_are_reported_with_their_estimates():
+    """diagnosis.json, the terminal summary and the report list the effects the model already holds,
+    with the base fit's estimate ± σ (issue 14): the context a reader needs for the candidates."""
+    from rvio2_gtsam.diagnosis.report import held_effects, summary_lines
+
+    class _D:  # the parts of a Diagnosis held_effects reads
+        pass
+
+    from conftest import simulated
+    from rvio2_gtsam.diagnosis.recording import fit
+    from rvio2_gtsam.estimator.model import model_for
+
+    sim = simulated(duration=4.0, seed=2, effects={"time_offset": [0.01]})
+    model = model_for(sim.dataset, ["time_offset"])
+    base = fit(sim.dataset, model)
+    d = _D()
+    d.model, d.truth = model, {"time_offset": [0.01]}
+    d.candidates = type("C", (), {"base": base})()
+    held = held_effects(d)
+    assert [h["name"] for h in held] == ["time_offset"] and held[0]["params"] == ["t_d"] and held[0]["units"] == "s"
+    assert held[0]["estimate"] == pytest.approx(base.result.effects["time_offset"][-1].tolist())
+    assert held[0]["sigma"][0] > 0 and abs(held[0]["estimate"][0] - 0.01) < 3 * held[0]["sigma"][0]
+    assert held[0]["truth"] == [0.01] and held[0]["nominal"] == [0.0]
+    js = {"verdict": "consistent", "headline": "", "model": ["time_offset"], "held": held, "chi2_per_dof": 1.0,
+          "chi2_per_dof_gated": 1.0, "gated_fraction": 0.0, "consistent": True, "effects": []}
+    line = [x for x in summary_lines(js) if x.strip().startswith("held time_offset")]
+    assert len(line) == 1 and "truth 0.01" in line[0] and "±" in line[0]

@@ -384,7 +384,8 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
         if d.truth is not None and t.name in d.truth:
             entry["truth"] = np.asarray(d.truth[t.name], dtype=float).reshape(-1).tolist()
         effects.append(entry)
-    out = {"verdict": c.verdict, "model": list(d.model.effects), "chi2_per_dof": _f(b.chi2_per_dof_ungated),
+    out = {"verdict": c.verdict, "model": list(d.model.effects), "held": held_effects(d),
+           "chi2_per_dof": _f(b.chi2_per_dof_ungated),
            "consistent": bool(c.consistent), "pixel_noise_px": float(d.model.pixel_noise),
            "effects": effects, "groups": groups(c.tests),
            "noise_tests": [{"name": n.name, "statistic": _f(n.statistic), "p_value": _f(n.p_value),
@@ -414,6 +415,23 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
     if figures:
         out["figures"] = figures
         out["captions"] = {k: v for k, v in captions(d, out).items() if k in figures}
+    return out
+
+
+def held_effects(d) -> list[dict]:
+    """The effects the model already holds, as the base fit estimated them (end of the run): name,
+    parameters, units, nominal, estimate, σ (and truth when known): the context of the candidates."""
+    res = d.candidates.base.result
+    out = []
+    for name in d.model.effects:
+        e = get_effect(name)
+        entry = {"name": name, "params": list(e.params), "units": e.units,
+                 "nominal": np.asarray(e.nominal_value(d.model.nominal), dtype=float).reshape(-1).tolist(),
+                 "estimate": np.asarray(res.effects[name][-1], dtype=float).tolist(),
+                 "sigma": np.asarray(res.effect_sigmas[name][-1], dtype=float).tolist()}
+        if d.truth is not None and name in d.truth:
+            entry["truth"] = np.asarray(d.truth[name], dtype=float).reshape(-1).tolist()
+        out.append(entry)
     return out
 
 
@@ -827,6 +845,12 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
     skipped = "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>" for k, v in js.get("skipped", {}).items())
     truth_head = "<th>truth</th><th>(estimate − truth)/σ</th>" if has_truth else ""
     model = esc(model_words(js["model"]))
+    held = "".join(
+        f"<br>held <code>{esc(h['name'])}</code> ({esc(', '.join(h['params']))}): "
+        f"{esc(', '.join(fmt_pm(v, s) for v, s in zip(h['estimate'], h['sigma'])))} {esc(h.get('units') or '')} (±1σ, base fit)"
+        + (f"; truth {esc(', '.join(f'{v:g}' for v in h['truth']))}" if "truth" in h else "")
+        for h in js.get("held", []))
+    held = held + "<br>" if held else ""
     return f"""<!doctype html><html><head><meta charset='utf-8'><title>Diagnosis of {esc(name)}</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px;line-height:1.35}}
 table{{border-collapse:collapse;margin:6px 0}}td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px;vertical-align:top}}
@@ -836,7 +860,7 @@ table.meta th{{width:160px}}.dim{{color:#888}}.headline{{font-size:16px;padding:
 figure{{margin:18px 0}}figure img{{max-width:100%;border:1px solid #eee}}figcaption{{font-size:13px;color:#333}}</style>
 </head><body><h1>Diagnosis of {esc(name)}</h1>
 <p class='headline'><b>{esc(js['headline'])}</b></p>
-<p>Model: {model}. χ²/dof of the camera innovations (every landmark that triangulated, ungated)
+<p>Model: {model}.{held} χ²/dof of the camera innovations (every landmark that triangulated, ungated)
 {js['chi2_per_dof']:.3f} over {js['dof']} dof (band {c.band[0]:.3f}–{c.band[1]:.3f}); {100 * (js['gated_fraction'] or 0.0):.1f} %
 of the landmarks fail the 95 % gate. Verdict (diagnosis.json): <code>{esc(js['verdict'])}</code>.</p>
 <h2>Run</h2>{_metadata_html(js)}
@@ -905,6 +929,10 @@ def summary_lines(js: dict) -> list[str]:
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
     lines += [f"model {model_words(js['model'])}: χ²/dof {js['chi2_per_dof']:.3g} (gated {js['chi2_per_dof_gated']:.3g}), "
               f"{100 * (js['gated_fraction'] or 0.0):.0f} % of landmarks gated, consistent: {'yes' if js['consistent'] else 'no'}"]
+    for h in js.get("held", []):
+        unit = f" [{h['units']}]" if h.get("units") else ""
+        lines.append(f"  held {h['name']}: {', '.join(fmt_pm(v, s) for v, s in zip(h['estimate'], h['sigma']))}{unit} (±1σ, base fit)"
+                     + (f"; truth {', '.join(f'{v:g}' for v in h['truth'])}" if "truth" in h else ""))
     lines += ["  candidate effects, most evident first (Wald test of the refit's estimate; refit χ²/dof; ±1σ):",
               f"  {'#':>2}  {'effect':26s} {'Wald χ²':>9} {'dof':>3} {'log10 p':>9} {'refit χ²/dof':>12}  "
               f"{'estimate ±1σ [unit]':36s} status"]
