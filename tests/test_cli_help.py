@@ -36,3 +36,25 @@ def test_defaults_and_effects_are_shown(capsys):
     for name, e in EFFECTS.items():
         assert f"{name}: {e.dim} value" in text
     assert "time_offset: 1 value (t_d) [s]" in text
+
+
+def test_a_bug_is_one_line_with_exit_code_3_and_the_traceback_on_request(monkeypatch):
+    """No traceback reaches a user: an unexpected exception inside a command is one line naming the
+    exception and where it was raised, exit code 3; RVIO2_TRACEBACK=1 re-raises it."""
+    import pytest
+    from conftest import rvio2
+
+    from rvio2_gtsam.cli import check_cmd
+
+    def broken(args):
+        raise RuntimeError("a planted bug")
+
+    monkeypatch.setattr(check_cmd, "run", broken)
+    monkeypatch.delenv("RVIO2_TRACEBACK", raising=False)
+    r = rvio2("check", "anything")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 3 and len(lines) == 1, r.stderr
+    assert "rvio2 check: internal error: RuntimeError: a planted bug" in lines[0] and "test_cli_help.py:" in lines[0]
+    monkeypatch.setenv("RVIO2_TRACEBACK", "1")
+    with pytest.raises(RuntimeError, match="a planted bug"):
+        rvio2("check", "anything")

@@ -1,12 +1,17 @@
 """The ``rvio2`` command line (CONVENTIONS §6). Thin: parse, call the library, report.
 
 Every failure on bad input is one line on stderr, ``rvio2 CMD: error: FILE[:LINE]: PROBLEM``,
-and a non-zero exit code (2); nothing partial is left in the output folder.
+and a non-zero exit code (2); nothing partial is left in the output folder. A bug (any other
+exception) is one line too, ``rvio2 CMD: internal error: …``, exit code 3 (``RVIO2_TRACEBACK=1``
+re-raises it with the traceback); Ctrl-C exits 130.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import traceback
+from pathlib import Path
 
 from ..errors import DataError
 from .help import HelpFormatter
@@ -42,6 +47,17 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:  # bad arguments (effect names, values, paths)
         print(f"rvio2 {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"rvio2 {args.command}: interrupted (nothing partial is left in the output folder)", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug, not bad input: one line, and the traceback on request
+        if os.environ.get("RVIO2_TRACEBACK"):
+            raise
+        where = traceback.extract_tb(err.__traceback__)[-1]
+        print(f"rvio2 {args.command}: internal error: {type(err).__name__}: {err} "
+              f"(at {Path(where.filename).name}:{where.lineno}; RVIO2_TRACEBACK=1 shows the traceback; please report it)",
+              file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":
