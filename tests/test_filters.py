@@ -4,6 +4,7 @@ uncertainty against the errors is tests/test_consistency.py)."""
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -129,8 +130,6 @@ def test_chi2_gate_rejects_gross_outliers_and_keeps_the_estimate(sim, plain):
 
 def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):
     write_dataset(tmp_path / "ds", short.dataset)
-    import json
-
     for est in ("filter", "ekf"):
         r = rvio2("run", tmp_path / "ds", "--estimator", est, "--init", "groundtruth", "--out", tmp_path / est)
         assert r.returncode == 0, r.stderr
