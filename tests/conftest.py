@@ -1,12 +1,9 @@
 """Shared fixtures: simulated data sets (cached per session) and the ../shared data folder."""
 from __future__ import annotations
 
-import os
-
-# One BLAS thread, as the package sets when it is imported first (factors/_threads.py); test modules
-# import numpy before the package, so set it here, before any of them.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# One BLAS thread, as the package sets when it is imported first: test modules import numpy before
+# the package, so import its setting here, before any of them.
+import factors._threads  # noqa: F401,E402
 
 import contextlib
 import io
