@@ -128,7 +128,7 @@ def main(argv=None):
     tp = s_after["effects"]["position_time_offset"]
     sweep = []
     for sig in [float(x) for x in args.sigmas.split(",")]:
-        r = fit(ds, replace(full, position_noise=sig)).result
+        r = fit(ds, replace(full, sensor_noise=full.sensor_noise | {"position": sig})).result
         sweep.append((sig, r.chi2_per_dof, r.residual_rms["position"], r.innovation_rms["position"],
                       r.effects["position_lever_arm"][-1], r.effects["position_time_offset"][-1][0]))
         print(f"sigma_p {sig}: chi2/dof {r.chi2_per_dof:.3f}")
@@ -173,9 +173,11 @@ def main(argv=None):
     fig.savefig(OUT / "real_mh01_errors.png", dpi=110)
     plt.close(fig)
     # 4. whitened IMU residuals and position residuals over the run
-    from rvio2_gtsam.diagnosis.position_figures import position_figures
+    from rvio2_gtsam.diagnosis.aiding_figures import aiding_residual_figure, imu_time_figure
+    from rvio2_gtsam.sensors import get_sensor
 
-    figs = position_figures({"before": before, "after": after}, OUT, prefix="real_mh01_")
+    both = {"before": before, "after": after}
+    figs = aiding_residual_figure(get_sensor("position"), both, OUT, prefix="real_mh01_") | imu_time_figure(both, OUT, prefix="real_mh01_")
     w = after.imu.residual
     imu_rms = {k: float(np.sqrt(np.mean(w[:, sl] ** 2))) for k, sl in
                (("rotation", slice(0, 3)), ("position", slice(3, 6)), ("velocity", slice(6, 9)),

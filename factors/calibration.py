@@ -69,6 +69,8 @@ class Calibration:
     - ``gravity`` [m/s²]: ``g_G``.
     - ``p_I_P`` [m], ``t_p`` [s]: a position sensor (factors.position_term): the measured point's lever
       arm in ``I`` and its time offset (the measurement stamped ``t`` is at IMU time ``t + t_p``).
+    - ``sensor_params``: the parameters of plugin sensors' effects by parameter name (e.g. ``b_h``
+      [m], the altimeter's bias, factors.altimeter_term): a new sensor adds no field here.
     ``camera`` is ``None`` for a data set without a camera (IMU + position).
     """
 
@@ -84,6 +86,7 @@ class Calibration:
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
     p_I_P: np.ndarray = field(default_factory=lambda: np.zeros(3))
     t_p: float = 0.0
+    sensor_params: dict = field(default_factory=dict)
 
     def copy(self) -> "Calibration":
         return copy.deepcopy(self)

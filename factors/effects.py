@@ -44,7 +44,7 @@ class Effect:
     name: str
     params: tuple[str, ...]
     units: str
-    sensor: str  # "camera", "imu" or "position"
+    sensor: str  # "camera", "imu", or a plugin sensor's name ("position", "altimeter", rvio2_gtsam/sensors)
     meaning: str
     get: Callable[[Calibration, Calibration], np.ndarray]  # (calib, nominal) -> value
     set: Callable[[Calibration, Calibration, np.ndarray], None]  # in place
@@ -79,6 +79,14 @@ class Effect:
 def _set_attr(name):
     def setter(c, n, v):
         setattr(c, name, float(v[0]))
+
+    return setter
+
+
+def _set_param(name):
+    """Setter of a plugin sensor's parameter (``Calibration.sensor_params``)."""
+    def setter(c, n, v):
+        c.sensor_params[name] = float(v[0])
 
     return setter
 
@@ -159,6 +167,10 @@ EFFECTS: dict[str, Effect] = {
         Effect("position_time_offset", ("t_p",), "s", "position",
                "position-IMU time offset: the measurement stamped t is at IMU time t + t_p",
                lambda c, n: [c.t_p], _set_attr("t_p"), prior_sigma=0.1),
+        # an altimeter (factors.altimeter_term, rvio2_gtsam/sensors/altimeter): the worked example of a plugin
+        Effect("altimeter_bias", ("b_h",), "m", "altimeter",
+               "altimeter (barometer) offset: h = e_z' p_G_I(t) - h_0 + b_h (absolute, nominal 0)",
+               lambda c, n: [c.sensor_params.get("b_h", 0.0)], _set_param("b_h"), prior_sigma=2.0),
     ]
 }
 

@@ -127,20 +127,18 @@ def diagonal_prior(keys: Sequence[int], kinds: Sequence[str], means: Sequence[np
     return prior_factor(R, np.zeros(R.shape[0]), keys, kinds, means)
 
 
-def position_factor(meas, imu, keys: dict[str, int], effect_keys: dict[str, int], model) -> gtsam.CustomFactor:
-    """The position-sensor term (factors.position_term) of one measurement on the global state of its
-    step (R_G, p_G, g), that step's v, b_g, b_a, the frame T_WG ([ψ, t]) and the position effects held;
-    noise σ_p per axis (``model.position_noise``); ``imu`` = (t_ns, gyro, accel)."""
-    from .position_term import position_residual
-
-    names = ["R_G", "p_G", "g", "v", "b_g", "b_a", "frame"]
-    kinds = [ROT] + [VEC] * 6 + [VEC] * len(effect_keys)
-    effects = list(effect_keys)
+def term_factor(names: Sequence[str], keys: Sequence[int], kinds: Sequence[str], effect_names: Sequence[str],
+                effect_keys: Sequence[int], calibration: Callable, noise, residual: Callable) -> gtsam.CustomFactor:
+    """A term on named variables and effects as a CustomFactor: ``residual(x, calib, want) -> (r, J)``
+    with ``x`` by name, ``J`` by variable and effect name; ``calibration(values by effect name)`` gives
+    the calibration at the effects' current values (e.g. ``Model.calibration``). Used by every
+    sensor plugin's term (rvio2_gtsam/smoother/aiding.py)."""
+    names, effect_names = list(names), list(effect_names)
+    n = len(names)
 
     def fn(x, want):
-        calib = model.calibration(dict(zip(effects, x[7:])))
-        r, J = position_residual(meas, imu, *x[:7], calib, effects=effects, jacobians=want)
-        return r, ([J[n] for n in names] + [J[e] for e in effects]) if want else None
+        calib = calibration(dict(zip(effect_names, x[n:])))
+        r, J = residual(dict(zip(names, x[:n])), calib, want)
+        return r, ([J[v] for v in names] + [J[e] for e in effect_names]) if want else None
 
-    return custom_factor([keys[n] for n in names] + list(effect_keys.values()), kinds,
-                         gtsam.noiseModel.Isotropic.Sigma(3, float(model.position_noise)), fn)
+    return custom_factor(list(keys) + list(effect_keys), list(kinds) + [VEC] * len(effect_names), noise, fn)

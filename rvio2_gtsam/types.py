@@ -107,20 +107,48 @@ DEFAULT_POSITION_NOISE = 0.005  # m: the EuRoC Leica MS50 on MH_01 (docs/adding_
 
 
 @dataclass
-class PositionMeasurements:
-    """leica0/data.csv: ``t_ns`` (N,) int64 stamps (the sensor's clock, ``t_imu = t + t_p``) and ``p`` (N,3)
-    the measured point in the sensor's world frame [m]."""
+class StampedSeries:
+    """A plugin sensor's measurements (rvio2_gtsam/sensors): ``t_ns`` (N,) int64 stamps on the
+    sensor's clock and ``z`` (N, dim) values in the sensor's units."""
 
     t_ns: np.ndarray
-    p: np.ndarray
+    z: np.ndarray
 
     def __len__(self) -> int:
         return len(self.t_ns)
 
+    def selected(self, mask: np.ndarray) -> "StampedSeries":
+        """The measurements where ``mask`` holds (same type)."""
+        out = type(self).__new__(type(self))
+        out.t_ns, out.z = self.t_ns[mask], self.z[mask]
+        return out
+
+
+class PositionMeasurements(StampedSeries):
+    """leica0/data.csv: ``t_ns`` (N,) int64 stamps (the sensor's clock, ``t_imu = t + t_p``) and ``p`` (N,3)
+    the measured point in the sensor's world frame [m] (``z``)."""
+
+    def __init__(self, t_ns: np.ndarray, p: np.ndarray):
+        super().__init__(np.asarray(t_ns), np.asarray(p, dtype=float).reshape(-1, 3))
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.z
+
+
+@dataclass
+class SensorRecording:
+    """A plugin sensor's part of a data set: its configuration (sensor.yaml) and measurements."""
+
+    config: object
+    measurements: StampedSeries
+
 
 @dataclass
 class Dataset:
-    """A data set folder in the layout of CONVENTIONS §4; camera parts are ``None`` when absent."""
+    """A data set folder in the layout of CONVENTIONS §4; camera parts are ``None`` when absent.
+    ``aiding``: the plugin sensors' recordings by sensor name (rvio2_gtsam/sensors: "position" =
+    mav0/leica0, "altimeter" = mav0/baro0, ...)."""
 
     root: Path
     imu: ImuSamples
@@ -129,15 +157,33 @@ class Dataset:
     images: ImageStamps | None = None
     tracks: Tracks | None = None
     groundtruth: GroundTruth | None = None
-    position_sensor: PositionSensor | None = None  # leica0 (IMU + position data sets)
-    position: PositionMeasurements | None = None
+    aiding: dict = field(default_factory=dict)  # sensor name -> SensorRecording
+
+    @property
+    def position(self) -> PositionMeasurements | None:
+        """The position sensor's measurements (leica0), or None."""
+        rec = self.aiding.get("position")
+        return None if rec is None else rec.measurements
+
+    @position.setter
+    def position(self, value) -> None:
+        if value is None:
+            self.aiding = {k: v for k, v in self.aiding.items() if k != "position"}
+        else:
+            self.aiding = self.aiding | {"position": SensorRecording(self.position_sensor or PositionSensor(), value)}
+
+    @property
+    def position_sensor(self) -> PositionSensor | None:
+        """The position sensor's configuration (leica0/sensor.yaml), or None."""
+        rec = self.aiding.get("position")
+        return None if rec is None else rec.config
 
     @property
     def sensors(self) -> tuple[str, ...]:
-        """The sensors this data set holds: "imu", and "camera" (with tracks) and/or "position"."""
+        """The sensors this data set holds: "imu", "camera" (with tracks or images), then the plugin
+        sensors with measurements ("position", "altimeter", ...)."""
         out = ["imu"]
         if self.camera_sensor is not None:
             out.append("camera")
-        if self.position is not None:
-            out.append("position")
+        out += [name for name, rec in self.aiding.items() if rec is not None and len(rec.measurements)]
         return tuple(out)

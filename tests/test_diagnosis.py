@@ -32,12 +32,12 @@ def _record(keys, nll, positions=None):
     lm = LandmarkRecord(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2)),
                         np.asarray(nll, float), np.full(n, 3), np.ones(n, bool), np.zeros(n, int), z,
                         np.asarray(keys, int).reshape(n, 3))
-    return FitRecord(None, lm, None, position_nll=positions or {})
+    return FitRecord(None, lm, None, aiding_nll=positions or {})
 
 
 def test_likelihood_ratio_uses_the_common_innovations_and_the_laplace_term():
-    base = _record([(1, 0, 4), (2, 0, 5), (3, 1, 6)], [10.0, 20.0, 30.0], {7: (4.0, 3, 1.0)})
-    refit = _record([(2, 0, 5), (3, 1, 6), (4, 2, 7)], [15.0, 5.0, 99.0], {7: (1.0, 3, 1.0)})
+    base = _record([(1, 0, 4), (2, 0, 5), (3, 1, 6)], [10.0, 20.0, 30.0], {("position", 7): (4.0, 3, 1.0)})
+    refit = _record([(2, 0, 5), (3, 1, 6), (4, 2, 7)], [15.0, 5.0, 99.0], {("position", 7): (1.0, 3, 1.0)})
     P0 = np.diag([4.0, 9.0])
     # same posterior as prior and d = 0: the Laplace term vanishes; (1,0,4) and (4,2,7) are not common
     lr, lp, frac = likelihood_ratio(base, refit, np.zeros(2), P0, P0)

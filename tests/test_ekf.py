@@ -182,7 +182,7 @@ def test_composition_matches_the_jacobian_of_compose_global(sim):
     pre = terms.preintegrate_step(st, model, sim.dataset, k)
     terms.append_prediction(st, pre, k)
     ekf.augment(pre, k)
-    ekf.update(ekf._landmark_linearizer(ekf.schedule.get(k, [])))
+    ekf.update(ekf.part("camera").linearizer(ekf.part("camera").schedule.get(k, [])))
     x0, P0 = ekf.state.copy(), ekf.P.copy()
     n = x0.dim
 

@@ -70,7 +70,7 @@ def test_update_equals_one_gauss_newton_step_of_the_gtsam_graph(filter_mid_run):
     f, k = filter_mid_run
     pre, R_old, old_state = _prepare(f, k)
     x0 = f.state.copy()
-    linearize = f._landmark_linearizer(f.schedule.get(k, []))
+    linearize = f.part("camera").linearizer(f.part("camera").schedule.get(k, []))
     rows = linearize(x0)
     assert len(rows) >= 3, "the test needs a few landmarks at this step"
     f.update(linearize)
@@ -119,7 +119,7 @@ def test_composition_and_marginalization_equal_gtsam_elimination(filter_mid_run)
     f, k = filter_mid_run
     k = k + 1
     pre, _, _ = _prepare(f, k)
-    f.update(f._landmark_linearizer(f.schedule.get(k, [])))
+    f.update(f.part("camera").linearizer(f.part("camera").schedule.get(k, [])))
     before, R_before = f.state.copy(), f.R.copy()
     keys_of = {key: gtsam.symbol("z", i) for i, key in enumerate(before.keys)}
     new_G = {("theta_G",): gtsam.symbol("y", 0), ("p_G",): gtsam.symbol("y", 1), ("g",): gtsam.symbol("y", 2)}
@@ -184,7 +184,7 @@ def test_iterated_update_converges_to_the_gtsam_optimum_of_the_step():
         f.state.values[("R_rel", k)] = f.state.values[("R_rel", k)] @ exp(np.radians([0.5, 0.0, -0.3]))
         f.augment(pre, k)
         x0 = f.state.copy()
-        batch = f._landmark_linearizer(f.schedule.get(k, []))
+        batch = f.part("camera").linearizer(f.part("camera").schedule.get(k, []))
         f.update(batch)
         results[iterations] = (x0, f.state.copy(), batch, pre, R_old, old_state, f)
     x0, _, batch, pre, R_old, old_state, f = results[6]

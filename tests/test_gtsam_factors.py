@@ -37,7 +37,7 @@ def _numerical_jacobian(f, values, h=1e-6):
 
 def test_every_factor_of_a_window_has_the_jacobian_gtsam_differentiates(monkeypatch):
     # the camera terms' Huber loss off: GTSAM's robust reweighting of the rows is GTSAM's, ours is the Jacobian
-    monkeypatch.setattr("rvio2_gtsam.smoother.oracle.ROBUST_LOSS", False)
+    monkeypatch.setattr("rvio2_gtsam.sensors.camera.smoother_part.ROBUST_LOSS", False)
     sim = simulate(SimConfig(duration=4.0, seed=0, effects=HIDDEN))
     model = model_for(sim.dataset, PAPER_CONFIGURATION)
     smoother = OracleSmoother(sim.dataset, model, 15, "rest")

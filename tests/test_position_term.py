@@ -15,7 +15,8 @@ from numdiff import numerical_jacobian, random_rotation, relative_error
 
 from factors.calibration import Calibration
 from factors.effects import apply_effects
-from factors.position_term import PositionMeasurement, position_residual
+from factors.body_point import StampedMeasurement
+from factors.position_term import position_residual
 
 KINDS = ["rot", "vec", "vec", "vec", "vec", "vec", "vec"]
 NAMES = ["R_G", "p_G", "g", "v", "b_g", "b_a", "frame"]
@@ -36,7 +37,7 @@ def _setup(seed, tau_ms, td=0.0):
     imu = _imu(rng)
     calib = Calibration(p_I_P=np.array([0.075, -0.018, -0.12]), t_p=1e-3 * tau_ms, t_d=td)
     step = int(imu[0][200]) + 1_234_567  # between samples
-    meas = PositionMeasurement(z=rng.normal(size=3), t_ns=step + 37_000, step_ns=step)
+    meas = StampedMeasurement(z=rng.normal(size=3), t_ns=step + 37_000, step_ns=step)
     x = [random_rotation(rng), rng.normal(size=3), np.array([0.1, -0.2, -9.8]) + 0.1 * rng.normal(size=3),
          rng.normal(size=3), 0.01 * rng.normal(size=3), 0.1 * rng.normal(size=3),
          np.r_[rng.uniform(-3, 3), rng.normal(size=3)]]
@@ -73,7 +74,7 @@ def test_jacobians_against_numerical_derivatives(tau_ms):
 def test_time_derivative_is_velocity_and_rate_at_the_step():
     """At τ → 0 the derivative w.r.t. t_p is R_G (v + ω × ℓ) (then mapped into W)."""
     imu, calib, meas, x = _setup(2, 0.0)
-    meas = PositionMeasurement(meas.z, meas.step_ns, meas.step_ns)
+    meas = StampedMeasurement(meas.z, meas.step_ns, meas.step_ns)
     calib.t_p = 0.0
     _, J = position_residual(meas, imu, *x, calib, effects=("position_time_offset",))
     t, gyro, _ = imu
@@ -106,7 +107,7 @@ def test_prediction_matches_a_known_trajectory():
     for tau in (-0.135, -0.03, 0.02, 0.1):
         c = apply_effects(calib, {"position_time_offset": [tau]})
         truth = traj.position(tk + tau)[0] + traj.rotation(tk + tau).as_matrix()[0] @ calib.p_I_P
-        meas = PositionMeasurement(truth, step, step)
+        meas = StampedMeasurement(truth, step, step)
         r, _ = position_residual(meas, (imu.t_ns, imu.gyro, imu.accel), *x, c, jacobians=False)
         assert np.linalg.norm(r) < 1e-3, (tau, r)
 
@@ -174,7 +175,7 @@ def test_cli_check_and_run_reject_bad_leica(tmp_path):
 def test_simulated_lever_arm_and_time_offset_within_3_sigma():
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import run_estimator, summary_json
-    from rvio2_gtsam.sim.position import PositionSimConfig, simulate_imu_position
+    from rvio2_gtsam.sensors.position.sim import PositionSimConfig, simulate_imu_position
 
     cfg = PositionSimConfig(duration=30.0, time_offset=-0.05, seed=0)
     ds, truth = simulate_imu_position(cfg)
@@ -197,7 +198,7 @@ def test_base_model_misses_the_simulated_effects():
     """Without the two effects the same data fit badly (the diagnosis' premise)."""
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import run_estimator
-    from rvio2_gtsam.sim.position import PositionSimConfig, simulate_imu_position
+    from rvio2_gtsam.sensors.position.sim import PositionSimConfig, simulate_imu_position
 
     ds, _ = simulate_imu_position(PositionSimConfig(duration=15.0, time_offset=-0.05, seed=1))
     res = run_estimator("filter", ds, model_for(ds))

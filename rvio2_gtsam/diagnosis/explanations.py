@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from factors.effects import EFFECT_NAMES
 
+from ..sensors import SENSORS
+
 SIGNATURES: dict[str, str] = {
     "time_offset": (
         "The camera and the IMU clocks are offset: each image was taken t_d later (or earlier) than "
@@ -60,19 +62,11 @@ SIGNATURES: dict[str, str] = {
         "specific force and so with the orientation to gravity. Signature: IMU rotation residuals growing "
         "with the specific force per axis (imu_residuals.png), a drift in attitude that depends on how "
         "the sensor is held; needs varying acceleration on every axis (Table 2)."),
-    "position_lever_arm": (
-        "The position sensor measures a point (e.g. a prism) away from the IMU by a lever arm l that the "
-        "model does not know, so every rotation moves the measured point by R·l on top of the IMU's "
-        "motion. Signature: position residuals that follow the orientation (they change when the "
-        "vehicle yaws or tilts, constant at rest) of the size of the lever arm (position_residuals.png); "
-        "along a fixed rotation axis the lever arm is unobservable."),
-    "position_time_offset": (
-        "The position measurements are stamped late or early by t_p on the IMU clock, so the model "
-        "compares them with the pose at the wrong time. Signature: position residuals along the "
-        "velocity, proportional to the speed (position_residuals.png: residual against velocity), zero "
-        "at rest; needs a changing velocity to be told from a constant position offset."),
 }
-assert set(SIGNATURES) == set(EFFECT_NAMES)
+# the plugin sensors' effects: each plugin explains its own (rvio2_gtsam/sensors/<name>/__init__.py)
+for _sensor in SENSORS.values():
+    SIGNATURES.update(_sensor.explanations)
+assert set(SIGNATURES) == set(EFFECT_NAMES), sorted(set(SIGNATURES) ^ set(EFFECT_NAMES))  # every effect explained
 
 
 def explanation(name: str, observable: bool = True, finding: bool = False, p_value: float | None = None,

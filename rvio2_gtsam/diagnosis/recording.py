@@ -18,14 +18,14 @@ in its estimate; it additionally keeps, for every landmark that reaches the upda
 - at the end, the full marginal covariance of each effect block (for the Wald test);
 - for the likelihood-ratio test, every innovation's ``d² + log det S`` (its −2 log-likelihood up
   to a constant: the prediction-error decomposition) keyed by what it measures (landmark:
-  feature id, sub-track part and processing image; position: its stamp), so that two fits are compared on the
+  feature id, sub-track part and processing image; an aiding sensor's measurement: (sensor, stamp)), so that two fits are compared on the
   measurements both used.
 
 One deliberate difference from the plain filter: with ``gyro_g_sensitivity`` in the model the
 initial prior on the gyro bias is widened (``init_prior``), because the rest initialization
 cannot tell ``b_g`` from ``T_g g``; everything else is identical.
 
-The landmark loop mirrors ``RobocentricFilter._landmark_linearizer`` (same gate, same skip
+The landmark loop mirrors ``CameraFilterPart.linearizer`` (sensors/camera/filter_part.py) (same gate, same skip
 counters); ``tests/test_diagnosis.py`` checks that the recorded run's χ² equals the plain filter's.
 """
 from __future__ import annotations
@@ -78,7 +78,7 @@ class FitRecord:
     imu: ImuRecord
     effect_cov: dict = field(default_factory=dict)  # name -> (dim, dim) final marginal covariance
     seconds: float = float("nan")
-    position_nll: dict = field(default_factory=dict)  # stamp [ns] -> (d², dof, log det S) of each position innovation
+    aiding_nll: dict = field(default_factory=dict)  # (sensor, stamp [ns]) -> (d², dof, log det S) of each aiding innovation
 
     def innovation_nll(self, cap_quantile: float | None = None) -> dict:
         """``{key: (d² + log det S, dof)}`` of every innovation (landmarks, gated or not, and
@@ -91,19 +91,24 @@ class FitRecord:
         lm = self.landmarks
         out = {("landmark", *map(int, k)): (float(cap(d, n) + ld), int(n))
                for k, d, ld, n in zip(lm.key, lm.d2, lm.logdet, lm.dof)}
-        out.update({("position", int(t)): (float(cap(d, n) + ld), int(n)) for t, (d, n, ld) in self.position_nll.items()})
+        out.update({(name, int(t)): (float(cap(d, n) + ld), int(n)) for (name, t), (d, n, ld) in self.aiding_nll.items()})
         return out
+
+    def _aiding_chi2(self) -> tuple[float, int]:
+        """χ² and dof of every term but the camera's (the aiding sensors' innovations: never gated)."""
+        terms = [v for k, v in self.result.chi2_by_term.items() if k != "camera"]
+        return float(sum(c for c, _ in terms)), int(sum(d for _, d in terms))
 
     @property
     def chi2_gated(self) -> tuple[float, int]:
         a = self.landmarks.accepted
-        c, d = self.result.chi2_by_term.get("position", (0.0, 0))  # position innovations: never gated
-        return float(self.landmarks.d2[a].sum()) + float(c), int(self.landmarks.dof[a].sum()) + int(d)
+        c, d = self._aiding_chi2()
+        return float(self.landmarks.d2[a].sum()) + c, int(self.landmarks.dof[a].sum()) + d
 
     @property
     def chi2_ungated(self) -> tuple[float, int]:
-        c, d = self.result.chi2_by_term.get("position", (0.0, 0))
-        return float(self.landmarks.d2.sum()) + float(c), int(self.landmarks.dof.sum()) + int(d)
+        c, d = self._aiding_chi2()
+        return float(self.landmarks.d2.sum()) + c, int(self.landmarks.dof.sum()) + d
 
     @property
     def chi2_per_dof_ungated(self) -> float:
@@ -158,8 +163,8 @@ class RecordingFilter(SquareRootFilter):
         self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
                           r.reshape(-1, 2) * self.model.pixel_noise, vel))
 
-    def _position_tested(self, m, d2, dof, S) -> None:
-        self._pos[int(m.t_ns)] = (float(d2), int(dof), _logdet(S))
+    def _measurement_tested(self, sensor, m, d2, dof, S) -> None:
+        self._pos[(sensor, int(m.t_ns))] = (float(d2), int(dof), _logdet(S))
 
     def update(self, linearize) -> None:
         super().update(linearize)

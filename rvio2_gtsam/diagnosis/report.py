@@ -42,6 +42,7 @@ import numpy as np
 from factors.effects import get_effect
 
 from ..estimator.model import Model
+from ..sensors import AIDING_SENSORS
 from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests
 from .explanations import explanation
 from .figures import pyplot, save_figure
@@ -118,7 +119,7 @@ def dataset_name(root) -> str:
 
 def data_summary(dataset) -> dict:
     """What the data set holds: name, root, span of the IMU [s], images, IMU samples, track
-    observations, position measurements, ground truth, and the simulation (truth.json)."""
+    observations, each plugin sensor's measurements (``measurements``), ground truth, and the simulation (truth.json)."""
     out = {"name": dataset_name(dataset.root), "root": final_path(dataset.root)}
     t = np.asarray(dataset.imu.t_ns, dtype=np.int64)
     out["span_s"] = float((t[-1] - t[0]) * 1e-9) if len(t) > 1 else 0.0
@@ -126,7 +127,7 @@ def data_summary(dataset) -> dict:
     out["images"] = int(len(dataset.images.t_ns)) if dataset.images is not None else 0
     out["track_observations"] = int(len(dataset.tracks.t_ns)) if dataset.tracks is not None else 0
     out["tracks"] = int(len(np.unique(dataset.tracks.feature_id))) if dataset.tracks is not None else 0
-    out["position_measurements"] = int(len(dataset.position.t_ns)) if dataset.position is not None else 0
+    out["measurements"] = {name: int(len(rec.measurements)) for name, rec in dataset.aiding.items()}  # per plugin sensor
     out["groundtruth"] = dataset.groundtruth is not None
     tj = Path(str(dataset.root)) / "truth.json"
     if tj.is_file():
@@ -681,8 +682,9 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
                           "has no panel: in a filter its residual at the updated state is ≈ 0 by construction (the "
                           "new state absorbs it), which tests nothing; the smoother's IMU χ² is in rvio2 run's "
                           "summary.json (chi2_by_term)."),
-        "position_residuals": (f"Does the position sensor agree with the estimate? Position residual ẑ − z per axis "
-                               f"of the sensor's frame over time, at the estimate, for {fits}."),
+        **{f"{s.name}_residuals": (f"Does the {s.name} ({s.folder}) agree with the estimate? Its residual ẑ − z per "
+                                  f"component over time, at the estimate, for {fits}; the title gives the RMS and the "
+                                  "mean (a constant mean is an offset the model lacks)." ) for s in AIDING_SENSORS},
         "imu_residuals_time": (f"Is the IMU term's residual structured in time? The whitened IMU residual (rotation, "
                                f"position, velocity; per axis) at the updated state over time, for {fits}."),
     }
@@ -766,8 +768,8 @@ def _metadata_html(js: dict) -> str:
                  f"{ds.get('imu_samples', 0)} IMU samples"]
         if ds.get("track_observations"):
             parts.append(f"{ds['track_observations']} track observations of {ds.get('tracks', 0)} tracks")
-        if ds.get("position_measurements"):
-            parts.append(f"{ds['position_measurements']} position measurements")
+        for name, n in (ds.get("measurements") or {}).items():
+            parts.append(f"{n} {name} measurements")
         parts.append("ground truth" if ds.get("groundtruth") else "no ground truth")
         rows.append(("data", esc(", ".join(parts))))
     sim = ds.get("simulated")
@@ -910,10 +912,12 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
                 if n in d.candidates.refits and n != d.after_name:
                     row[f"+{n} (refit)"] = d.candidates.refits[n]
             figs.update(residual_figures(fits, camera, tmp, row_fits=row))
-        if any("position_residuals" in f.result.extra for f in fits.values()):
-            from .position_figures import position_figures
+        for sensor in AIDING_SENSORS:  # each plugin sensor's figures
+            figs.update(sensor.figures(fits, tmp))
+        if camera is None:
+            from .aiding_figures import imu_time_figure
 
-            figs.update(position_figures(fits, tmp))
+            figs.update(imu_time_figure(fits, tmp))
         js = diagnosis_json(d, figs, camera, command=command)
         (tmp / "diagnosis.json").write_text(json.dumps(js, indent=1))
         (tmp / "report.html").write_text(_html(d, js, figs))

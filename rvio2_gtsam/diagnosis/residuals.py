@@ -380,14 +380,14 @@ def _moving_mean(x, n: int) -> np.ndarray:
 
 def _chi2_over_time(fits, labels, path) -> str:
     """Σd²/Σdof of each second's innovations (ungated) per measurement term: the camera landmarks
-    and, when the data set has one, the position sensor; the gray band is the two-sided 95 % range of
+    and each aiding sensor the data set has (position, altimeter, …); the gray band is the two-sided 95 % range of
     χ²(dof)/dof for that second's dof. No IMU panel: in a filter the IMU term's residual at the updated
     state is ≈ 0 by construction (the new state absorbs it), which tests nothing."""
     from scipy.stats import chi2
 
     plt = pyplot()
-    has_pos = any(f.position_nll for f in fits.values())
-    terms = ["camera"] + (["position"] if has_pos else [])
+    aiding = sorted({name for f in fits.values() for name, _ in f.aiding_nll})  # the aiding sensors' terms
+    terms = ["camera"] + aiding
     fig, axes = plt.subplots(1, len(terms), figsize=(7.5 * len(terms), 4.0), squeeze=False)
     allv = {t: [] for t in terms}
     for c, lab in enumerate(labels):
@@ -398,11 +398,12 @@ def _chi2_over_time(fits, labels, path) -> str:
         L = rec.landmarks
         if len(L.step):
             series["camera"] = (np.floor(_step_seconds(L.step, t_img)), L.d2, L.dof)
-        if has_pos and rec.position_nll:
-            st = np.array(sorted(rec.position_nll), dtype=np.int64)
-            d2 = np.array([rec.position_nll[k][0] for k in st])
-            dof = np.array([rec.position_nll[k][1] for k in st])
-            series["position"] = (np.floor((st - st[0]) * 1e-9), d2, dof)
+        for name in aiding:
+            st = np.array(sorted(t for n, t in rec.aiding_nll if n == name), dtype=np.int64)
+            if len(st):
+                d2 = np.array([rec.aiding_nll[(name, k)][0] for k in st])
+                dof = np.array([rec.aiding_nll[(name, k)][1] for k in st])
+                series[name] = (np.floor((st - st[0]) * 1e-9), d2, dof)
         for j, term in enumerate(terms):
             if term not in series:
                 continue
@@ -455,7 +456,8 @@ def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
 
     plt = pyplot()
     t, kind, c, d = (np.asarray(terms[k]) for k in ("t_s", "term", "chi2", "dim"))
-    names = [n for n in ("camera", "imu", "composition", "position", "prior") if np.any(kind == n)]
+    names = [n for n in ("camera", "imu", "composition") if np.any(kind == n)]
+    names += sorted(set(kind.tolist()) - set(names) - {"prior"}) + (["prior"] if np.any(kind == "prior") else [])
     fig, axes = plt.subplots(1, len(names), figsize=(4.0 * len(names), 3.4), squeeze=False)
     for ax, name in zip(axes[0], names):
         sel = kind == name

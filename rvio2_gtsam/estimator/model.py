@@ -25,7 +25,7 @@ class Model:
     pixel_noise: float = 1.0
     effects: tuple[str, ...] = ()
     initial_values: dict = field(default_factory=dict)  # effect -> starting value (default: nominal)
-    position_noise: float = 0.005  # σ per axis [m] of a position sensor (types.DEFAULT_POSITION_NOISE)
+    sensor_noise: dict = field(default_factory=dict)  # plugin sensor -> σ per residual component (rvio2_gtsam/sensors)
     sensors: tuple[str, ...] = ("imu", "camera")  # the sensors of the data set (Dataset.sensors)
     # (gyro, accel) factors by which imu_noise's white-noise densities were scaled from imu0/sensor.yaml
     # (model_for(imu_noise_scale=...); docs/results/real_mh01.md §4 measures them on EuRoC MH_01)
@@ -57,6 +57,13 @@ class Model:
             calib = get_effect(name).applied(calib, self.nominal, value)
         return calib
 
+    @property
+    def position_noise(self) -> float:
+        """σ per axis [m] of the position sensor (``sensor_noise["position"]``)."""
+        from ..sensors import get_sensor
+
+        return get_sensor("position").noise(self)
+
     def effects_of(self, kind: tuple[str, ...]) -> tuple[str, ...]:
         """The held effects that belong to a term (e.g. ``IMU_EFFECTS``)."""
         return tuple(e for e in self.effects if e in kind)
@@ -77,26 +84,35 @@ def imu_noise_scales(scale) -> tuple[float, float]:
 
 
 def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_arm_from_yaml: bool = False,
-              position_noise: float | None = None, imu_noise_scale=None) -> Model:
+              position_noise: float | None = None, imu_noise_scale=None, sensor_noise: dict | None = None) -> Model:
     """The nominal model of a data set (its sensor.yaml files), holding ``effects``. Without a camera
-    (IMU + position) the calibration has no camera part. The position sensor's nominal lever arm is
+    (IMU + plugin sensors) the calibration has no camera part. The position sensor's nominal lever arm is
     zero unless ``position_lever_arm_from_yaml`` (then its sensor.yaml T_BS, in the IMU frame).
-    ``imu_noise_scale`` (a number, or ``(gyro, accel)``) multiplies imu0/sensor.yaml's white-noise
-    densities (the random walks are kept): datasheet densities understate a vibrating vehicle's."""
+    Each plugin sensor's σ: ``sensor_noise[name]`` (``position_noise`` for the position sensor), else
+    its sensor.yaml's, else the plugin's default. ``imu_noise_scale`` (a number, or ``(gyro, accel)``)
+    multiplies imu0/sensor.yaml's white-noise densities (the random walks are kept): datasheet
+    densities understate a vibrating vehicle's."""
     from factors.calibration import Calibration
 
-    from ..types import DEFAULT_POSITION_NOISE
+    from ..sensors import AIDING_SENSORS, get_sensor
 
-    if dataset.camera_sensor is None and dataset.position is None:
-        raise ValueError(f"{dataset.root}: no cam0 and no leica0 in this data set (nothing to fuse with the IMU)")
+    if dataset.camera_sensor is None and not dataset.aiding:
+        folders = ", ".join(["cam0"] + [a.folder for a in AIDING_SENSORS])
+        raise ValueError(f"{dataset.root}: no sensor besides the IMU in this data set (none of {folders}; nothing to fuse)")
     s = dataset.imu_sensor
     nominal = (calibration_from_sensors(dataset.camera_sensor, s) if dataset.camera_sensor is not None
                else Calibration())
     if dataset.position is not None and position_lever_arm_from_yaml and dataset.position_sensor is not None:
         T_IP = np.linalg.inv(np.asarray(s.T_BS, dtype=float)) @ np.asarray(dataset.position_sensor.T_BS, dtype=float)
         nominal.p_I_P = T_IP[:3, 3].copy()
-    if position_noise is None:
-        position_noise = (dataset.position_sensor.position_noise if dataset.position_sensor is not None else None)
+    given = dict(sensor_noise or {})
+    if position_noise is not None:
+        given["position"] = position_noise
+    noise = {}
+    for name, rec in dataset.aiding.items():
+        sensor = get_sensor(name)
+        sigma = given.get(name, sensor.configured_noise(rec.config))
+        noise[name] = float(sigma if sigma is not None else sensor.default_noise)
     k_g, k_a = imu_noise_scales(imu_noise_scale)
     model = Model(
         nominal=nominal,
@@ -104,7 +120,7 @@ def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_
                            k_a * s.accelerometer_noise_density, s.accelerometer_random_walk),
         imu_noise_scale=(k_g, k_a),
         pixel_noise=float(dataset.camera_sensor.pixel_noise) if dataset.camera_sensor is not None else 1.0,
-        position_noise=float(position_noise if position_noise is not None else DEFAULT_POSITION_NOISE),
+        sensor_noise=noise,
         sensors=dataset.sensors,
     )
     for name in effects:

@@ -261,7 +261,8 @@ def mav0_folder(root: str | Path) -> Path:
 
 def read_dataset(root: str | Path, max_imu_gap_s: float | None = 0.02) -> Dataset:
     """A data set in the layout of §4: imu0 required; cam0 (sensor.yaml + data.csv, optional tracks.csv),
-    leica0 (a position sensor, rvio2_gtsam.io.position) and state_groundtruth_estimate0 optional."""
+    state_groundtruth_estimate0 and every registered plugin sensor's folder (leica0, baro0, …:
+    rvio2_gtsam/sensors) optional."""
     mav0 = mav0_folder(root)
     imu = read_imu(mav0 / "imu0" / "data.csv", max_gap_s=max_imu_gap_s)
     imu_sensor = read_imu_sensor(mav0 / "imu0" / "sensor.yaml")
@@ -275,12 +276,12 @@ def read_dataset(root: str | Path, max_imu_gap_s: float | None = 0.02) -> Datase
     gt_path = mav0 / "state_groundtruth_estimate0" / "data.csv"
     if gt_path.exists():
         groundtruth = read_groundtruth(gt_path)
-    from .position import read_position_folder  # leica0: a position sensor (docs/adding_a_sensor.md)
+    from ..sensors import AIDING_SENSORS  # the plugin sensors (docs/adding_a_sensor.md)
 
-    position_sensor, position = read_position_folder(mav0)
+    aiding = {s.name: s.read(mav0 / s.folder) for s in AIDING_SENSORS if (mav0 / s.folder).is_dir()}
     dataset_root = mav0.parent if mav0.name == "mav0" else mav0
     return Dataset(root=dataset_root, imu=imu, imu_sensor=imu_sensor, camera_sensor=camera, images=images,
-                   tracks=tracks, groundtruth=groundtruth, position_sensor=position_sensor, position=position)
+                   tracks=tracks, groundtruth=groundtruth, aiding=aiding)
 
 
 def write_dataset(root: str | Path, dataset: Dataset, *, omit: Iterable[str] = (),
@@ -302,10 +303,9 @@ def write_dataset(root: str | Path, dataset: Dataset, *, omit: Iterable[str] = (
         raise ValueError("image stamps or tracks without a camera_sensor")
     if dataset.groundtruth is not None:
         write_groundtruth(mav0 / "state_groundtruth_estimate0" / "data.csv", dataset.groundtruth)
-    if dataset.position is not None:
-        from .position import write_position, write_position_sensor
-        from ..types import PositionSensor
+    from ..sensors import get_sensor
 
-        write_position(mav0 / "leica0" / "data.csv", dataset.position)
-        write_position_sensor(mav0 / "leica0" / "sensor.yaml", dataset.position_sensor or PositionSensor())
+    for name, rec in dataset.aiding.items():
+        sensor = get_sensor(name)
+        sensor.write(mav0 / sensor.folder, rec)
     return mav0

@@ -16,4 +16,16 @@ def p_G(k): return gtsam.symbol("x", k)  # position of G in R_k
 def g(k): return gtsam.symbol("g", k)  # gravity in R_k
 def lam(j): return gtsam.symbol("l", j)  # inverse-depth landmark
 def effect(name): return gtsam.symbol("e", EFFECT_NAMES.index(name))  # an effect's parameter block
-def position_frame(): return gtsam.symbol("y", 0)  # T_WG = [ψ, t] of a position sensor (factors.position_term)
+
+
+def sensor_blocks() -> list[tuple[str, str, int]]:
+    """``[(sensor, block, dim)]`` of every registered aiding sensor's own blocks, in registry order."""
+    from ..sensors import AIDING_SENSORS
+
+    return [(s.name, b, d) for s in AIDING_SENSORS for b, d, _ in s.blocks]
+
+
+def sensor_block(sensor: str, block: str):
+    """A sensor's own block (e.g. the position sensor's frame T_WG: ``y0``)."""
+    names = [(s, b) for s, b, _ in sensor_blocks()]
+    return gtsam.symbol("y", names.index((sensor, block)))

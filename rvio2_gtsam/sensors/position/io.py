@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataError
-from ..types import PositionMeasurements, PositionSensor
-from .csv_io import check_increasing, format_floats, format_ints, read_table, write_table, write_text
-from .yaml_io import Section, load_yaml, yaml_float, yaml_matrix4
+from ...errors import DataError
+from ...io.csv_io import check_increasing, format_floats, format_ints, read_table, write_table, write_text
+from ...io.yaml_io import Section, load_yaml, yaml_float, yaml_matrix4
+from ...types import PositionMeasurements, PositionSensor
 
 POSITION_FOLDER = "leica0"
 POSITION_NAMES = ["timestamp [ns]", "p_RS_R_x [m]", "p_RS_R_y [m]", "p_RS_R_z [m]"]
@@ -39,17 +39,6 @@ def read_position_sensor(path: str | Path) -> PositionSensor:
     s = Section(path, load_yaml(path))
     noise = s.number("position_noise", None, positive=True) if "position_noise" in s.data else None
     return PositionSensor(T_BS=s.matrix4("T_BS", np.eye(4)), position_noise=noise)
-
-
-def read_position_folder(mav0: Path):
-    """``(PositionSensor, PositionMeasurements)`` of ``mav0/leica0``, or ``(None, None)`` without that folder.
-    A folder without sensor.yaml means T_BS = identity and the default noise."""
-    folder = Path(mav0) / POSITION_FOLDER
-    if not folder.is_dir():
-        return None, None
-    yaml_path = folder / "sensor.yaml"
-    sensor = read_position_sensor(yaml_path) if yaml_path.exists() else PositionSensor()
-    return sensor, read_position(folder / "data.csv")
 
 
 def write_position(path: str | Path, pos: PositionMeasurements) -> Path:

@@ -12,10 +12,10 @@ import numpy as np
 
 from factors.calibration import Calibration
 
-from ..types import Dataset, GroundTruth, PositionMeasurements, PositionSensor
-from . import defaults
-from .imu import simulate_imu
-from .trajectory import Trajectory, load_trajectory
+from ...sim import defaults
+from ...sim.imu import simulate_imu
+from ...sim.trajectory import Trajectory, load_trajectory
+from ...types import Dataset, GroundTruth, PositionMeasurements, PositionSensor, SensorRecording
 
 
 @dataclass
@@ -64,7 +64,7 @@ def simulate_imu_position(cfg: PositionSimConfig) -> tuple[Dataset, dict]:
     gt = GroundTruth(t_ns=imu_t.copy(), p=traj.position(t_rel), q_wxyz=traj.rotation(t_rel).as_quat(scalar_first=True),
                      v=traj.velocity(t_rel), b_w=b_g, b_a=b_a)
     ds = Dataset(root=Path("."), imu=imu, imu_sensor=sensor, groundtruth=gt,
-                 position_sensor=PositionSensor(position_noise=cfg.noise), position=pos)
+                 aiding={"position": SensorRecording(PositionSensor(position_noise=cfg.noise), pos)})
     truth = {"position_lever_arm": np.asarray(cfg.lever_arm, dtype=float).tolist(),
              "position_time_offset": [float(cfg.time_offset)], "world_yaw": cfg.world_yaw,
              "world_translation": np.asarray(cfg.world_translation, dtype=float).tolist()}

@@ -1,0 +1,27 @@
+"""The camera as a sensor plugin: its landmarks in the filter (filter_part.py) and in the oracle
+(smoother_part.py). Its data (cam0) are read and written by rvio2_gtsam/io/euroc.py (CONVENTIONS §4:
+the camera's layout is the contract's core), its steps are the images, its effects CONVENTIONS §5's."""
+from __future__ import annotations
+
+from factors.camera_term import CAMERA_EFFECTS
+
+from ..base import Sensor
+
+
+class Camera(Sensor):
+    name = "camera"
+    folder = "cam0"
+    effects = CAMERA_EFFECTS
+
+    def filter_part(self, filt):
+        from .filter_part import CameraFilterPart
+
+        return CameraFilterPart(filt)
+
+    def smoother_part(self, oracle):
+        from .smoother_part import CameraSmootherPart
+
+        return CameraSmootherPart(oracle)
+
+
+CAMERA = Camera()
