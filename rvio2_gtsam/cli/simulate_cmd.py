@@ -1,10 +1,14 @@
 """``rvio2 simulate --out DIR [--trajectory NAME|FILE.tum] [--duration S] [--seed N]
-[--effect NAME=VALUE[,VALUE...]]... [--images ...]`` (CONVENTIONS §6).
+[--effect NAME=VALUE[,VALUE...]]... [--effect-walk NAME=DENSITY]... [--sensor NAME]... [--images ...]``
+(CONVENTIONS §6).
 
 Without ``--images`` the camera data are feature tracks (cam0/tracks.csv) of landmarks in a room. With
 ``--images`` the camera data are PNG images of a textured room (cam0/data/*.png), rendered with the true
 calibration (rolling shutter row by row, time offset, distortion, intrinsics) and no tracks file: `rvio2
-run`/`diagnose` then track them with the front end, as on a real recording."""
+run`/`diagnose` then track them with the front end, as on a real recording. ``--sensor`` adds a plugin
+sensor besides IMU and camera (``baro0``: an altimeter; ``leica0``: a position sensor; docs/adding_a_sensor.md).
+``--effect-walk NAME=DENSITY`` makes an effect drift: a random walk of that density [unit/√s] on top of its
+``--effect`` value (e.g. an altimeter bias drifting with the weather)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -43,6 +47,11 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE[,VALUE...]",
                    help="hide an effect (repeatable; NAME and value counts below)")
+    p.add_argument("--effect-walk", action="append", default=[], metavar="NAME=DENSITY",
+                   help="make an effect drift: a random walk of DENSITY [its unit/√s] from its --effect value "
+                        "(repeatable; so far the simulator drifts altimeter_bias)")
+    p.add_argument("--sensor", action="append", default=[], metavar="NAME",
+                   help="simulate a plugin sensor besides IMU and camera: baro0 (altimeter), leica0 (position); repeatable")
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
     p.add_argument("--pixel-noise", type=float, default=1.0, help="σ of each pixel coordinate [px]")
     p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"])
@@ -61,8 +70,28 @@ def add_parser(sub) -> None:
                    help="N×N rays per pixel (anti-aliasing; default 2)")
 
 
+def parse_walk(text: str) -> tuple[str, float]:
+    """``NAME=DENSITY`` to ``(NAME, DENSITY)``; ValueError naming the problem."""
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep:
+        raise ValueError(f"--effect-walk {text!r}: expected NAME=DENSITY")
+    effect = get_effect(name)
+    try:
+        density = float(value)
+    except ValueError:
+        raise ValueError(f"--effect-walk {text!r}: the density must be a number [{effect.units}/√s]") from None
+    if not (density >= 0 and density < float("inf")):
+        raise ValueError(f"--effect-walk {text!r}: the density must be finite and ≥ 0")
+    return name, density
+
+
 def run(args) -> int:
     effects = dict(parse_effect(e) for e in args.effect)
+    walks = dict(parse_walk(w) for w in args.effect_walk)
+    from ..sensors import get_sensor
+
+    sensors = tuple(get_sensor(s).name for s in args.sensor)  # UnknownSensor before any work
     if args.duration <= 3.0:
         raise ValueError(f"--duration {args.duration}: must exceed the 2.5 s rest and ramp")
     render = None
@@ -74,11 +103,12 @@ def run(args) -> int:
     config = SimConfig(trajectory=args.trajectory, duration=args.duration, seed=args.seed, effects=effects,
                        features=args.features, pixel_noise=args.pixel_noise,
                        distortion_model=args.distortion, progress=True, render=render,
-                       image_scale=args.image_scale)
+                       image_scale=args.image_scale, sensors=sensors, walks=walks)
     sim = simulate(config)
     write_simulation(sim, args.out)
     ds = sim.dataset
-    hidden = ', '.join(f'{k}={v}' for k, v in effects.items()) or 'none'
+    hidden = ', '.join([f'{k}={v}' for k, v in effects.items()] + [f'{k} drifting {v}/√s' for k, v in walks.items()]) or 'none'
+    hidden += "".join(f"; {name}: {len(rec.measurements)} measurements" for name, rec in ds.aiding.items())
     if ds.tracks is None:
         w, h = ds.camera_sensor.resolution
         print(f"wrote {args.out}: {len(ds.imu)} IMU samples, {len(ds.images)} images {w}×{h} (PNG, no "

@@ -44,6 +44,8 @@ class SimConfig:
     progress: bool = False
     render: RenderParams | None = None  # images of a textured room instead of landmark tracks
     image_scale: float = 1.0  # camera resolution and intrinsics × this (small images for tests)
+    sensors: tuple[str, ...] = ()  # plugin sensors to simulate besides IMU and camera (names or folders: "baro0")
+    walks: dict[str, float] = field(default_factory=dict)  # effect -> random-walk density [unit/√s] (drifting)
 
 
 @dataclass
@@ -59,6 +61,7 @@ class Simulation:
     config: SimConfig
     t0_ns: int
     renderer: Renderer | None = None  # set when config.render: the images' source
+    sensor_truth: dict = field(default_factory=dict)  # plugin sensor -> what its simulator reports (truth.json)
 
     def image(self, k: int) -> np.ndarray:
         """The rendered 8-bit image k (deterministic: its noise is seeded by (seed, k))."""
@@ -100,7 +103,8 @@ def simulate(config: SimConfig) -> Simulation:
     cam_t_ns = t0 + cam_rel_ns
 
     if config.render is not None:
-        return _rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns, t0, rng)
+        return _with_sensors(_rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns,
+                                       t0, rng))
     landmarks = room_landmarks(traj.position(np.linspace(0, traj.duration, 200)), rng)
     camera = CameraSimulator(traj, truth, landmarks)
     tracker = KltLikeTracker(truth.camera.width, truth.camera.height, config.features,
@@ -127,7 +131,30 @@ def simulate(config: SimConfig) -> Simulation:
                       uv=np.concatenate(rows_uv)),
         groundtruth=gt,
     )
-    return Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0)
+    return _with_sensors(Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0))
+
+
+def _with_sensors(sim: Simulation) -> Simulation:
+    """The plugin sensors of ``config.sensors`` added (each with its own random stream, so that adding
+    a sensor leaves the IMU and camera data unchanged)."""
+    from ..sensors import AIDING_SENSORS, AidingSensor, get_sensor
+    from .sensors import SimulatedRun
+
+    cfg = sim.config
+    for name in cfg.walks:
+        get_effect(name)  # UnknownEffect on a bad name
+        if not np.isfinite(cfg.walks[name]) or cfg.walks[name] < 0:
+            raise ValueError(f"random-walk density of {name} must be ≥ 0, got {cfg.walks[name]}")
+    run = SimulatedRun(sim.trajectory, sim.t0_ns, sim.truth, dict(cfg.walks))
+    for i, name in enumerate(cfg.sensors):
+        sensor = get_sensor(name)  # UnknownSensor naming the known ones
+        if not isinstance(sensor, AidingSensor):
+            raise ValueError(f"--sensor {name}: the camera is always simulated; the other sensors: "
+                             + ", ".join(f"{s.name} ({s.folder})" for s in AIDING_SENSORS))
+        rec, info = sensor.simulate(run, np.random.default_rng([cfg.seed, 1000 + i]))
+        sim.dataset.aiding[sensor.name] = rec
+        sim.sensor_truth[sensor.name] = info
+    return sim
 
 
 def _groundtruth(traj: Trajectory, imu_t_ns, t0, b_g, b_a) -> GroundTruth:
@@ -157,7 +184,7 @@ def _calibration_json(c: Calibration) -> dict:
         "resolution": [cam.width, cam.height], "intrinsics": [cam.fu, cam.fv, cam.cu, cam.cv],
         "distortion_model": cam.distortion_model, "distortion_coefficients": cam.dist.tolist(),
         "D_w": c.D_w.tolist(), "D_a": c.D_a.tolist(), "T_g": c.T_g.tolist(), "R_aI": c.R_aI.tolist(),
-        "gravity": c.gravity.tolist(),
+        "gravity": c.gravity.tolist(), "sensor_params": {k: float(v) for k, v in c.sensor_params.items()},
     }
 
 
@@ -168,7 +195,8 @@ def truth_json(sim: Simulation) -> dict:
     for name, e in EFFECTS.items():
         value = e.value(sim.truth, sim.nominal)
         effects[name] = {"params": list(e.params), "units": e.units, "value": value.tolist(),
-                         "nominal": e.nominal_value(sim.nominal).tolist(), "hidden": name in cfg.effects}
+                         "nominal": e.nominal_value(sim.nominal).tolist(), "hidden": name in cfg.effects,
+                         **({"walk_density": float(cfg.walks[name])} if name in cfg.walks else {})}
     s = ds.imu_sensor
     return {
         "generator": f"rvio2-gtsam {__version__} simulate",
@@ -176,6 +204,8 @@ def truth_json(sim: Simulation) -> dict:
         "t0_ns": sim.t0_ns,
         "hidden_effects": {k: np.atleast_1d(v).astype(float).tolist() for k, v in cfg.effects.items()},
         "effects": effects,
+        "walks": {k: float(v) for k, v in cfg.walks.items()},  # effect -> random-walk density [unit/√s]
+        "sensors": sim.sensor_truth,
         "calibration": _calibration_json(sim.truth),
         "nominal_calibration": _calibration_json(sim.nominal),
         "imu_noise": {"rate_hz": s.rate_hz, "gyroscope_noise_density": s.gyroscope_noise_density,
@@ -239,4 +269,5 @@ def calibration_from_truth(truth: dict, key: str = "calibration") -> Calibration
                            dist=np.array(c["distortion_coefficients"]))
     return Calibration(camera=cam, R_IC=np.array(c["R_IC"]), p_I_C=np.array(c["p_I_C"]), t_d=c["t_d"],
                        t_r=c["t_r"], D_w=np.array(c["D_w"]), D_a=np.array(c["D_a"]), T_g=np.array(c["T_g"]),
-                       R_aI=np.array(c["R_aI"]), gravity=np.array(c["gravity"]))
+                       R_aI=np.array(c["R_aI"]), gravity=np.array(c["gravity"]),
+                       sensor_params=dict(c.get("sensor_params", {})))
