@@ -97,7 +97,7 @@ def _dataset(root, truth=True):
     imu_t = (np.arange(0, N_IMG / RATE, 0.005) * 1e9).astype(np.int64)
     return SimpleNamespace(root=root, imu=SimpleNamespace(t_ns=imu_t), images=SimpleNamespace(t_ns=imu_t[::10]),
                            tracks=SimpleNamespace(t_ns=np.zeros(N_LM * M_OBS), feature_id=np.repeat(np.arange(N_LM), M_OBS)),
-                           position=None, groundtruth=None, sensors=("imu", "camera"))
+                           aiding={}, groundtruth=None, sensors=("imu", "camera"))
 
 
 def _diagnose(tmp_path, monkeypatch, world=WORLD, noise_scale=1.0, truth=True, base_misfit=(2.0, 1.0)):
