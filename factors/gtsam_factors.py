@@ -127,6 +127,16 @@ def diagonal_prior(keys: Sequence[int], kinds: Sequence[str], means: Sequence[np
     return prior_factor(R, np.zeros(R.shape[0]), keys, kinds, means)
 
 
+def random_walk_factor(key0: int, key1: int, dim: int, sigma: float) -> gtsam.CustomFactor:
+    """``x1 − x0 ~ N(0, σ² I)``: one step of a random walk of a vector (a drifting effect)."""
+    eye = np.eye(dim)
+
+    def fn(x, want):
+        return x[1] - x[0], ([-eye, eye] if want else None)
+
+    return custom_factor([key0, key1], [VEC, VEC], gtsam.noiseModel.Isotropic.Sigma(dim, float(sigma)), fn)
+
+
 def term_factor(names: Sequence[str], keys: Sequence[int], kinds: Sequence[str], effect_names: Sequence[str],
                 effect_keys: Sequence[int], calibration: Callable, noise, residual: Callable) -> gtsam.CustomFactor:
     """A term on named variables and effects as a CustomFactor: ``residual(x, calib, want) -> (r, J)``

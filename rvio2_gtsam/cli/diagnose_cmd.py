@@ -27,6 +27,9 @@ def run(args) -> int:
     js = write_diagnosis(args.out, d, model.nominal.camera)
     print("\n".join(summary_lines(js)))
     print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")
-    withs = " ".join(f"--with {n}" for n in [*args.effects, *([d.after_name] if d.after_name else [])])
+    drifting = {t.name: t.density for t in d.drift if t.drifting}
+    withs = " ".join(f"--walk {n}={drifting[n]:.2g}" if n in drifting else f"--with {n}"
+                     for n in [*args.effects, *([d.after_name] if d.after_name else [])])
+    withs = " ".join([withs] + [f"--walk {n}={q:g}" for n, q in getattr(d.model, "walks", {}).items()]).strip()
     print(f"next: rvio2 run {args.dataset} --estimator filter {withs + ' ' if withs else ''}--out {args.out}_run")
     return 0

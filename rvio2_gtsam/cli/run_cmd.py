@@ -20,6 +20,9 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout, docs/conventions.md §4)")
     p.add_argument("--with", dest="effects", action="append", default=[], metavar="NAME",
                    help="add an effect to the model (repeatable; the list below)")
+    p.add_argument("--walk", action="append", default=[], metavar="NAME=DENSITY",
+                   help="hold an effect as a random walk of DENSITY [its unit/√s] instead of a constant (a drifting "
+                        "bias or clock; adds the effect if --with does not; repeatable; docs/effects.md)")
     p.add_argument("--calib", type=Path, metavar="CAMCHAIN", help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
     p.add_argument("--window", type=int, default=15, metavar="N", help="image steps in the window (default 15)")
@@ -50,8 +53,14 @@ def add_dataset_arguments(p) -> None:
 def load(args):
     """The data set (with a Kalibr calibration if given) and its model holding ``--with`` effects, with the
     noise levels of ``--pixel-noise``/``--imu-noise`` (measured where asked; ``args.noise_report`` says what)."""
+    from .simulate_cmd import parse_walk
+
     for name in args.effects:
         get_effect(name)  # UnknownEffect before any work
+    walks = dict(parse_walk(w, "--walk") for w in getattr(args, "walk", []))
+    for name, density in walks.items():
+        if not density > 0:
+            raise ValueError(f"--walk {name}={density}: the density must be > 0 (a constant effect is --with {name})")
     ds = read_dataset(args.dataset)
     if ds.camera_sensor is not None and ds.tracks is None:
         ds.tracks = tracks_from_images(ds, args.dataset)
@@ -72,6 +81,8 @@ def load(args):
         raise ValueError(f"--position-noise {noise}: must be positive")
     model = model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
                       position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None))
+    for name, density in walks.items():
+        model = model.with_walk(name, density)
     pixel = getattr(args, "pixel_noise", "auto")
     if pixel not in ("auto", "measure"):
         try:

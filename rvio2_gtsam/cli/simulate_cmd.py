@@ -50,6 +50,9 @@ def add_parser(sub) -> None:
     p.add_argument("--effect-walk", action="append", default=[], metavar="NAME=DENSITY",
                    help="make an effect drift: a random walk of DENSITY [its unit/√s] from its --effect value "
                         "(repeatable; so far the simulator drifts altimeter_bias)")
+    p.add_argument("--effect-drift", action="append", default=[], metavar="NAME=RATE",
+                   help="make an effect drift linearly: RATE [its unit/s] from its --effect value (a camera clock "
+                        "running 200 ppm fast: time_offset=2e-4; repeatable)")
     p.add_argument("--sensor", action="append", default=[], metavar="NAME",
                    help="simulate a plugin sensor besides IMU and camera: baro0 (altimeter), leica0 (position); repeatable")
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
@@ -70,25 +73,27 @@ def add_parser(sub) -> None:
                    help="N×N rays per pixel (anti-aliasing; default 2)")
 
 
-def parse_walk(text: str) -> tuple[str, float]:
-    """``NAME=DENSITY`` to ``(NAME, DENSITY)``; ValueError naming the problem."""
+def parse_walk(text: str, option: str = "--effect-walk", what: str = "DENSITY", unit: str = "/√s",
+               negative: bool = False) -> tuple[str, float]:
+    """``NAME=NUMBER`` to ``(NAME, NUMBER)``; ValueError naming the problem (``negative``: allowed)."""
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep:
-        raise ValueError(f"--effect-walk {text!r}: expected NAME=DENSITY")
+        raise ValueError(f"{option} {text!r}: expected NAME={what}")
     effect = get_effect(name)
     try:
-        density = float(value)
+        number = float(value)
     except ValueError:
-        raise ValueError(f"--effect-walk {text!r}: the density must be a number [{effect.units}/√s]") from None
-    if not (density >= 0 and density < float("inf")):
-        raise ValueError(f"--effect-walk {text!r}: the density must be finite and ≥ 0")
-    return name, density
+        raise ValueError(f"{option} {text!r}: the {what.lower()} must be a number [{effect.units}{unit}]") from None
+    if not (abs(number) < float("inf")) or (not negative and number < 0):
+        raise ValueError(f"{option} {text!r}: the {what.lower()} must be finite{'' if negative else ' and ≥ 0'}")
+    return name, number
 
 
 def run(args) -> int:
     effects = dict(parse_effect(e) for e in args.effect)
     walks = dict(parse_walk(w) for w in args.effect_walk)
+    drifts = dict(parse_walk(d, "--effect-drift", "RATE", "/s", negative=True) for d in args.effect_drift)
     from ..sensors import get_sensor
 
     sensors = tuple(get_sensor(s).name for s in args.sensor)  # UnknownSensor before any work
@@ -103,11 +108,12 @@ def run(args) -> int:
     config = SimConfig(trajectory=args.trajectory, duration=args.duration, seed=args.seed, effects=effects,
                        features=args.features, pixel_noise=args.pixel_noise,
                        distortion_model=args.distortion, progress=True, render=render,
-                       image_scale=args.image_scale, sensors=sensors, walks=walks)
+                       image_scale=args.image_scale, sensors=sensors, walks=walks, drifts=drifts)
     sim = simulate(config)
     write_simulation(sim, args.out)
     ds = sim.dataset
-    hidden = ', '.join([f'{k}={v}' for k, v in effects.items()] + [f'{k} drifting {v}/√s' for k, v in walks.items()]) or 'none'
+    hidden = ', '.join([f'{k}={v}' for k, v in effects.items()] + [f'{k} walking {v}/√s' for k, v in walks.items()]
+                       + [f'{k} drifting {v}/s' for k, v in drifts.items()]) or 'none'
     hidden += "".join(f"; {name}: {len(rec.measurements)} measurements" for name, rec in ds.aiding.items())
     if ds.tracks is None:
         w, h = ds.camera_sensor.resolution

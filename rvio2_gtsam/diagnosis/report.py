@@ -63,6 +63,7 @@ class Diagnosis:
     ate_after: float | None
     data: dict = field(default_factory=dict)  # data_summary(dataset): span, images, IMU samples, ...
     run: dict = field(default_factory=dict)  # estimator settings of the fits (window, init, options)
+    drift: list = field(default_factory=list)  # [drift.DriftTest]: constant or drifting, per held / added effect
 
     @property
     def model(self) -> Model:
@@ -90,6 +91,15 @@ def read_truth(dataset_root) -> dict | None:
         t = json.loads(p.read_text())
         return {k: np.asarray(v["value"], dtype=float) for k, v in t["effects"].items()}
     except (ValueError, KeyError, TypeError):
+        return None
+
+
+def read_variations(dataset_root) -> dict | None:
+    """truth.json's ``variations`` (the true values of drifting effects over time), or None."""
+    p = Path(dataset_root) / "truth.json"
+    try:
+        return json.loads(p.read_text()).get("variations") if p.is_file() else None
+    except (ValueError, AttributeError):
         return None
 
 
@@ -140,9 +150,11 @@ def data_summary(dataset) -> dict:
 
 
 def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
-             options: dict | None = None, truth: dict | None = None, progress: bool = False) -> Diagnosis:
+             options: dict | None = None, truth: dict | None = None, progress: bool = False,
+             drift: bool = True) -> Diagnosis:
     """Fit, test every candidate effect, pick the verdict's effect (the first recommended finding
-    that no other absorbs) as the "after"."""
+    that no other absorbs) as the "after"; with ``drift``, test that effect and every effect the model
+    holds as a constant for drift (diagnosis/drift.py)."""
     from ..estimator.run import ate_against_groundtruth
 
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress)
@@ -153,8 +165,16 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
     after = None if first is None else first.name
     a1 = None if after is None else ate_against_groundtruth(cand.refits[after].result, dataset)
     run = {"estimator": "filter", "window": int(window), "init": init, "workers": workers, "options": dict(options or {})}
+    drifts = []
+    if drift:
+        from .drift import drift_tests
+
+        items = [(n, "held", model, cand.base) for n in model.effects if n not in model.walks]
+        if after is not None:
+            items.append((after, "added", model.with_effect(after), cand.refits[after]))
+        drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
-                     None if a1 is None else float(a1.rmse_m), data_summary(dataset), run)
+                     None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts)
 
 
 def _f(x):
@@ -412,6 +432,14 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
             out["after"]["signature"] = signature(a, camera)
         if d.truth is not None and name in d.truth:
             out["after"]["truth"] = np.asarray(d.truth[name], dtype=float).reshape(-1).tolist()
+    out["drift_tests"] = [{"name": t.name, "held": t.held, "drifting": t.drifting, "density": _f(t.density),
+                           "units_per_sqrt_s": get_effect(t.name).units, "densities": [_f(q) for q in t.densities],
+                           "gains": [_f(g) for g in t.gains], "threshold": _f(t.threshold),
+                           "chi2_per_dof_constant": _f(t.constant_chi2_per_dof), "chi2_per_dof_walk": _f(t.walk_chi2_per_dof),
+                           "explanation": t.words} for t in d.drift]
+    if d.after is not None and any(t.drifting and t.name == d.after_name for t in d.drift):
+        q = next(t.density for t in d.drift if t.name == d.after_name)
+        out["after"]["drifting"] = {"density": q, "option": f"--walk {d.after_name}={q:.2g}"}
     out["headline"] = headline(d, out)
     if figures:
         out["figures"] = figures
@@ -650,6 +678,11 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
                      "±3σ (light) bands" + (", truth dashed" if d.truth and after in d.truth else "")
                      + "; the axis is scaled to the converged estimate and its band, the early part where σ is still "
                      "more than 4× its final value is shaded and clipped.") if after else "",
+        "drift": ("Constant or drifting? Each tested effect's estimate ±1σ over time, held as a constant (blue) and "
+                  "as the best random walk (orange)" + (", truth dashed" if read_variations(d.dataset_root) else "")
+                  + "; the title gives the walk's predictive gain (constant minus walk −2 log-likelihood of the "
+                  "innovations) against its threshold. A constant effect's walk wanders inside the constant's band; "
+                  "a drifting one leaves it (docs/effects.md)."),
         "residual_field": (f"Where in the image is the camera residual systematic? The mean residual ẑ − z per image "
                            f"cell (16 × 10; cells with fewer than 5 observations left out) for {fits}; arrows on one "
                            "scale, colour = the mean vector's length [px] (colour bar). A rotation-like field: "
@@ -853,6 +886,11 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
         + (f"; truth {esc(', '.join(f'{v:g}' for v in h['truth']))}" if "truth" in h else "")
         for h in js.get("held", []))
     held = held + "<br>" if held else ""
+    drift = "".join(f"<li><b>{esc(t['name'])}</b> ({'held by the model' if t['held'] == 'held' else 'the verdict' + chr(39) + 's effect'}): "
+                    f"{esc(t['explanation'])}</li>" for t in js.get("drift_tests", []))
+    drift = ("<h2>Constant or drifting?</h2><p>Each effect the model holds and the verdict's effect, refitted as a random "
+             "walk (docs/effects.md): drifting when a walk predicts the innovations better than the constant beyond the "
+             f"threshold (α = {ALPHA:g}, Bonferroni over the densities tried).</p><ul>{drift}</ul>") if drift else ""
     return f"""<!doctype html><html><head><meta charset='utf-8'><title>Diagnosis of {esc(name)}</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px;line-height:1.35}}
 table{{border-collapse:collapse;margin:6px 0}}td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px;vertical-align:top}}
@@ -886,7 +924,7 @@ value the test compares against{'; truth from truth.json next to the data set' i
 <table><tr><th>effect</th><th>parameter</th><th>unit</th><th>nominal</th><th>estimate ±1σ</th>{truth_head}
 <th>σ_post/σ_prior</th></tr>{_estimate_rows(js, has_truth)}</table>
 {('<p>Not tested (not applicable to this data set):</p><ul>' + skipped + '</ul>') if skipped else ''}
-{_before_after_html(js)}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
+{_before_after_html(js)}{drift}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
 
 
 def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
@@ -906,6 +944,10 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
         if d.after is not None:
             estimate_figure(d, tmp / "estimate.png")
             figs["estimate"] = "estimate.png"
+        if d.drift:
+            from .drift import drift_figure
+
+            figs["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), tmp / "drift.png")
         if camera is not None:  # camera-less: IMU + position
             row = dict(fits)
             for n in ("time_offset", "rolling_shutter"):
@@ -954,6 +996,8 @@ def summary_lines(js: dict) -> list[str]:
         stat = "–" if e["statistic"] is None else f"{e['statistic']:.3g}"
         lines.append(f"  {i:2d}. {name:26s} {stat:>9} {e['dof']:>3} {'–' if lp is None else f'{lp:.3g}':>9} "
                      f"{'–' if refit is None else f'{refit:.3g}':>12}  {est:36s} {e.get('status') or ''}")
+    for t in js.get("drift_tests", []):
+        lines.append(f"  drift: {t['explanation']}")
     if "after" in js:
         a = js["after"]
         unit = get_effect(a["added"]).units

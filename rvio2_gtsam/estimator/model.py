@@ -30,6 +30,10 @@ class Model:
     # (gyro, accel) factors by which imu_noise's white-noise densities were scaled from imu0/sensor.yaml
     # (model_for(imu_noise_scale=...); docs/results/real_mh01.md §4 measures them on EuRoC MH_01)
     imu_noise_scale: tuple[float, float] = (1.0, 1.0)
+    # held effects that drift: effect -> random-walk density [unit/√s] (docs/effects.md, drifting effects);
+    # both estimators add density² Δt to the effect's variance at every step, the smoother keeps one
+    # value per step tied by a random-walk factor
+    walks: dict = field(default_factory=dict)
 
     def with_effect(self, name: str, initial=None) -> "Model":
         """This model with effect ``name`` added as a variable (``UnknownEffect`` on a bad name)."""
@@ -42,6 +46,15 @@ class Model:
             values[name] = np.asarray(initial, dtype=float)
         ordered = tuple(n for n in EFFECT_NAMES if n in self.effects or n == name)
         return replace(self, effects=ordered, initial_values=values)
+
+    def with_walk(self, name: str, density: float) -> "Model":
+        """This model with effect ``name`` held as a random walk of ``density`` [unit/√s] (added as a
+        variable if it is not held yet); ValueError unless the density is finite and positive."""
+        density = float(density)
+        if not (np.isfinite(density) and density > 0):
+            raise ValueError(f"random-walk density of {name} must be finite and > 0, got {density}")
+        model = self.with_effect(name)
+        return replace(model, walks={**model.walks, name: density})
 
     def initial_effect_value(self, name: str) -> np.ndarray:
         """The starting value of an effect's parameters (its nominal value unless given)."""

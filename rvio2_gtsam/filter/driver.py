@@ -80,6 +80,10 @@ class RobocentricFilter:
     def augment(self, pre, k: int) -> None:
         raise NotImplementedError
 
+    def diffuse(self, columns: np.ndarray, variances: np.ndarray) -> None:
+        """A random-walk step of the state on ``columns``: ``x ← x + w``, ``w ~ N(0, diag(variances))``."""
+        raise NotImplementedError
+
     def update(self, linearize) -> None:
         raise NotImplementedError
 
@@ -140,6 +144,11 @@ class RobocentricFilter:
         pre = terms.preintegrate_step(st, model, self.ds, k)
         for part in self.parts:
             part.before_augment(k)
+        if model.walks:  # drifting effects: their variance grows by density² Δt over the interval
+            dt = (int(self.ds.images.t_ns[k]) - int(self.ds.images.t_ns[k - 1])) * 1e-9
+            cols = st.columns([("effect", n) for n in model.walks])
+            var = np.concatenate([np.full(get_effect(n).dim, model.walks[n] ** 2 * dt) for n in model.walks])
+            self.diffuse(cols, var)
         terms.append_prediction(st, pre, k)
         self.augment(pre, k)
         rows = [(part, r) for part in self.parts if (r := part.rows(k)) is not None]

@@ -197,6 +197,11 @@ class RobocentricEKF(RobocentricFilter):
         P[np.ix_(G, G)] = _sym(B_GG)
         self.P = P
 
+    def diffuse(self, columns: np.ndarray, variances: np.ndarray) -> None:
+        """``P[c, c] += diag(variances)``: a random-walk step of those states."""
+        c = np.asarray(columns, dtype=int)
+        self.P[c, c] += np.asarray(variances, dtype=self.dtype)
+
     def marginalize(self, columns: np.ndarray) -> None:
         keep = np.setdiff1d(np.arange(self.P.shape[0]), np.asarray(columns, dtype=int))
         self.P = np.ascontiguousarray(self.P[np.ix_(keep, keep)])

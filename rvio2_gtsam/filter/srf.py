@@ -97,6 +97,19 @@ class SquareRootFilter(RobocentricFilter):
         self.R[:, W] = self.R[:, W] - R_G @ V_w
         self.R[:, G] = R_G
 
+    def diffuse(self, columns: np.ndarray, variances: np.ndarray) -> None:
+        """``x' = x + E w``, ``w ~ N(0, W)``: ``‖R (x' − E w)‖² + ‖W^{-1/2} w‖²`` over ``[w, x']``, then
+        ``w`` marginalized (Lemma 2): ``qr([[−R E, R], [W^{-1/2}, 0]])`` keeps the ``x'`` block. The
+        mean is unchanged (the prior is centred on the estimate)."""
+        m = np.asarray(columns)
+        n, d = self.R.shape[1], len(m)
+        A = np.zeros((n + d, d + n), dtype=self.dtype)
+        A[:n, :d] = -self.R[:, m]
+        A[:n, d:] = self.R
+        A[n:, :d] = np.diag(1.0 / np.sqrt(np.asarray(variances, dtype=float)))
+        R, _ = triangularize(A)
+        self.R = R[d:, d:]
+
     def marginalize(self, columns: np.ndarray) -> None:
         """Lemma 2: reorder to ``[x_m, x_r]``, re-triangularize, keep ``R_rr``."""
         m = np.asarray(columns)

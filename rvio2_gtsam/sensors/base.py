@@ -71,7 +71,7 @@ class AidingSensor(Sensor):
     blocks: tuple[tuple[str, int, str], ...] = ()  # own state blocks: (name, dim, meaning)
     clock_offset: str | None = None  # the Calibration attribute of its clock offset (t_imu = t + offset)
     default_noise: float = 1.0  # σ per residual component [units] when sensor.yaml gives none
-    sim_defaults: dict = {}
+    drifting_in_simulator: tuple[str, ...] = ()  # effects its simulator can make drift (SimulatedRun.variation)
 
     # ---------------------------------------------------------------- data
     def read(self, folder: Path) -> SensorRecording:
@@ -83,7 +83,8 @@ class AidingSensor(Sensor):
 
     def simulate(self, truth, rng: np.random.Generator, **options) -> tuple[SensorRecording, dict]:
         """Measurements of a simulated run (``truth``: sim.sensors.SimulatedRun: trajectory, start
-        stamp, true calibration) and what is true about them beyond the effects (truth.json)."""
+        stamp, true calibration, drifting effects' variation) and what is true about them beyond the
+        effects (truth.json)."""
         raise NotImplementedError
 
     def configured_noise(self, config) -> float | None:

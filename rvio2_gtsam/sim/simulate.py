@@ -46,6 +46,7 @@ class SimConfig:
     image_scale: float = 1.0  # camera resolution and intrinsics × this (small images for tests)
     sensors: tuple[str, ...] = ()  # plugin sensors to simulate besides IMU and camera (names or folders: "baro0")
     walks: dict[str, float] = field(default_factory=dict)  # effect -> random-walk density [unit/√s] (drifting)
+    drifts: dict[str, float] = field(default_factory=dict)  # effect -> linear drift rate [unit/s] (e.g. a clock's ppm)
 
 
 @dataclass
@@ -62,6 +63,7 @@ class Simulation:
     t0_ns: int
     renderer: Renderer | None = None  # set when config.render: the images' source
     sensor_truth: dict = field(default_factory=dict)  # plugin sensor -> what its simulator reports (truth.json)
+    run: object = None  # sim.sensors.SimulatedRun: the truth the sensors measured (drifting effects' variation)
 
     def image(self, k: int) -> np.ndarray:
         """The rendered 8-bit image k (deterministic: its noise is seeded by (seed, k))."""
@@ -86,6 +88,7 @@ def simulate(config: SimConfig) -> Simulation:
     truth = apply_effects(nominal, hidden)
     traj = load_trajectory(config.trajectory, config.duration, nominal.R_IC)
     t0 = defaults.T0_NS
+    run = _simulated_run(config, traj, t0, truth)
 
     imu_sensor = defaults.euroc_imu_sensor()
     imu_sensor.rate_hz = config.imu_rate_hz
@@ -101,10 +104,16 @@ def simulate(config: SimConfig) -> Simulation:
     last = traj.duration - 0.05 - max(truth.t_d, 0.0) - max(truth.t_r, 0.0)
     cam_rel_ns = int(first * 1e9) + cam_step_ns * np.arange(int((last - first) * 1e9) // cam_step_ns + 1, dtype=np.int64)
     cam_t_ns = t0 + cam_rel_ns
+    if run.drifts("time_offset"):  # a drifting camera clock: image k is exposed at IMU time stamp_k + t_d + δ(t)
+        if config.render is not None:
+            raise ValueError("a drifting time_offset is simulated with feature tracks only (not with --images)")
+        cam_t_ns = cam_t_ns - np.round(run.variation("time_offset", cam_rel_ns * 1e-9)[:, 0] * 1e9).astype(np.int64)
+        if np.any(np.diff(cam_t_ns) <= 0):
+            raise ValueError("the drifting time_offset makes the image stamps non-increasing: lower its walk or drift")
 
     if config.render is not None:
         return _with_sensors(_rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns,
-                                       t0, rng))
+                                       t0, rng), run)
     landmarks = room_landmarks(traj.position(np.linspace(0, traj.duration, 200)), rng)
     camera = CameraSimulator(traj, truth, landmarks)
     tracker = KltLikeTracker(truth.camera.width, truth.camera.height, config.features,
@@ -131,26 +140,42 @@ def simulate(config: SimConfig) -> Simulation:
                       uv=np.concatenate(rows_uv)),
         groundtruth=gt,
     )
-    return _with_sensors(Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0))
+    return _with_sensors(Simulation(dataset, nominal, truth, traj, landmarks, landmark_of_feature, config, t0), run)
 
 
-def _with_sensors(sim: Simulation) -> Simulation:
-    """The plugin sensors of ``config.sensors`` added (each with its own random stream, so that adding
-    a sensor leaves the IMU and camera data unchanged)."""
+def _simulated_run(config: SimConfig, traj, t0: int, truth: Calibration):
+    """The truth the sensors measure, after checking the sensors and the drifting effects: each drifting
+    effect must be one the simulator can make drift (the camera's time_offset, or an effect of a
+    simulated plugin sensor that declares it in ``drifting_in_simulator``)."""
     from ..sensors import AIDING_SENSORS, AidingSensor, get_sensor
     from .sensors import SimulatedRun
 
-    cfg = sim.config
-    for name in cfg.walks:
-        get_effect(name)  # UnknownEffect on a bad name
-        if not np.isfinite(cfg.walks[name]) or cfg.walks[name] < 0:
-            raise ValueError(f"random-walk density of {name} must be ≥ 0, got {cfg.walks[name]}")
-    run = SimulatedRun(sim.trajectory, sim.t0_ns, sim.truth, dict(cfg.walks))
-    for i, name in enumerate(cfg.sensors):
-        sensor = get_sensor(name)  # UnknownSensor naming the known ones
+    sensors = [get_sensor(name) for name in config.sensors]  # UnknownSensor naming the known ones
+    for sensor, name in zip(sensors, config.sensors):
         if not isinstance(sensor, AidingSensor):
             raise ValueError(f"--sensor {name}: the camera is always simulated; the other sensors: "
                              + ", ".join(f"{s.name} ({s.folder})" for s in AIDING_SENSORS))
+    can_drift = {"time_offset"} | {e for s in sensors for e in s.drifting_in_simulator}
+    for kind, table in (("random-walk density", config.walks), ("drift rate", config.drifts)):
+        for name, value in table.items():
+            get_effect(name)  # UnknownEffect on a bad name
+            if not np.isfinite(value) or (kind.startswith("random") and value < 0):
+                raise ValueError(f"{kind} of {name} must be finite{' and ≥ 0' if kind.startswith('random') else ''}, got {value}")
+            if name not in can_drift:
+                raise ValueError(f"the simulator makes these effects drift: {', '.join(sorted(can_drift))} "
+                                 f"(with the sensors asked for), not {name}")
+    return SimulatedRun(traj, t0, truth, dict(config.walks), dict(config.drifts), config.seed)
+
+
+def _with_sensors(sim: Simulation, run) -> Simulation:
+    """The plugin sensors of ``config.sensors`` added (each with its own random stream, so that adding
+    a sensor leaves the IMU and camera data unchanged)."""
+    from ..sensors import get_sensor
+
+    cfg = sim.config
+    sim.run = run
+    for i, name in enumerate(cfg.sensors):
+        sensor = get_sensor(name)
         rec, info = sensor.simulate(run, np.random.default_rng([cfg.seed, 1000 + i]))
         sim.dataset.aiding[sensor.name] = rec
         sim.sensor_truth[sensor.name] = info
@@ -196,7 +221,8 @@ def truth_json(sim: Simulation) -> dict:
         value = e.value(sim.truth, sim.nominal)
         effects[name] = {"params": list(e.params), "units": e.units, "value": value.tolist(),
                          "nominal": e.nominal_value(sim.nominal).tolist(), "hidden": name in cfg.effects,
-                         **({"walk_density": float(cfg.walks[name])} if name in cfg.walks else {})}
+                         **({"walk_density": float(cfg.walks[name])} if name in cfg.walks else {}),
+                         **({"drift_rate": float(cfg.drifts[name])} if name in cfg.drifts else {})}
     s = ds.imu_sensor
     return {
         "generator": f"rvio2-gtsam {__version__} simulate",
@@ -205,6 +231,8 @@ def truth_json(sim: Simulation) -> dict:
         "hidden_effects": {k: np.atleast_1d(v).astype(float).tolist() for k, v in cfg.effects.items()},
         "effects": effects,
         "walks": {k: float(v) for k, v in cfg.walks.items()},  # effect -> random-walk density [unit/√s]
+        "drifts": {k: float(v) for k, v in cfg.drifts.items()},  # effect -> linear drift rate [unit/s]
+        "variations": _variations(sim),  # drifting effects: their true value at 10 Hz
         "sensors": sim.sensor_truth,
         "calibration": _calibration_json(sim.truth),
         "nominal_calibration": _calibration_json(sim.nominal),
@@ -225,6 +253,18 @@ def truth_json(sim: Simulation) -> dict:
         "landmarks_G": sim.landmarks.tolist(),
         "landmark_of_feature": {str(k): v for k, v in sim.landmark_of_feature.items()},
     }
+
+
+def _variations(sim: Simulation) -> dict:
+    """``{effect: {"t_s", "value"}}``: the true value of each drifting effect every 0.1 s since t0."""
+    out = {}
+    names = set(sim.config.walks) | set(sim.config.drifts)
+    t = np.arange(0.0, sim.trajectory.duration, 0.1)
+    for name in sorted(names):
+        e = get_effect(name)
+        value = e.value(sim.truth, sim.nominal)[None, :] + sim.run.variation(name, t)
+        out[name] = {"t_s": np.round(t, 6).tolist(), "value": value.tolist()}
+    return out
 
 
 def write_simulation(sim: Simulation, out_dir: Path) -> None:

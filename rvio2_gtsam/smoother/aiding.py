@@ -52,7 +52,7 @@ class AidingSmootherPart:
                 return self.sensor.residual(meas, imu, x, self.setup, calib, effects, jacobians=want)
 
             factor = gf.term_factor(names, [step_keys[n] for n in names], [gf.ROT] + [gf.VEC] * (len(names) - 1),
-                                    effects, [K.effect(e) for e in effects], model.calibration, noise, residual)
+                                    effects, [self.oracle.effect_key(e, k) for e in effects], model.calibration, noise, residual)
             self.oracle._add(graph, self.name, factor)
 
     def record(self, est) -> dict:

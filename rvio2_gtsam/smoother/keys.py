@@ -16,6 +16,7 @@ def p_G(k): return gtsam.symbol("x", k)  # position of G in R_k
 def g(k): return gtsam.symbol("g", k)  # gravity in R_k
 def lam(j): return gtsam.symbol("l", j)  # inverse-depth landmark
 def effect(name): return gtsam.symbol("e", EFFECT_NAMES.index(name))  # an effect's parameter block
+def effect_at(name, k): return gtsam.symbol("d", (EFFECT_NAMES.index(name) << 32) + k)  # a drifting effect at step k
 
 
 def sensor_blocks() -> list[tuple[str, str, int]]:

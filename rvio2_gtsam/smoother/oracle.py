@@ -60,8 +60,13 @@ class OracleSmoother:
         self.part_of = {p.name: p for p in self.parts}
 
     # ------------------------------------------------------------------ helpers
-    def _effect_values(self, est: gtsam.Values) -> dict[str, np.ndarray]:
-        return {n: est.atVector(K.effect(n)) for n in self.model.effects}
+    def effect_key(self, name: str, k: int) -> int:
+        """The key of effect ``name`` for the terms of step k: one key for a constant effect, one per
+        step for a drifting one (``Model.walks``: tied by a random-walk factor)."""
+        return K.effect_at(name, k) if name in self.model.walks else K.effect(name)
+
+    def _effect_values(self, est: gtsam.Values, k: int) -> dict[str, np.ndarray]:
+        return {n: est.atVector(self.effect_key(n, k)) for n in self.model.effects}
 
     def _time(self, k: int) -> float:
         return (self.ds.images.t_ns[k] - self.ds.images.t_ns[self.k0]) * 1e-9
@@ -84,7 +89,7 @@ class OracleSmoother:
                   (K.g(k), gf.VEC, init.g_R0, s["g"]), (K.v(k), gf.VEC, init.v_I0, s["v"]),
                   (K.b_g(k), gf.VEC, init.b_g, s["b_g"]), (K.b_a(k), gf.VEC, init.b_a, s["b_a"])]
         for name in self.model.effects:
-            blocks.append((K.effect(name), gf.VEC, self.model.initial_effect_value(name), get_effect(name).prior_sigma))
+            blocks.append((self.effect_key(name, k), gf.VEC, self.model.initial_effect_value(name), get_effect(name).prior_sigma))
         for part in self.parts:  # the sensors' own blocks and their priors (e.g. T_WG)
             part.start(init, calib, graph, values, stamps)
         for key, kind, mean, sigma in blocks:
@@ -102,7 +107,7 @@ class OracleSmoother:
     def _step(self, k: int, est: gtsam.Values):
         ds, model = self.ds, self.model
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        eff = self._effect_values(est)
+        eff = self._effect_values(est, k - 1)
         calib = model.calibration(eff)
         b_g0, b_a0 = est.atVector(K.b_g(k - 1)), est.atVector(K.b_a(k - 1))
         pre = preintegrate(ds.imu.t_ns, ds.imu.gyro, ds.imu.accel, int(ds.images.t_ns[k - 1]),
@@ -120,7 +125,7 @@ class OracleSmoother:
             stamps[key] = t
         imu_keys = {"g": K.g(k - 1), "v0": K.v(k - 1), "b_g0": K.b_g(k - 1), "b_a0": K.b_a(k - 1),
                     "R_rel": K.R_rel(k), "p_rel": K.p_rel(k), "v1": K.v(k), "b_g1": K.b_g(k), "b_a1": K.b_a(k)}
-        imu_eff = {n: K.effect(n) for n in model.effects_of(IMU_EFFECTS)}
+        imu_eff = {n: self.effect_key(n, k) for n in model.effects_of(IMU_EFFECTS)}
         self._add(graph, "imu", gf.imu_factor(pre, imu_keys, imu_eff))
         self._add(graph, "composition", gf.composition_factor((K.R_G(k - 1), K.p_G(k - 1), K.g(k - 1)),
                                                               (K.R_rel(k), K.p_rel(k)), (K.R_G(k), K.p_G(k), K.g(k)),
@@ -130,8 +135,15 @@ class OracleSmoother:
 
             self._add(graph, "zero_velocity", gf.diagonal_prior([K.v(k)], [gf.VEC], [np.zeros(3)], [ZERO_VELOCITY_SIGMA]))
             self.zero_velocity_steps += 1
-        for key in (K.effect(n) for n in model.effects):
-            stamps[key] = t  # calibration never leaves the window
+        for n in model.effects:
+            if n in model.walks:  # a drifting effect: a new value per step, x_k = x_{k-1} + w, w ~ N(0, q² Δt)
+                key0, key1 = K.effect_at(n, k - 1), K.effect_at(n, k)
+                values.insert(key1, np.asarray(eff[n], dtype=float))
+                stamps[key1] = t
+                sigma = model.walks[n] * np.sqrt(pre.dt)
+                self._add(graph, "random_walk", gf.random_walk_factor(key0, key1, get_effect(n).dim, sigma))
+            else:
+                stamps[K.effect(n)] = t  # a constant calibration never leaves the window
         merged = gtsam.Values(est)  # the sensors' terms see the new step's values too
         merged.insert(values)
         for part in self.parts:
@@ -171,8 +183,8 @@ class OracleSmoother:
         cov_GI = pose_covariance_in_G(R_G, p_G, cov)
         eff, sig = {}, {}
         for n in self.model.effects:
-            eff[n] = est.atVector(K.effect(n))
-            sig[n] = np.sqrt(np.diag(marg.marginal(K.effect(n))))
+            eff[n] = est.atVector(self.effect_key(n, k))
+            sig[n] = np.sqrt(np.diag(marg.marginal(self.effect_key(n, k))))
         self.qr_marginal_steps += int(marg.used_fallback)
         t_d = self.model.calibration(eff).t_d
         return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G, p=-R_G @ p_G,
@@ -248,7 +260,12 @@ def _chi2(terms, keys, k0, model):
         ch, idx = chr(sym.chr()), sym.index()
         if ch in ("g", "o", "x") and idx > k0:  # the global state after k0 is fixed by composition
             continue
-        n_var += get_effect(EFFECT_NAMES[idx]).dim if ch == "e" else K.sensor_blocks()[idx][2] if ch == "y" else 3
+        if ch == "e":
+            n_var += get_effect(EFFECT_NAMES[idx]).dim
+        elif ch == "d":  # a drifting effect's value at one step
+            n_var += get_effect(EFFECT_NAMES[idx >> 32]).dim
+        else:
+            n_var += K.sensor_blocks()[idx][2] if ch == "y" else 3
     return total, sum(d for _, _, d in terms) - n_var, by
 
 

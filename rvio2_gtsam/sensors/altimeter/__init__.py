@@ -45,16 +45,18 @@ class Altimeter(AidingSensor):
         write_heights(Path(folder) / "data.csv", rec.measurements)
         write_config(Path(folder) / "sensor.yaml", rec.config)
 
-    def simulate(self, truth, rng, rate_hz: float | None = None, noise: float | None = None, **walks):
+    drifting_in_simulator = ("altimeter_bias",)  # its simulator applies a drifting bias (sim.sensors.SimulatedRun)
+
+    def simulate(self, truth, rng, rate_hz: float | None = None, noise: float | None = None):
         from factors.altimeter_term import altimeter_bias
 
         from .io import AltimeterConfig
         from .sim import NOISE_M, RATE_HZ, heights
 
         rate_hz, noise = rate_hz or RATE_HZ, noise or NOISE_M
-        walk = truth.walk("altimeter_bias", rate_hz, rng)
+        variation = (lambda t: truth.variation("altimeter_bias", t)) if truth.drifts("altimeter_bias") else None
         meas = heights(truth.trajectory, truth.t0_ns, altimeter_bias(truth.calibration), rng, rate_hz, noise,
-                       bias_walk=None if walk is None else walk[:, 0])
+                       bias_variation=variation)
         return SensorRecording(AltimeterConfig(height_noise=noise), meas), {"noise": noise, "rate_hz": rate_hz}
 
     def configured_noise(self, config):

@@ -48,9 +48,9 @@ class CameraSmootherPart:
                                                  int(ds.images.t_ns[k]), calib, est.atVector(K.b_g(k - 1)),
                                                  est.atVector(K.b_a(k - 1)))
         for track in self.schedule.get(k, []):
-            self._add_landmark(track, est, calib, graph, values, stamps, t)
+            self._add_landmark(track, k, est, calib, graph, values, stamps, t)
 
-    def _add_landmark(self, track, est, calib, graph, values, stamps, t):
+    def _add_landmark(self, track, k, est, calib, graph, values, stamps, t):
         model = self.oracle.model
         if len(track.images) < 2:
             self.skipped["single_observation"] += 1
@@ -91,7 +91,7 @@ class CameraSmootherPart:
         values.insert(K.lam(j), np.asarray(lam, dtype=float))
         stamps[K.lam(j)] = t
         rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in chain[1:]]
-        cam_eff = {n: K.effect(n) for n in model.effects_of(CAMERA_EFFECTS)}
+        cam_eff = {n: self.oracle.effect_key(n, k) for n in model.effects_of(CAMERA_EFFECTS)}
         huber_k = float(np.sqrt(chi2_dist.ppf(ROBUST_GATE, max(2 * len(idx) - 3, 1)))) if ROBUST_LOSS else None
         self.oracle._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model,
                                                            row_rotations=rows, huber_k=huber_k))

@@ -1,0 +1,155 @@
+"""Constant or drifting? The diagnosis's test of an effect the model holds as a constant
+(docs/effects.md, drifting effects; docs/diagnosis.md).
+
+For an effect held as a constant in a fit ``C`` (the verdict's refit, or the base fit for an effect
+the model holds), refit the same model with the effect as a random walk of density ``q``
+(``Model.with_walk``) for the densities of :func:`test_densities`, and compare the fits' predictive
+log-likelihoods (the prediction-error decomposition over the innovations both fits produced,
+:func:`effect_tests.predictive_gains`, robustly capped): both are marginal likelihoods of the same
+data with the effect integrated over the same prior, differing only in the walk's density, so the
+gain ``G = (−2 log L)_C − (−2 log L)_W`` is a likelihood-ratio statistic of one hyper-parameter at
+the boundary (``q = 0``): under a constant effect ``P(G > c) = ½ P(χ²₁ > c)``. The effect drifts
+when the best density's gain exceeds ``c = χ²₁ quantile at 1 − 2α/n`` (``n`` densities, Bonferroni).
+
+The densities are scaled to what the data can tell: ``q = f σ_C / √T`` with ``σ_C`` the constant
+fit's posterior σ (mean over the components), ``T`` the fit's duration and ``f`` in
+``DENSITY_FACTORS``: walks whose spread over the run is 10 and 100 times the constant's σ.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..estimator.model import Model
+from .effect_tests import ALPHA, predictive_gains, run_fits
+from .recording import FitRecord
+
+DENSITY_FACTORS = (10.0, 100.0)  # the walk's spread over the run, in units of the constant fit's σ
+
+
+@dataclass
+class DriftTest:
+    """One effect tested for drift: ``drifting`` when a walk of ``density`` predicts the data
+    better than the constant by ``gain`` > ``threshold``."""
+
+    name: str
+    held: str  # "held" (the model holds it) or "added" (the verdict's effect)
+    densities: list
+    gains: list  # per density (NaN: the walk fit failed)
+    threshold: float
+    drifting: bool
+    density: float | None  # the best density (when drifting)
+    constant: dict = field(default_factory=dict)  # t_s, estimate, sigma per step of the constant fit
+    walk: dict = field(default_factory=dict)  # the same of the best walk fit
+    constant_chi2_per_dof: float = float("nan")
+    walk_chi2_per_dof: float = float("nan")
+
+    @property
+    def words(self) -> str:
+        best = int(np.nanargmax(self.gains)) if np.any(np.isfinite(self.gains)) else None
+        if best is None:
+            return f"{self.name}: the random-walk refits failed; constant assumed"
+        g, q = self.gains[best], self.densities[best]
+        if self.drifting:
+            return (f"{self.name} drifts: a random walk of {q:.2g} per √s predicts the data better than a constant "
+                    f"(−2 log-likelihood lower by {g:.1f} > {self.threshold:.1f}); hold it with --walk {self.name}={q:.2g}")
+        return (f"{self.name} is constant: no random walk predicts the data better (best gain {g:.1f} ≤ "
+                f"{self.threshold:.1f}, at {q:.2g} per √s)")
+
+
+def test_densities(fit_c: FitRecord, name: str) -> list[float]:
+    """The walk densities tried (module docstring)."""
+    res = fit_c.result
+    sigma = float(np.mean(np.asarray(res.effect_sigmas[name][-1], dtype=float)))
+    T = max((int(res.t_ns[-1]) - int(res.t_ns[0])) * 1e-9, 1e-3)
+    return [float(f * sigma / np.sqrt(T)) for f in DENSITY_FACTORS]
+
+
+def drift_threshold(n_densities: int, alpha: float = ALPHA) -> float:
+    """``c`` with ``½ P(χ²₁ > c) = α / n``: the boundary mixture's quantile, Bonferroni over the densities."""
+    return float(chi2.isf(2.0 * alpha / n_densities, 1))
+
+
+def _series(fit: FitRecord, name: str, t0_ns: int) -> dict:
+    res = fit.result
+    return {"t_s": ((res.t_ns - t0_ns) * 1e-9).tolist(), "estimate": np.asarray(res.effects[name]).tolist(),
+            "sigma": np.asarray(res.effect_sigmas[name]).tolist()}
+
+
+def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window: int, init: str,
+                workers: int | None = None, options: dict | None = None, progress: bool = False) -> list[DriftTest]:
+    """``items``: ``(effect, "held"|"added", the constant fit's model, the constant fit)``; all walk
+    refits of all items run together on ``workers`` processes."""
+    plans = [(name, held, model, fit_c, test_densities(fit_c, name)) for name, held, model, fit_c in items]
+    models = [model.with_walk(name, q) for name, _, model, _, qs in plans for q in qs]
+    fits = run_fits(dataset, models, window, init, workers, options, progress=progress) if models else []
+    out, i = [], 0
+    t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
+    for name, held, model, fit_c, qs in plans:
+        walks = fits[i:i + len(qs)]
+        i += len(qs)
+        gains = []
+        for w in walks:
+            if isinstance(w, FitRecord):
+                gain, _ = predictive_gains(fit_c, w)
+                gains.append(float(gain))
+            else:
+                gains.append(float("nan"))
+        c = drift_threshold(len(qs))
+        finite = [g for g in gains if np.isfinite(g)]
+        best = int(np.nanargmax(gains)) if finite else None
+        drifting = bool(best is not None and gains[best] > c)
+        t = DriftTest(name, held, qs, gains, c, drifting, qs[best] if drifting else None,
+                      constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated)
+        if best is not None:
+            t.walk = _series(walks[best], name, t0)
+            t.walk_chi2_per_dof = walks[best].chi2_per_dof_ungated
+        out.append(t)
+    return out
+
+
+def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) -> str:
+    """``drift.png``: per tested effect (first component), the constant fit's estimate ±1σ over time
+    and the best random-walk fit's, with the truth when truth.json has it."""
+    from pathlib import Path
+
+    from factors.effects import get_effect
+
+    from .figures import pyplot, save_figure
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(tests), figsize=(6.5 * len(tests), 3.8), squeeze=False)
+    for ax, t in zip(axes[0], tests):
+        unit = get_effect(t.name).units
+        lo, hi = [], []  # the axis: the converged part (σ within 4× its final value), as in estimate.png
+        for series, label, col in ((t.constant, "held constant", "C0"), (t.walk, "held as a random walk", "C1")):
+            if not series:
+                continue
+            ts = np.asarray(series["t_s"])
+            v = np.asarray(series["estimate"])[:, 0]
+            s = np.asarray(series["sigma"])[:, 0]
+            ax.plot(ts, v, color=col, lw=1.0, label=label)
+            ax.fill_between(ts, v - s, v + s, color=col, alpha=0.2, lw=0)
+            ok = s <= 4.0 * np.max(s[-max(1, len(s) // 10):])
+            lo.append(np.min((v - s)[ok]))
+            hi.append(np.max((v + s)[ok]))
+        tv = (truth_variations or {}).get(t.name)
+        if tv:
+            ax.plot(tv["t_s"], np.asarray(tv["value"])[:, 0], "k--", lw=0.8, label="truth")
+            lo.append(np.min(np.asarray(tv["value"])[:, 0]))
+            hi.append(np.max(np.asarray(tv["value"])[:, 0]))
+        if lo:
+            pad = 0.1 * (max(hi) - min(lo)) + 1e-12
+            ax.set_ylim(min(lo) - pad, max(hi) + pad)
+        ax.set_xlabel("time since the first IMU sample [s]")
+        ax.set_ylabel(f"{t.name} [{unit}]" if unit else t.name)
+        verdict = "drifts" if t.drifting else "constant"
+        best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
+        ax.set_title(f"{t.name}: {verdict} (gain {best:.1f}, threshold {t.threshold:.1f})", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Constant or drifting? Estimate ±1σ over time, held constant and as a random walk", fontsize=10)
+    save_figure(fig, path)
+    return Path(path).name

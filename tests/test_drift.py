@@ -1,0 +1,133 @@
+"""Drifting effects (issue 14 item 3): an effect held as a random walk in both filters and the
+smoother, simulated drifting (random walk or linear, e.g. a 200 ppm camera clock), and the
+diagnosis's test that tells a drifting effect from a constant one (diagnosis/drift.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import simulated
+
+from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.estimator.run import run_estimator
+
+
+def test_square_root_diffusion_equals_the_covariance_form():
+    """SRF.diffuse (augment with x' = x + w, marginalize x) gives (RᵀR)⁻¹ + W on the columns, exactly."""
+    from rvio2_gtsam.filter.srf import SquareRootFilter
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(12, 9))
+    f = SquareRootFilter.__new__(SquareRootFilter)
+    f.dtype = np.dtype(float)
+    f.R = np.linalg.qr(A, mode="r")
+    P = np.linalg.inv(f.R.T @ f.R)
+    cols, var = np.array([2, 5, 6]), np.array([0.3, 0.01, 2.0])
+    f.diffuse(cols, var)
+    expect = P.copy()
+    expect[cols, cols] += var
+    assert np.allclose(f.covariance(np.arange(9)), expect, rtol=1e-10, atol=1e-12)
+    assert np.allclose(np.tril(f.R, -1), 0.0)
+
+
+def test_model_with_walk_holds_the_effect_and_rejects_bad_densities():
+    ds = simulated(duration=4.0, seed=1, features=30).dataset
+    m = model_for(ds).with_walk("time_offset", 1e-3)
+    assert m.effects == ("time_offset",) and m.walks == {"time_offset": 1e-3}
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="random-walk density"):
+            model_for(ds).with_walk("time_offset", bad)
+
+
+def test_simulated_clock_drift_shifts_the_image_stamps_by_the_drift():
+    """A camera clock 200 ppm fast: image k, exposed at IMU time τ_k + t_d (τ_k the stamp without drift),
+    is stamped τ_k − 2e-4 (τ_k − t0): the stamps run slow against the IMU by the drift, in numbers."""
+    base = simulated(duration=6.0, seed=3, features=30, effects={"time_offset": [0.004]})
+    drift = simulated(duration=6.0, seed=3, features=30, effects={"time_offset": [0.004]}, drifts={"time_offset": 2e-4})
+    t0 = base.t0_ns
+    lag = (base.dataset.images.t_ns - drift.dataset.images.t_ns) * 1e-9
+    expect = 2e-4 * (base.dataset.images.t_ns - t0) * 1e-9
+    assert np.max(np.abs(lag - expect)) < 1e-9 and lag[-1] > 1e-3
+    assert np.array_equal(base.dataset.tracks.uv, drift.dataset.tracks.uv)  # same pixels, new stamps
+
+
+def test_simulated_walk_has_the_density_asked_for():
+    """The random walk's increments over 0.1 s: variance q² × 0.1 (one realization per effect and seed)."""
+    from rvio2_gtsam.sim.sensors import SimulatedRun
+    from rvio2_gtsam.sim.trajectory import builtin_trajectory
+
+    run = SimulatedRun(builtin_trajectory("handheld", 600.0, np.eye(3)), 0, None, {"altimeter_bias": 0.05}, {}, seed=4)
+    t = np.arange(0.0, 590.0, 0.1)
+    v = run.variation("altimeter_bias", t)[:, 0]
+    assert v[0] == 0.0 and np.allclose(run.variation("altimeter_bias", t)[:, 0], v)
+    ratio = np.var(np.diff(v)) / (0.05**2 * 0.1)
+    assert 0.93 < ratio < 1.07, ratio  # 5900 increments: ±4 % at 2σ
+    assert run.variation("time_offset", t) is None
+
+
+@pytest.fixture(scope="module")
+def walking_bias():
+    """5 s with an altimeter whose bias walks at 0.15 m/√s (and starts at 0.5 m)."""
+    return simulated(duration=5.0, seed=2, features=60, sensors=("baro0",), effects={"altimeter_bias": [0.5]},
+                     walks={"altimeter_bias": 0.15})
+
+
+def test_walk_held_by_filter_ekf_and_smoother_tracks_the_drift(walking_bias):
+    """Held as a walk of the true density, every estimator follows the bias to within 3σ at the end,
+    the three agree, and the constant model fits the heights worse."""
+    sim = walking_bias
+    ds = sim.dataset
+    truth_end = 0.5 + sim.run.variation("altimeter_bias", [(ds.images.t_ns[-1] - sim.t0_ns) * 1e-9])[0, 0]
+    model = model_for(ds).with_walk("altimeter_bias", 0.15)
+    out = {}
+    for name in ("filter", "ekf", "smoother"):
+        res = run_estimator(name, ds, model)
+        b, s = res.effects["altimeter_bias"][-1, 0], res.effect_sigmas["altimeter_bias"][-1, 0]
+        assert abs(b - truth_end) < 3 * s, (name, b, s, truth_end)
+        out[name] = (b, s, res.chi2_by_term["altimeter"])
+    (bf, sf, _), (be, se, _), (bs, ss, _) = out["filter"], out["ekf"], out["smoother"]
+    assert abs(bf - be) < 1e-6 and abs(sf / se - 1) < 1e-6, out  # same algebra in two forms
+    assert abs(bf - bs) < 0.5 * sf and abs(sf / ss - 1) < 0.15, out
+    const = run_estimator("filter", ds, model_for(ds, ["altimeter_bias"]))
+    c_walk, d_walk = out["filter"][2]
+    c_const, d_const = const.chi2_by_term["altimeter"]
+    assert c_const / d_const > 1.3 * c_walk / d_walk, (c_const / d_const, c_walk / d_walk)
+
+
+def test_drift_test_tells_a_drifting_bias_from_a_constant_one(walking_bias):
+    """diagnosis/drift.py on the verdict's refit: the walking bias drifts, a constant bias does not."""
+    from rvio2_gtsam.diagnosis.drift import drift_tests
+    from rvio2_gtsam.diagnosis.recording import fit
+
+    constant = simulated(duration=5.0, seed=2, features=60, sensors=("baro0",), effects={"altimeter_bias": [0.5]})
+    verdicts = {}
+    for label, sim in (("walking", walking_bias), ("constant", constant)):
+        ds = sim.dataset
+        model = model_for(ds, ["altimeter_bias"])
+        (t,) = drift_tests(ds, [("altimeter_bias", "added", model, fit(ds, model))], window=15, init="rest", workers=2)
+        verdicts[label] = t
+    w, c = verdicts["walking"], verdicts["constant"]
+    assert w.drifting and max(w.gains) > w.threshold and "--walk altimeter_bias=" in w.words, w.words
+    assert not c.drifting and max(c.gains) < c.threshold and "constant" in c.words, c.words
+
+
+@pytest.mark.slow
+def test_diagnosis_tells_a_200_ppm_clock_drift_from_a_constant_offset(tmp_path):
+    """rvio2 diagnose with time_offset held: a camera clock drifting 200 ppm is reported drifting,
+    a constant 5 ms offset constant (10 s handheld each)."""
+    import json
+
+    from conftest import rvio2
+
+    out = {}
+    for label, extra in (("drift", ["--effect-drift", "time_offset=2e-4"]), ("constant", [])):
+        ds = tmp_path / label
+        assert rvio2("simulate", "--out", ds, "--duration", "10", "--seed", "1", "--effect", "time_offset=0.005",
+                     *extra).returncode == 0
+        r = rvio2("diagnose", ds, "--with", "time_offset", "--out", tmp_path / f"{label}_diag")
+        assert r.returncode == 0, r.stderr
+        out[label] = json.loads((tmp_path / f"{label}_diag" / "diagnosis.json").read_text())
+    (d,) = [t for t in out["drift"]["drift_tests"] if t["name"] == "time_offset"]
+    (c,) = [t for t in out["constant"]["drift_tests"] if t["name"] == "time_offset"]
+    assert d["drifting"] and not c["drifting"], (d, c)
+    assert "drift.png" in out["drift"]["figures"].values()
