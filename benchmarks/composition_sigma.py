@@ -5,7 +5,8 @@
 The smoother keeps the global state of every step as variables tied by the composition factor
 (R-VIO2 eq. 47–48) with a tiny σ: an equality "up to" σ. This runs the same simulated data with the
 σ of the default, 100× and 1000× tighter and 10× looser, with GTSAM's default linear solver (Cholesky)
-and with QR (``LevenbergMarquardtParams.setLinearSolverType("MULTIFRONTAL_QR")``), and reports the
+and with QR in both LM (``MULTIFRONTAL_QR``) and the marginalization (``EliminateQR``, the smoother's
+default since issue 14: smoother/fixed_lag.py), and reports the
 ATE, χ²/dof, the largest position difference to the default run, and how often the marginals fell back
 to QR (smoother/marginals.py).
 """
@@ -20,7 +21,7 @@ import numpy as np
 SIGMAS = [(1e-5, 1e-5, 1e-4), (1e-7, 1e-7, 1e-6), (1e-8, 1e-8, 1e-7), (1e-4, 1e-4, 1e-3)]
 
 
-def run(duration: float, solver: str, sigma) -> dict:
+def run(duration: float, qr: bool, sigma) -> dict:
     import rvio2_gtsam.smoother.oracle as O
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import ate_against_groundtruth
@@ -30,8 +31,7 @@ def run(duration: float, solver: str, sigma) -> dict:
     saved = O.COMPOSITION_SIGMA
     O.COMPOSITION_SIGMA = sigma
     try:
-        sm = O.OracleSmoother(ds, model_for(ds), window=15, init="groundtruth")
-        sm.smoother.params.setLinearSolverType(solver)
+        sm = O.OracleSmoother(ds, model_for(ds), window=15, init="groundtruth", qr=qr)
         t0 = time.perf_counter()
         r = sm.run()
         dt = time.perf_counter() - t0
@@ -51,10 +51,11 @@ def main(argv=None) -> int:
              f"{args.duration:g} s (1.5 s of rest), 60 features, seed 1, window 15, start from the truth.", "",
              "| solver | σ (rad, m, m/s²) | ATE m | χ²/dof | max \\|Δp\\| to the default m | marginals by QR (steps) | s |",
              "|---|---|---:|---:|---:|---:|---:|"]
-    for solver in ("MULTIFRONTAL_CHOLESKY", "MULTIFRONTAL_QR"):
+    for qr in (False, True):
+        solver = "QR (LM and marginalization)" if qr else "Cholesky (GTSAM's default)"
         ref = None
         for s in SIGMAS:
-            r = run(args.duration, solver, s)
+            r = run(args.duration, qr, s)
             ref = ref if ref is not None else r["result"]
             d = float(np.abs(r["result"].p_G_I - ref.p_G_I).max())
             lines.append(f"| {solver} | {s[0]:g}, {s[1]:g}, {s[2]:g} | {r['ate']:.4f} | {r['result'].chi2_per_dof:.3f} | "

@@ -53,6 +53,13 @@ def run(args) -> int:
             except DataError as err:
                 raise DataError(mav0_folder(args.dataset) / "cam0" / "tracks.csv",
                                 f"file not found, and no images to track ({err})") from None
+    from ..sensors import get_sensor
+
+    for name, rec in ds.aiding.items():  # the plugin sensors (rvio2_gtsam/sensors)
+        sensor = get_sensor(name)
+        noise = sensor.configured_noise(rec.config)
+        print(f"  {sensor.folder} ({name}) {len(rec.measurements)} measurements, {_span(rec.measurements.t_ns)}, "
+              + (f"σ={noise:g} {sensor.units}" if noise is not None else f"σ not declared (default {sensor.default_noise:g} {sensor.units})"))
     if ds.groundtruth is not None:
         print(f"  ground truth {len(ds.groundtruth)} poses, {_span(ds.groundtruth.t_ns)}")
     return 0

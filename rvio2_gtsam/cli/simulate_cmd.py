@@ -18,6 +18,7 @@ from factors.effects import get_effect
 from ..sim.render import RenderParams
 from ..sim.simulate import SimConfig, simulate, write_simulation
 from ..sim.trajectory import MOTIONS
+from ..sensors import AIDING_SENSORS
 from .help import HelpFormatter, effects_help, plain
 
 
@@ -49,12 +50,14 @@ def add_parser(sub) -> None:
                    help="hide an effect (repeatable; NAME and value counts below)")
     p.add_argument("--effect-walk", action="append", default=[], metavar="NAME=DENSITY",
                    help="make an effect drift: a random walk of DENSITY [its unit/√s] from its --effect value "
-                        "(repeatable; so far the simulator drifts altimeter_bias)")
+                        "(repeatable; the simulator drifts time_offset and the effects of the --sensor plugins that "
+                        "declare it, e.g. altimeter_bias)")
     p.add_argument("--effect-drift", action="append", default=[], metavar="NAME=RATE",
                    help="make an effect drift linearly: RATE [its unit/s] from its --effect value (a camera clock "
                         "running 200 ppm fast: time_offset=2e-4; repeatable)")
     p.add_argument("--sensor", action="append", default=[], metavar="NAME",
-                   help="simulate a plugin sensor besides IMU and camera: baro0 (altimeter), leica0 (position); repeatable")
+                   help="simulate a plugin sensor besides IMU and camera, by folder or name: "
+                        + ", ".join(f"{s.folder} ({s.name})" for s in AIDING_SENSORS) + "; repeatable")
     p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
     p.add_argument("--pixel-noise", type=float, default=1.0, help="σ of each pixel coordinate [px]")
     p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"])

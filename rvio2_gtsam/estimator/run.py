@@ -54,8 +54,12 @@ def _ate_in_G(result: EstimatorResult, dataset: Dataset):
 def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None = None) -> dict:
     """``summary.json`` of CONVENTIONS §6, plus ``dof``, ``chi2_by_term``, ``skipped``, ``steps``,
     ``residual_rms`` (per term, in its units: px, m; RMS over the residual coordinates at the estimate),
-    ``innovation_rms`` (the same at the filters' predictions) and, with a position sensor,
-    ``position_frame`` (T_WG, factors.position_term)."""
+    ``innovation_rms`` (the same at the filters' predictions) and every plugin sensor's own blocks
+    (``<sensor>_<block>``: value, σ, meaning; e.g. ``position_frame``, T_WG, factors.position_term)."""
+    from ..sensors import AIDING_SENSORS
+
+    blocks = {f"{s.name}_{b}": result.extra[f"{s.name}_{b}"] for s in AIDING_SENSORS for b, _, _ in s.blocks
+              if f"{s.name}_{b}" in result.extra}
     a = ate_against_groundtruth(result, dataset)
     finite = lambda x: None if x is None or not np.isfinite(x) else float(x)  # noqa: E731
     return {
@@ -73,7 +77,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         "steps": int(len(result.t_ns)),
         "residual_rms": {k: finite(v) for k, v in result.residual_rms.items()},
         "innovation_rms": {k: finite(v) for k, v in result.innovation_rms.items()},
-        **({"position_frame": result.extra["position_frame"]} if "position_frame" in result.extra else {}),
+        **blocks,
         **({"ate_in_G": _ate_in_G(result, dataset)} if "position_frame_per_step" in result.extra else {}),
         **({"relinearized_steps": result.extra["relinearized_steps"]} if "relinearized_steps" in result.extra else {}),
         **({"ill_conditioned": result.extra["ill_conditioned"]} if "ill_conditioned" in result.extra else {}),

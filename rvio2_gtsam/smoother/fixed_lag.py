@@ -14,9 +14,13 @@ new term at the current estimate) ended within 1.5σ on both. Here, as in the fi
 marginal factors stay linear (a ``LinearContainerFactor`` is evaluated at any point by its first
 order Taylor expansion); every other factor is relinearized at every LM iteration.
 
-On a real window Cholesky can find the eliminated block indeterminate (ill-conditioned, not
-singular); the marginalization is then repeated with GTSAM's ``EliminateQR`` and counted
-(``qr_marginalizations``).
+The linear algebra is QR by default (``qr=True``: LM's linear solver ``MULTIFRONTAL_QR`` and the
+marginalization by ``EliminateQR``): the window holds stiff factors (composition as an equality up
+to a tiny σ) and weak directions (an altimeter sees only z, a position sensor at rest no yaw), and
+QR never forms the normal equations whose condition number is the square of the Jacobian's.
+With ``qr=False`` (Cholesky, GTSAM's default) a marginalization that Cholesky finds indeterminate
+(ill-conditioned, not singular) is repeated with ``EliminateQR`` and counted (``qr_marginalizations``).
+docs/results/composition_sigma.md measures the difference.
 
 Same protocol as GTSAM's smoother: ``update(factors, values, timestamps)`` adds, optimizes the
 whole window with Levenberg-Marquardt, then marginalizes the variables older than
@@ -30,9 +34,12 @@ import gtsam
 class FixedLagSmoother:
     """Levenberg-Marquardt over the window, marginalization by elimination (see module docstring)."""
 
-    def __init__(self, lag: float, params: gtsam.LevenbergMarquardtParams | None = None):
+    def __init__(self, lag: float, params: gtsam.LevenbergMarquardtParams | None = None, qr: bool = True):
         self.lag = float(lag)
         self.params = params or gtsam.LevenbergMarquardtParams()
+        self.qr = bool(qr)
+        if self.qr:
+            self.params.setLinearSolverType("MULTIFRONTAL_QR")
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()
         self.stamps: dict[int, float] = {}
@@ -63,13 +70,16 @@ class FixedLagSmoother:
                 linear.push_back(f.linearize(self.values))
             else:
                 kept.push_back(f)
-        try:
-            _, marginal = linear.eliminatePartialSequential(list(keys))
-        except RuntimeError as err:  # Cholesky refused an ill-conditioned block: QR does not divide by it
-            if "ndeterminate" not in str(err):
-                raise
+        if self.qr:
             _, marginal = linear.eliminatePartialSequential(list(keys), gtsam.EliminateQR)
-            self.qr_marginalizations += 1
+        else:
+            try:
+                _, marginal = linear.eliminatePartialSequential(list(keys))
+            except RuntimeError as err:  # Cholesky refused an ill-conditioned block: QR does not divide by it
+                if "ndeterminate" not in str(err):
+                    raise
+                _, marginal = linear.eliminatePartialSequential(list(keys), gtsam.EliminateQR)
+                self.qr_marginalizations += 1
         for i in range(marginal.size()):
             g = marginal.at(i)
             if g is not None and len(g.keys()) > 0:

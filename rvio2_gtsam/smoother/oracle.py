@@ -34,7 +34,7 @@ class OracleSmoother:
     """Fixed-lag smoother on one data set with one model. ``run()`` returns an EstimatorResult."""
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
-                 lm_iterations: int = 10, init_seed: int = 0):
+                 lm_iterations: int = 10, init_seed: int = 0, qr: bool = True):
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
 
@@ -47,7 +47,7 @@ class OracleSmoother:
         params.setAbsoluteErrorTol(1e-9)
         dt = float(np.median(np.diff(dataset.images.t_ns))) * 1e-9
         self.lag = (window - 1) * dt + 0.5 * dt
-        self.smoother = FixedLagSmoother(self.lag, params)
+        self.smoother = FixedLagSmoother(self.lag, params, qr=qr)  # QR: smoother/fixed_lag.py
         self.key_time: dict[int, float] = {}
         self.pending: list[tuple[str, gtsam.NonlinearFactor]] = []  # factors not yet scored
         self.chi2_terms: list[tuple[str, float, int]] = []  # (term, χ², dim) of each factor, frozen
