@@ -148,11 +148,11 @@ def test_simulate_rejects_unknown_sensors_and_walks(tmp_path):
 
 @pytest.fixture(scope="module")
 def hidden_bias(tmp_path_factory):
-    """5 s of simulated handheld data with an altimeter whose bias is 0.5 m, written and read back."""
+    """5 s of simulated handheld data (30 features) with an altimeter whose bias is 0.5 m, written and read back."""
     from rvio2_gtsam.io import read_dataset
 
     root = tmp_path_factory.mktemp("alt") / "ds"
-    r = rvio2("simulate", "--out", root, "--duration", "5", "--seed", "2", "--features", "60", "--sensor", "baro0",
+    r = rvio2("simulate", "--out", root, "--duration", "5", "--seed", "2", "--features", "30", "--sensor", "baro0",
               "--effect", "altimeter_bias=0.5")
     assert r.returncode == 0, r.stderr
     truth = json.loads((root / "truth.json").read_text())

@@ -68,7 +68,7 @@ def test_simulated_walk_has_the_density_asked_for():
 @pytest.fixture(scope="module")
 def walking_bias():
     """5 s with an altimeter whose bias walks at 0.15 m/√s (and starts at 0.5 m)."""
-    return simulated(duration=5.0, seed=2, features=60, sensors=("baro0",), effects={"altimeter_bias": [0.5]},
+    return simulated(duration=5.0, seed=2, features=30, sensors=("baro0",), effects={"altimeter_bias": [0.5]},
                      walks={"altimeter_bias": 0.15})
 
 
@@ -99,7 +99,7 @@ def test_drift_test_tells_a_drifting_bias_from_a_constant_one(walking_bias):
     from rvio2_gtsam.diagnosis.drift import drift_tests
     from rvio2_gtsam.diagnosis.recording import fit
 
-    constant = simulated(duration=5.0, seed=2, features=60, sensors=("baro0",), effects={"altimeter_bias": [0.5]})
+    constant = simulated(duration=5.0, seed=2, features=30, sensors=("baro0",), effects={"altimeter_bias": [0.5]})
     verdicts = {}
     for label, sim in (("walking", walking_bias), ("constant", constant)):
         ds = sim.dataset
