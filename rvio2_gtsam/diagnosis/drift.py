@@ -11,6 +11,11 @@ gain ``G = (−2 log L)_C − (−2 log L)_W`` is a likelihood-ratio statistic o
 the boundary (``q = 0``): under a constant effect ``P(G > c) = ½ P(χ²₁ > c)``. The effect drifts
 when the best density's gain exceeds ``c = χ²₁ quantile at 1 − 2α/n`` (``n`` densities, Bonferroni).
 
+The test needs a model that otherwise fits: a random walk absorbs misfit of any kind that varies
+in time, so when the constant fit's ungated χ²/dof is above the consistency band the answer is
+"inconclusive" (on the real V1_01, χ²/dof 22, the recorded time offset would otherwise "drift" with a
+gain of 946: docs/results/real_plugins.md).
+
 The densities are scaled to what the data can tell: ``q = f σ_C / √T`` with ``σ_C`` the constant
 fit's posterior σ (mean over the components), ``T`` the fit's duration and ``f`` in
 ``DENSITY_FACTORS``: walks whose spread over the run is 10 and 100 times the constant's σ.
@@ -45,6 +50,8 @@ class DriftTest:
     walk: dict = field(default_factory=dict)  # the same of the best walk fit
     constant_chi2_per_dof: float = float("nan")
     walk_chi2_per_dof: float = float("nan")
+    conclusive: bool = True  # the constant fit's χ²/dof is not above the consistency band
+    band_high: float = float("nan")
 
     @property
     def words(self) -> str:
@@ -52,6 +59,10 @@ class DriftTest:
         if best is None:
             return f"{self.name}: the random-walk refits failed; constant assumed"
         g, q = self.gains[best], self.densities[best]
+        if not self.conclusive:
+            return (f"{self.name}: inconclusive: the model holding it constant does not fit the data (χ²/dof "
+                    f"{self.constant_chi2_per_dof:.3g} above the band's {self.band_high:.3g}), and a random walk absorbs "
+                    f"misfit of any kind (best gain {g:.1f}); find the misfit first")
         if self.drifting:
             return (f"{self.name} drifts: a random walk of {q:.2g} per √s predicts the data better than a constant "
                     f"(−2 log-likelihood lower by {g:.1f} > {self.threshold:.1f}); hold it with --walk {self.name}={q:.2g}")
@@ -79,9 +90,13 @@ def _series(fit: FitRecord, name: str, t0_ns: int) -> dict:
 
 
 def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window: int, init: str,
-                workers: int | None = None, options: dict | None = None, progress: bool = False) -> list[DriftTest]:
+                workers: int | None = None, options: dict | None = None, progress: bool = False,
+                band: tuple[float, float] | None = None) -> list[DriftTest]:
     """``items``: ``(effect, "held"|"added", the constant fit's model, the constant fit)``; all walk
-    refits of all items run together on ``workers`` processes."""
+    refits of all items run together on ``workers`` processes. ``band``: the consistency band of the
+    ungated χ²/dof (effect_tests.consistency_band; default from each constant fit's dof)."""
+    from .effect_tests import consistency_band
+
     plans = [(name, held, model, fit_c, test_densities(fit_c, name)) for name, held, model, fit_c in items]
     models = [model.with_walk(name, q) for name, _, model, _, qs in plans for q in qs]
     fits = run_fits(dataset, models, window, init, workers, options, progress=progress) if models else []
@@ -100,9 +115,12 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
         c = drift_threshold(len(qs))
         finite = [g for g in gains if np.isfinite(g)]
         best = int(np.nanargmax(gains)) if finite else None
-        drifting = bool(best is not None and gains[best] > c)
+        hi = (band or consistency_band(max(int(fit_c.chi2_ungated[1]), 1)))[1]
+        conclusive = bool(fit_c.chi2_per_dof_ungated <= hi)
+        drifting = bool(conclusive and best is not None and gains[best] > c)
         t = DriftTest(name, held, qs, gains, c, drifting, qs[best] if drifting else None,
-                      constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated)
+                      constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated,
+                      conclusive=conclusive, band_high=float(hi))
         if best is not None:
             t.walk = _series(walks[best], name, t0)
             t.walk_chi2_per_dof = walks[best].chi2_per_dof_ungated
@@ -145,7 +163,7 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
             ax.set_ylim(min(lo) - pad, max(hi) + pad)
         ax.set_xlabel("time since the first IMU sample [s]")
         ax.set_ylabel(f"{t.name} [{unit}]" if unit else t.name)
-        verdict = "drifts" if t.drifting else "constant"
+        verdict = "drifts" if t.drifting else "constant" if t.conclusive else "inconclusive (the model does not fit)"
         best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
         ax.set_title(f"{t.name}: {verdict} (gain {best:.1f}, threshold {t.threshold:.1f})", fontsize=9)
         ax.legend(fontsize=7)

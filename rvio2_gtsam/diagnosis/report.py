@@ -172,7 +172,7 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
         items = [(n, "held", model, cand.base) for n in model.effects if n not in model.walks]
         if after is not None:
             items.append((after, "added", model.with_effect(after), cand.refits[after]))
-        drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress)
+        drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress, band=cand.band)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
                      None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts)
 
@@ -432,7 +432,8 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
             out["after"]["signature"] = signature(a, camera)
         if d.truth is not None and name in d.truth:
             out["after"]["truth"] = np.asarray(d.truth[name], dtype=float).reshape(-1).tolist()
-    out["drift_tests"] = [{"name": t.name, "held": t.held, "drifting": t.drifting, "density": _f(t.density),
+    out["drift_tests"] = [{"name": t.name, "held": t.held, "drifting": t.drifting, "conclusive": t.conclusive,
+                           "density": _f(t.density),
                            "units_per_sqrt_s": get_effect(t.name).units, "densities": [_f(q) for q in t.densities],
                            "gains": [_f(g) for g in t.gains], "threshold": _f(t.threshold),
                            "chi2_per_dof_constant": _f(t.constant_chi2_per_dof), "chi2_per_dof_walk": _f(t.walk_chi2_per_dof),
