@@ -179,3 +179,17 @@ def test_filter_and_smoother_recover_the_bias_within_3_sigma_and_agree(hidden_bi
     res = run_estimator("filter", hidden_bias, model_for(hidden_bias))
     c, d = res.chi2_by_term["altimeter"]
     assert c / d > 5, (c, d)
+
+
+def test_sensor_noise_option_replaces_the_declared_sigma(hidden_bias, tmp_path):
+    """--sensor-noise baro0=0.2 doubles σ_h: the heights' χ²/dof falls by about 4; an unknown sensor is one line."""
+    r = rvio2("run", hidden_bias.root, "--estimator", "filter", "--with", "altimeter_bias", "--sensor-noise", "baro0=0.2",
+              "--out", tmp_path / "run")
+    assert r.returncode == 0, r.stderr
+    term = json.loads((tmp_path / "run" / "summary.json").read_text())["chi2_by_term"]["altimeter"]
+    assert term["chi2"] / term["dim"] < 0.45, term
+    one_line_error(rvio2("run", hidden_bias.root, "--sensor-noise", "sonar=1", "--out", tmp_path / "bad"),
+                   "unknown sensor 'sonar'")
+    one_line_error(rvio2("run", hidden_bias.root, "--sensor-noise", "baro0=-1", "--out", tmp_path / "bad"),
+                   "--sensor-noise", "positive")
+    assert not (tmp_path / "bad").exists()

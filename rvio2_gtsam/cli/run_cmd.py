@@ -35,6 +35,9 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--end", type=float, default=None, metavar="S", help="... up to S seconds after it")
     p.add_argument("--position-noise", type=float, default=None, metavar="M",
                    help="σ per axis of the position sensor [m] (default: leica0/sensor.yaml position_noise, else 0.005)")
+    p.add_argument("--sensor-noise", action="append", default=[], metavar="NAME=SIGMA",
+                   help="σ of a plugin sensor (by name or folder: altimeter=0.2, baro0=0.2) in its units, replacing "
+                        "its sensor.yaml's (repeatable)")
     p.add_argument("--imu-noise-scale", default=None, metavar="K[,K_A]",
                    help="multiply imu0/sensor.yaml's white-noise densities by K (gyro and accel), or by K (gyro) and "
                         "K_A (accel); random walks kept (default 1)")
@@ -79,8 +82,10 @@ def load(args):
     noise = getattr(args, "position_noise", None)
     if noise is not None and not noise > 0:
         raise ValueError(f"--position-noise {noise}: must be positive")
+    sensor_noise = dict(_sensor_noise(text) for text in getattr(args, "sensor_noise", []))
     model = model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
-                      position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None))
+                      position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None),
+                      sensor_noise=sensor_noise)
     for name, density in walks.items():
         model = model.with_walk(name, density)
     pixel = getattr(args, "pixel_noise", "auto")
@@ -98,6 +103,23 @@ def load(args):
     for line in noise_lines(args.noise_report):
         print(line, file=sys.stderr)
     return ds, model
+
+
+def _sensor_noise(text: str) -> tuple[str, float]:
+    """``NAME=SIGMA`` (a plugin sensor's name or folder) to ``(name, σ)``; ValueError naming the problem."""
+    from ..sensors import AidingSensor, get_sensor
+
+    name, sep, value = text.partition("=")
+    sensor = get_sensor(name.strip())  # UnknownSensor naming the known ones
+    if not sep or not isinstance(sensor, AidingSensor):
+        raise ValueError(f"--sensor-noise {text!r}: expected NAME=SIGMA with NAME a plugin sensor (position, altimeter, …)")
+    try:
+        sigma = float(value)
+    except ValueError:
+        raise ValueError(f"--sensor-noise {text!r}: SIGMA must be a number [{sensor.units}]") from None
+    if not (sigma > 0 and sigma < float("inf")):
+        raise ValueError(f"--sensor-noise {text!r}: SIGMA must be positive and finite")
+    return sensor.name, sigma
 
 
 def tracks_from_images(ds, root):
