@@ -131,3 +131,17 @@ def test_diagnosis_tells_a_200_ppm_clock_drift_from_a_constant_offset(tmp_path):
     (c,) = [t for t in out["constant"]["drift_tests"] if t["name"] == "time_offset"]
     assert d["drifting"] and not c["drifting"], (d, c)
     assert "drift.png" in out["drift"]["figures"].values()
+
+
+def test_bad_walk_and_drift_options_are_one_line_errors(tmp_path):
+    from conftest import one_line_error, rvio2
+
+    ds = tmp_path / "ds"
+    assert rvio2("simulate", "--out", ds, "--duration", "4", "--features", "20").returncode == 0
+    one_line_error(rvio2("run", ds, "--walk", "time_offset=0", "--out", tmp_path / "r"), "--walk", "> 0")
+    one_line_error(rvio2("run", ds, "--walk", "offset=1e-3", "--out", tmp_path / "r"), "unknown effect 'offset'")
+    one_line_error(rvio2("simulate", "--out", tmp_path / "s", "--duration", "4", "--effect-drift", "focal_length=1"),
+                   "the simulator makes these effects drift", "time_offset", "not focal_length")
+    one_line_error(rvio2("simulate", "--out", tmp_path / "s", "--duration", "4", "--effect-walk", "altimeter_bias=0.1"),
+                   "not altimeter_bias")  # only with --sensor baro0
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
