@@ -278,3 +278,15 @@ def write_table(path: str | Path, header: str, columns: Sequence[Sequence[str]],
     """Write a header line and rows made of the already formatted ``columns`` (§4 layout, LF endings)."""
     body = [delimiter.join(r) for r in zip(*columns)] if columns else []
     return write_text(path, "\n".join([header, *body]) + "\n")
+
+
+def read_stamped(path: str | Path, names: Sequence[str], what: str) -> tuple[np.ndarray, np.ndarray]:
+    """A plugin sensor's ``#timestamp [ns],value,...`` table (``names``, CRLF accepted): int64 stamps
+    strictly increasing and finite values (N, len(names) − 1); DataError naming the file and line
+    (``what`` names the measurements: "no height measurements", "height timestamp ...")."""
+    table = read_table(path, "i" + "f" * (len(names) - 1), names)
+    if len(table) == 0:
+        raise DataError(path, f"no {what} measurements")
+    t = table.columns[0]
+    check_increasing(table, t, f"{what} timestamp")
+    return t, table.floats(1, len(names))

@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ...errors import DataError
-from ...io.csv_io import check_increasing, format_floats, format_ints, read_table, write_table, write_text
+from ...io.csv_io import format_floats, format_ints, read_stamped, write_table, write_text
 from ...io.yaml_io import Section, load_yaml, yaml_float
 from ...types import StampedSeries
 
@@ -31,12 +30,8 @@ class AltimeterConfig:
 
 def read_heights(path: str | Path) -> StampedSeries:
     """baro0/data.csv: int64 ns stamps strictly increasing, one finite height [m] each."""
-    table = read_table(path, "if", NAMES)
-    if len(table) == 0:
-        raise DataError(path, "no height measurements")
-    t = table.columns[0]
-    check_increasing(table, t, "height timestamp")
-    return StampedSeries(t_ns=t, z=table.floats(1, 2).reshape(-1, 1))
+    t, z = read_stamped(path, NAMES, "height")
+    return StampedSeries(t_ns=t, z=z.reshape(-1, 1))
 
 
 def read_config(path: str | Path) -> AltimeterConfig:

@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import DataError
-from ...io.csv_io import check_increasing, format_floats, format_ints, read_table, write_table, write_text
+from ...io.csv_io import format_floats, format_ints, read_stamped, write_table, write_text
 from ...io.yaml_io import Section, load_yaml, yaml_float, yaml_matrix4
 from ...types import PositionMeasurements, PositionSensor
 
@@ -26,12 +25,8 @@ POSITION_HEADER = "#" + ",".join(POSITION_NAMES)
 
 def read_position(path: str | Path) -> PositionMeasurements:
     """leica0/data.csv: int64 ns stamps strictly increasing, three finite coordinates [m]."""
-    table = read_table(path, "ifff", POSITION_NAMES)
-    if len(table) == 0:
-        raise DataError(path, "no position measurements")
-    t = table.columns[0]
-    check_increasing(table, t, "position timestamp")
-    return PositionMeasurements(t_ns=t, p=table.floats(1, 4))
+    t, p = read_stamped(path, POSITION_NAMES, "position")
+    return PositionMeasurements(t_ns=t, p=p)
 
 
 def read_position_sensor(path: str | Path) -> PositionSensor:
