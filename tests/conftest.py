@@ -88,3 +88,24 @@ LONG_FIRST = ["test_notebooks.py", "test_consistency.py", "test_diagnosis.py", "
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))
+
+
+def noise_free_handheld(calib, tk: float = 6.0, duration: float = 12.0):
+    """A noise-free 200 Hz IMU on the built-in handheld trajectory (for the terms that integrate the IMU
+    to a measurement's time) and the robocentric global state at ``tk``: ``(traj, imu, t0_ns, x)`` with
+    ``x = [R_G, p_G, g, v, b_g, b_a]`` (biases zero)."""
+    import numpy as np
+
+    from rvio2_gtsam.sim.imu import simulate_imu
+    from rvio2_gtsam.sim.trajectory import builtin_trajectory
+    from rvio2_gtsam.types import ImuSensor
+
+    traj = builtin_trajectory("handheld", duration, np.eye(3))
+    sensor = ImuSensor(gyroscope_noise_density=0.0, gyroscope_random_walk=0.0, accelerometer_noise_density=0.0,
+                       accelerometer_random_walk=0.0)
+    t0 = 10**18
+    t_ns = t0 + 5_000_000 * np.arange(int(duration * 200), dtype=np.int64)
+    imu, _, _ = simulate_imu(traj, calib, sensor, t_ns, t0, np.zeros(3), np.zeros(3), np.random.default_rng(0))
+    R = traj.rotation(tk).as_matrix()[0]
+    p, v = traj.position(tk)[0], traj.velocity(tk)[0]
+    return traj, imu, t0, [R, -R.T @ p, R.T @ calib.gravity, R.T @ v, np.zeros(3), np.zeros(3)]

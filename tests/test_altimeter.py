@@ -67,21 +67,11 @@ def test_jacobians_against_numerical_derivatives(offset_ms):
 def test_prediction_matches_a_known_trajectory():
     """Noise-free IMU of a smooth trajectory: the term predicts the height at t_k + τ from the state
     at t_k to < 1 mm (forward and backward), relative to h_0, plus the bias."""
-    from rvio2_gtsam.sim.imu import simulate_imu
-    from rvio2_gtsam.sim.trajectory import builtin_trajectory
-    from rvio2_gtsam.types import ImuSensor
+    from conftest import noise_free_handheld
 
-    traj = builtin_trajectory("handheld", 12.0, np.eye(3))
     calib = Calibration(sensor_params={"b_h": 0.5})
-    sensor = ImuSensor(gyroscope_noise_density=0.0, gyroscope_random_walk=0.0, accelerometer_noise_density=0.0,
-                       accelerometer_random_walk=0.0)
-    t0 = 10**18
-    t_ns = t0 + 5_000_000 * np.arange(2400, dtype=np.int64)
-    imu, _, _ = simulate_imu(traj, calib, sensor, t_ns, t0, np.zeros(3), np.zeros(3), np.random.default_rng(0))
     tk = 6.0
-    R = traj.rotation(tk).as_matrix()[0]
-    p, v = traj.position(tk)[0], traj.velocity(tk)[0]
-    x = [R, -R.T @ p, R.T @ calib.gravity, R.T @ v, np.zeros(3), np.zeros(3)]
+    traj, imu, t0, x = noise_free_handheld(calib, tk)
     h_0 = float(traj.position(0.0)[0][2])
     step = t0 + int(tk * 1e9)
     for tau in (-0.08, -0.02, 0.0, 0.03, 0.09):

@@ -88,21 +88,12 @@ def test_time_derivative_is_velocity_and_rate_at_the_step():
 def test_prediction_matches_a_known_trajectory():
     """Simulated IMU of a smooth trajectory: the term predicts the prism position at t_k + τ
     (backward and forward) to < 1 mm from the state at t_k."""
-    from rvio2_gtsam.sim.trajectory import builtin_trajectory
-    from rvio2_gtsam.sim.imu import simulate_imu
-    from rvio2_gtsam.types import ImuSensor
+    from conftest import noise_free_handheld
 
-    traj = builtin_trajectory("handheld", 12.0, np.eye(3))
     calib = Calibration(p_I_P=np.array([0.07, -0.02, -0.12]))
-    sensor = ImuSensor(gyroscope_noise_density=0.0, gyroscope_random_walk=0.0, accelerometer_noise_density=0.0,
-                       accelerometer_random_walk=0.0)
-    t0 = 10**18
-    t_ns = t0 + 5_000_000 * np.arange(2400, dtype=np.int64)
-    imu, _, _ = simulate_imu(traj, calib, sensor, t_ns, t0, np.zeros(3), np.zeros(3), np.random.default_rng(0))
     tk = 6.0
-    R = traj.rotation(tk).as_matrix()[0]
-    p, v = traj.position(tk)[0], traj.velocity(tk)[0]
-    x = [R, -R.T @ p, R.T @ calib.gravity, R.T @ v, np.zeros(3), np.zeros(3), np.zeros(4)]
+    traj, imu, t0, x = noise_free_handheld(calib, tk)
+    x = x + [np.zeros(4)]  # T_WG = identity
     step = t0 + int(tk * 1e9)
     for tau in (-0.135, -0.03, 0.02, 0.1):
         c = apply_effects(calib, {"position_time_offset": [tau]})
