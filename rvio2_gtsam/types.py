@@ -185,5 +185,5 @@ class Dataset:
         out = ["imu"]
         if self.camera_sensor is not None:
             out.append("camera")
-        out += [name for name, rec in self.aiding.items() if rec is not None and len(rec.measurements)]
+        out += [name for name, rec in self.aiding.items() if len(rec.measurements)]
         return tuple(out)

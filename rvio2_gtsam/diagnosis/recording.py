@@ -131,7 +131,7 @@ class RecordingFilter(SquareRootFilter):
         self._obs: list[tuple] = []
         self._lm: list[tuple] = []
         self._imu: list[tuple] = []
-        self._pos: dict = {}
+        self._aiding: dict = {}
 
     def init_prior(self, sigmas: np.ndarray) -> None:
         """The filter's prior, with one correction when the model holds ``gyro_g_sensitivity``:
@@ -164,7 +164,7 @@ class RecordingFilter(SquareRootFilter):
                           r.reshape(-1, 2) * self.model.pixel_noise, vel))
 
     def _measurement_tested(self, sensor, m, d2, dof, S) -> None:
-        self._pos[(sensor, int(m.t_ns))] = (float(d2), int(dof), _logdet(S))
+        self._aiding[(sensor, int(m.t_ns))] = (float(d2), int(dof), _logdet(S))
 
     def update(self, linearize) -> None:
         super().update(linearize)
@@ -202,7 +202,7 @@ class RecordingFilter(SquareRootFilter):
                             np.array([x[2] for x in self._imu]), np.array([x[3] for x in self._imu]))
         else:
             imu = ImuRecord(np.zeros(0, int), np.zeros((0, 15)), np.zeros((0, 3)), np.zeros((0, 3)))
-        return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0, dict(self._pos))
+        return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0, dict(self._aiding))
 
 
 def _logdet(S: np.ndarray) -> float:

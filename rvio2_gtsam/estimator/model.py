@@ -107,11 +107,10 @@ def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_
     densities understate a vibrating vehicle's."""
     from factors.calibration import Calibration
 
-    from ..sensors import AIDING_SENSORS, get_sensor
+    from ..sensors import get_sensor, no_sensor_error
 
     if dataset.camera_sensor is None and not dataset.aiding:
-        folders = ", ".join(["cam0"] + [a.folder for a in AIDING_SENSORS])
-        raise ValueError(f"{dataset.root}: no sensor besides the IMU in this data set (none of {folders}; nothing to fuse)")
+        raise no_sensor_error(dataset.root)
     s = dataset.imu_sensor
     nominal = (calibration_from_sensors(dataset.camera_sensor, s) if dataset.camera_sensor is not None
                else Calibration())

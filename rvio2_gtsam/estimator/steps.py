@@ -23,7 +23,7 @@ def _empty_tracks() -> Tracks:
 def with_steps(dataset: Dataset) -> Dataset:
     """The data set the estimators step through: unchanged with images; without a camera, one step
     per measurement of its first aiding sensor inside the IMU data (the "images" of the loop, no tracks)."""
-    from ..sensors import AIDING_SENSORS
+    from ..sensors import AIDING_SENSORS, no_sensor_error
 
     if dataset.images is not None:
         if dataset.tracks is None:
@@ -31,8 +31,7 @@ def with_steps(dataset: Dataset) -> Dataset:
         return dataset
     source = next((s for s in AIDING_SENSORS if s.name in dataset.sensors), None)
     if source is None:
-        folders = ", ".join(["cam0"] + [s.folder for s in AIDING_SENSORS])
-        raise ValueError(f"{dataset.root}: no sensor besides the IMU in this data set (none of {folders}; nothing to fuse)")
+        raise no_sensor_error(dataset.root)
     t = dataset.aiding[source.name].measurements.t_ns
     inside = (t > dataset.imu.t_ns[0]) & (t <= dataset.imu.t_ns[-1])
     steps = t[inside]

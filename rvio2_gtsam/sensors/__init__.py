@@ -31,10 +31,16 @@ def get_sensor(name: str) -> Sensor:
     raise UnknownSensor(f"unknown sensor {name!r} (known: {known})")
 
 
+def no_sensor_error(root) -> ValueError:
+    """The error of a data set that holds the IMU and nothing to fuse it with."""
+    folders = ", ".join(s.folder for s in SENSORS.values())
+    return ValueError(f"{root}: no sensor besides the IMU in this data set (none of {folders}; nothing to fuse)")
+
+
 def sensor_parts(dataset, model, make) -> list:
     """``make(sensor)`` for every registered sensor the run uses, in registry order."""
     return [make(s) for s in SENSORS.values() if s.used(dataset, model)]
 
 
-__all__ = ["SENSORS", "AIDING_SENSORS", "Sensor", "AidingSensor", "SensorSetup", "UnknownSensor", "get_sensor",
+__all__ = ["SENSORS", "AIDING_SENSORS", "Sensor", "AidingSensor", "SensorSetup", "UnknownSensor", "get_sensor", "no_sensor_error",
            "sensor_parts"]

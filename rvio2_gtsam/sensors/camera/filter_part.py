@@ -38,13 +38,12 @@ class CameraFilterPart:
     """The camera in one filter run (``filt``: filter.driver.RobocentricFilter)."""
 
     name = "camera"
-    keeps_window = True  # its terms reach the window's older relative poses
 
     def __init__(self, filt):
         self.filt = filt
         ds = filt.ds
         self.schedule = landmark_schedule(ds.tracks, ds.images, filt.window, rolling_shutter_delay(filt.model))
-        self.keeps_window = len(ds.tracks) > 0
+        self.keeps_window = len(ds.tracks) > 0  # its terms reach the window's older relative poses
         self.max_features = filt.max_features
         self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.skipped = {k: 0 for k in SKIP_REASONS}

@@ -17,10 +17,6 @@ SMOOTH_S = 1.0  # Savitzky–Golay window of the accelerations [s]
 ALIGN_LAGS_S = np.arange(-0.3, 0.3001, 0.01)  # lags tried between the two (the time offset is not known yet)
 
 
-def _interp(t, ts, x):
-    return np.array([np.interp(t, ts, x[:, i]) for i in range(x.shape[1])])
-
-
 def _yaw_from_accelerations(dataset, init, t_step0: int, t_on: int, tm: np.ndarray, z: np.ndarray):
     """The yaw of ``T_WG`` from the horizontal accelerations of the first ``ALIGN_MAX_S`` seconds of
     motion: the position sensor's (its positions on a 20 Hz grid, Savitzky–Golay second derivative

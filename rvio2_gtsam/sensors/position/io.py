@@ -18,7 +18,6 @@ from ...io.csv_io import format_floats, format_ints, read_stamped, write_table, 
 from ...io.yaml_io import Section, load_yaml, yaml_float, yaml_matrix4
 from ...types import PositionMeasurements, PositionSensor
 
-POSITION_FOLDER = "leica0"
 POSITION_NAMES = ["timestamp [ns]", "p_RS_R_x [m]", "p_RS_R_y [m]", "p_RS_R_z [m]"]
 POSITION_HEADER = "#" + ",".join(POSITION_NAMES)
 
