@@ -28,7 +28,8 @@ import numpy as np
 from scipy.stats import chi2
 
 from ..estimator.model import Model
-from .effect_tests import ALPHA, predictive_gains, run_fits
+from . import effect_tests
+from .effect_tests import ALPHA, predictive_gains
 from .recording import FitRecord
 
 DENSITY_FACTORS = (10.0, 100.0)  # the walk's spread over the run, in units of the constant fit's σ
@@ -99,7 +100,8 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
 
     plans = [(name, held, model, fit_c, test_densities(fit_c, name)) for name, held, model, fit_c in items]
     models = [model.with_walk(name, q) for name, _, model, _, qs in plans for q in qs]
-    fits = run_fits(dataset, models, window, init, workers, options, progress=progress) if models else []
+    # looked up at call time (not bound at import): tests replace effect_tests.run_fits with fakes
+    fits = effect_tests.run_fits(dataset, models, window, init, workers, options, progress=progress) if models else []
     out, i = [], 0
     t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
     for name, held, model, fit_c, qs in plans:
