@@ -92,6 +92,24 @@ OBSERVATION_GATE = 0.999  # χ²(2) quantile: an end observation of a track beyo
 MIN_TRIMMED_OBSERVATIONS = 3
 
 
+def end_to_drop(track: LandmarkTrack, r) -> int | None:
+    """The end observation ``trim_track_ends`` drops from ``track`` given its whitened residual ``r``
+    (2M,): 0 (first), −1 (last) or None."""
+    if len(track.images) <= MIN_TRIMMED_OBSERVATIONS:
+        return None
+    e = np.sum(np.reshape(r, (-1, 2)) ** 2, axis=1)
+    worst = int(np.argmax(e))
+    if e[worst] <= _chi2_2_quantile(OBSERVATION_GATE) or worst not in (0, len(e) - 1):
+        return None
+    return 0 if worst == 0 else -1
+
+
+def without_end(track: LandmarkTrack, end: int) -> LandmarkTrack:
+    """``track`` without its first (``end`` 0) or last (−1) observation; the chain of poses is unchanged."""
+    keep = slice(1, None) if end == 0 else slice(0, -1)
+    return replace(track, images=track.images[keep], uv=track.uv[keep], chain_end=int(track.chain[-1]))
+
+
 def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTrack, int]:
     """Drop the first or last observation of a track while it is the track's worst and its squared
     whitened residual (at the triangulated landmark) exceeds the χ²(2) ``OBSERVATION_GATE`` quantile,
@@ -100,16 +118,10 @@ def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTr
     in the middle (a new corner settles, a lost one slides). ``whitened_residual(track)`` returns the
     (2M,) residual in units of σ (or raises). Returns the kept track and the number dropped; the
     chain of poses (``chain_end``) is unchanged."""
-    gate = _chi2_2_quantile(OBSERVATION_GATE)
     dropped = 0
     r = whitened_residual(track)  # the last call is always for the returned track (callers may cache it)
-    while len(track.images) > MIN_TRIMMED_OBSERVATIONS:
-        e = np.sum(np.reshape(r, (-1, 2)) ** 2, axis=1)
-        worst = int(np.argmax(e))
-        if e[worst] <= gate or worst not in (0, len(e) - 1):
-            break
-        keep = slice(1, None) if worst == 0 else slice(0, -1)
-        track = replace(track, images=track.images[keep], uv=track.uv[keep], chain_end=int(track.chain[-1]))
+    while (end := end_to_drop(track, r)) is not None:
+        track = without_end(track, end)
         dropped += 1
         r = whitened_residual(track)
     return track, dropped

@@ -100,6 +100,10 @@ class RobocentricFilter:
         """``J P Jᵀ + I`` for whitened rows ``J``."""
         raise NotImplementedError
 
+    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
+        """``J_l P J_lᵀ + I`` of a stack ``J`` (L, R, n) of whitened rows (zero rows give identity blocks)."""
+        return np.array([self.innovation_covariance(Jl) for Jl in J]).reshape(J.shape[0], J.shape[1], J.shape[1])
+
     # ------------------------------------------------------------------ loop
     def _initial_state(self) -> FilterState:
         model = self.model

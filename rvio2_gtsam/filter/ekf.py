@@ -216,6 +216,14 @@ class RobocentricEKF(RobocentricFilter):
         Jn = J[:, nz]
         return (_sym(Jn @ self.P[np.ix_(nz, nz)] @ Jn.T) + np.eye(J.shape[0], dtype=self.dtype)).astype(float)
 
+    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
+        """``J_l P J_lᵀ + I`` of a stack (L, R, n), on the columns any landmark touches."""
+        J = np.asarray(J).astype(self.dtype)
+        nz = np.flatnonzero(np.any(J != 0, axis=(0, 1)))
+        Jn = J[:, :, nz]
+        S = Jn @ self.P[np.ix_(nz, nz)] @ np.swapaxes(Jn, 1, 2)
+        return (0.5 * (S + np.swapaxes(S, 1, 2)) + np.eye(J.shape[1], dtype=self.dtype)).astype(float)
+
 
 def run_ekf(dataset, model, window: int = 15, init: str = "rest", progress: bool = False,
             **options) -> EstimatorResult:

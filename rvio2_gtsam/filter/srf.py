@@ -128,6 +128,12 @@ class SquareRootFilter(RobocentricFilter):
         Y = sla.solve_triangular(self.R.astype(float), J.T, trans="T")
         return Y.T @ Y + np.eye(J.shape[0])
 
+    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
+        """``J_l R⁻¹ R⁻ᵀ J_lᵀ + I`` of a stack (L, R, n): one triangular solve for all landmarks."""
+        L, m, n = J.shape
+        Y = sla.solve_triangular(self.R.astype(float), J.reshape(L * m, n).T, trans="T").T.reshape(L, m, n)
+        return Y @ np.swapaxes(Y, 1, 2) + np.eye(m)
+
 
 def run_srf(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options):
     """Run the square-root filter (R-VIO2)."""

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from factors import camera_batch
 from factors.camera_term import CAMERA_EFFECTS, landmark_residual, project_out_landmark, triangulate_landmark
 from factors.composition import compose_global, composition_jacobians
 from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate, whiten
@@ -96,6 +97,83 @@ def landmark_rows(state: FilterState, model: Model, track, image_t_ns, lam=None,
     J_x = state.scatter(len(r), blocks)
     r2, J2 = project_out_landmark(r, J_lam, J_x)
     return r2, J2, lam, r, J_lam, J_x
+
+
+class StepLandmarkRows:
+    """The camera terms of L landmarks of one step with λ eliminated (``landmark_batch``); arrays
+    are padded to the longest track, ``n_rows[l]`` = 2M_l − 3 rows of landmark l are real."""
+
+    def __init__(self, L: int, n: int):
+        self.ok = np.zeros(L, dtype=bool)
+        self.reasons: list = [None] * L  # LandmarkRejected's message where not ok
+        self.lam = np.zeros((L, 3))
+        self.r: list = [None] * L  # (2M_l,) whitened residual at λ (before the elimination)
+        self.n_rows = np.zeros(L, dtype=int)
+        self.r2 = np.zeros((L, 0))  # (L, R) projected residual, zero-padded
+        self.J2 = np.zeros((L, 0, n))  # (L, R, n) projected Jacobian over the state's columns, zero-padded
+
+    def rows(self, l: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(r2, J2)`` of landmark l."""
+        m = self.n_rows[l]
+        return self.r2[l, :m], self.J2[l, :m]
+
+
+def landmark_batch(state: FilterState, model: Model, tracks, image_t_ns, x_n=None,
+                   row_rotations=None) -> StepLandmarkRows:
+    """:func:`landmark_rows` of every track of a step at once (factors.camera_batch): the tracks'
+    chains end at the window's newest image. ``x_n``: the tracks' undistorted pixels (list) when
+    the caller has them. Equal to landmark_rows, landmark by landmark, to round-off
+    (tests/test_camera_batch.py)."""
+    x = state.values
+    frames_w = np.array(state.window_frames())
+    w0, newest = int(frames_w[0]), int(frames_w[-1])
+    out = StepLandmarkRows(len(tracks), state.dim)
+    if not tracks:
+        return out
+    for t in tracks:
+        if int(t.chain[-1]) != newest or int(t.images[0]) < w0:
+            raise ValueError(f"landmark_batch: track {t.feature_id} (images {t.images[0]}..{t.chain[-1]}) "
+                             f"is not inside the window {w0}..{newest} ending at the newest image")
+    chain = camera_batch.window_chain([x[("R_rel", i)] for i in frames_w[1:]], [x[("p_rel", i)] for i in frames_w[1:]],
+                                      np.diff(image_t_ns[frames_w]) * 1e-9, chain_row_rotations(row_rotations, frames_w))
+    calib = current_calibration(state, model)
+    names = model.effects_of(CAMERA_EFFECTS)
+    rs = calib.t_r != 0 or "rolling_shutter" in names
+    geo = camera_batch.prepare(chain, [t.uv for t in tracks], [t.images - w0 for t in tracks], calib, rs)
+    if x_n is None:
+        from factors.camera_model import undistort
+
+        x_n = np.split(undistort(calib.camera, np.concatenate([t.uv for t in tracks])),
+                       np.cumsum([len(t.uv) for t in tracks])[:-1])
+    L, M = geo.f.shape
+    xn = np.empty((L, M, 2))
+    for l, xl in enumerate(x_n):
+        xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
+    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise)
+    out.reasons, out.lam = reasons, lam
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    res = camera_batch.evaluate(geo.take(idx), chain, lam[idx], calib, model.nominal, model.pixel_noise, effects=names)
+    K = chain.K
+    keys = [key for i in frames_w[1:] for key in (("R_rel", int(i)), ("p_rel", int(i)))] + [("effect", n) for n in names]
+    cols = state.columns(keys)
+    Z = np.concatenate([res.r[..., None], np.stack([res.J_R, res.J_p], axis=3).reshape(len(idx), 2 * M, 6 * K)]
+                       + [res.J_eff[n] for n in names], axis=2)
+    P = camera_batch.project_out(res.J_lam, Z)
+    out.r2 = np.zeros((L, P.shape[1]))
+    out.J2 = np.zeros((L, P.shape[1], state.dim))
+    out.r2[idx] = P[..., 0]
+    out.J2[np.ix_(idx, np.arange(P.shape[1]), cols)] = P[..., 1:]
+    n_obs = geo.n_obs
+    for i, l in enumerate(idx):
+        if not res.ok[i]:
+            out.reasons[l] = res.reasons[i]
+            continue
+        out.ok[l] = True
+        out.r[l] = res.r[i, :2 * n_obs[l]]
+        out.n_rows[l] = 2 * n_obs[l] - 3
+    return out
 
 
 def compose(state: FilterState, k: int):

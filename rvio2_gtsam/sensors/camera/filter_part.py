@@ -12,7 +12,7 @@ from scipy.stats import chi2
 from factors.camera_model import undistort
 from factors.camera_term import LandmarkRejected
 
-from ...estimator.schedule import landmark_schedule, rolling_shutter_delay, trim_track_ends
+from ...estimator.schedule import end_to_drop, landmark_schedule, rolling_shutter_delay, without_end
 from ...filter import terms
 from ...filter.state import FilterState
 from .skips import SKIP_REASONS, skip_reason
@@ -24,14 +24,6 @@ GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-
 def _gate(dof: int) -> float:
     """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile)."""
     return float(chi2.ppf(GATE_PROBABILITY, dof))
-
-
-def _whiten(S: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``L⁻¹ r`` with ``S = L Lᵀ`` (Cholesky): the innovation in units of its predicted σ."""
-    from scipy.linalg import cho_factor, solve_triangular
-
-    L, _ = cho_factor(S, lower=True, check_finite=False)
-    return solve_triangular(L, r, lower=True, check_finite=False)
 
 
 class CameraFilterPart:
@@ -70,7 +62,8 @@ class CameraFilterPart:
         return self.linearizer(tracks)
 
     def linearizer(self, tracks) -> "LandmarkBatch":
-        """The landmarks of this step that pass triangulation and the gate, as rows at any state."""
+        """The landmarks of this step that pass triangulation and the gate, as rows at any state:
+        all tracks in one vectorized pass (filter/terms.landmark_batch), trimmed tracks again."""
         filt = self.filt
         model = filt.model
         batch = LandmarkBatch(filt.state, model, filt.ds.images.t_ns, self.row_rotations)
@@ -86,28 +79,30 @@ class CameraFilterPart:
             return batch
         # one undistortion of every pixel of the step (the rays that start each triangulation)
         x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
-        splits = np.cumsum([len(t.uv) for t in usable])[:-1]
-        for track, x_track in zip(usable, np.split(x_n, splits)):
-            rows = {}
-
-            def whitened(t, x=x_track, full=len(track.images)):
-                rows["out"] = terms.landmark_rows(filt.state, model, t, filt.ds.images.t_ns,
-                                                  row_rotations=self.row_rotations,
-                                                  x_n=x if len(t.images) == full else None)
-                return rows["out"][3]
-
-            try:
-                track, dropped = trim_track_ends(track, whitened)
-                self.skipped["track_end_outlier"] += dropped
-                r2, J2, lam, r, *_ = rows["out"]
-            except LandmarkRejected as err:
-                self.skipped[skip_reason(err)] += 1
-                continue
-            if len(r2) == 0:
-                continue
-            S = filt.innovation_covariance(J2)
-            w = _whiten(S, r2)  # S^{-1/2} r₂: N(0, I) when the model is right
-            d2 = float(w @ w)
+        pending = [(i, t, x, 0) for i, (t, x) in enumerate(zip(usable, np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])))]
+        tested = []  # (position, track, λ, r, r2, J2, d2, w, S)
+        while pending:  # trim_track_ends on the whole step: the trimmed tracks are processed again
+            rows = terms.landmark_batch(filt.state, model, [p[1] for p in pending], filt.ds.images.t_ns,
+                                        x_n=[p[2] for p in pending], row_rotations=self.row_rotations)
+            final, again = [], []
+            for l, (i, track, x, dropped) in enumerate(pending):
+                if not rows.ok[l]:
+                    self.skipped[skip_reason(LandmarkRejected(rows.reasons[l]))] += 1
+                elif (end := end_to_drop(track, rows.r[l])) is not None:
+                    again.append((i, without_end(track, end), x[1:] if end == 0 else x[:-1], dropped + 1))
+                else:
+                    self.skipped["track_end_outlier"] += dropped
+                    final.append((l, i, track))
+            if final:
+                sel = np.array([l for l, _, _ in final])
+                S_all = filt.innovation_covariances(rows.J2[sel])
+                w_all = np.linalg.solve(np.linalg.cholesky(S_all), rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
+                for (l, i, track), S, w in zip(final, S_all, w_all):
+                    m = rows.n_rows[l]
+                    r2, J2 = rows.rows(l)
+                    tested.append((i, track, rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m], S[:m, :m]))
+            pending = again
+        for _, track, lam, r, r2, J2, d2, w, S in sorted(tested, key=lambda e: e[0]):
             accepted = d2 <= _gate(len(r2))
             self.innovations.append(w)
             self.innovation_accepted.append(accepted)
@@ -154,12 +149,8 @@ class LandmarkBatch:
     def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
         if state is self.origin:
             return [(r2, J2) for _, _, r2, J2 in self.accepted]
-        rows = []
-        for track, _, _, _ in self.accepted:
-            try:
-                r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.image_t_ns,
-                                                 row_rotations=self.row_rotations)
-            except LandmarkRejected:
-                continue
-            rows.append((r2, J2))
-        return rows
+        if not self.accepted:
+            return []
+        rows = terms.landmark_batch(state, self.model, [t for t, _, _, _ in self.accepted], self.image_t_ns,
+                                    row_rotations=self.row_rotations)
+        return [rows.rows(l) for l in np.flatnonzero(rows.ok)]
