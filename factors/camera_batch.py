@@ -100,6 +100,11 @@ def _swap(A):
     return np.swapaxes(A, -1, -2)
 
 
+def _mtv(R, v):
+    """``Rᵀ v`` over leading dimensions: R (...,3,3), v (...,3)."""
+    return (_swap(R) @ v[..., None])[..., 0]
+
+
 def prepare(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bool) -> LandmarkBatchGeometry:
     """Pad the landmarks' observations (``uv_list[l]`` (M_l,2), ``frames_list[l]`` (M_l,) window
     frames, the first the anchor) and compute their row motion (camera_term._chain, CONVENTIONS §2)."""
@@ -185,9 +190,8 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     u = bearing(phi, psi)  # (L,3)
     Xa = u @ R_IC.T + rho[:, None] * p_IC
     Y = np.einsum("lij,lj->li", geo.R0a, Xa) + rho[:, None] * geo.p0a  # ρ · landmark in I_0
-    X = np.einsum("nji,lnj->lni", chain.R0, Y[:, None, :] - rho[:, None, None] * chain.p0[None])  # in I_n
-    Xf = np.take_along_axis(X, geo.f[:, :, None], axis=1)
-    Xo = np.einsum("lmji,lmj->lmi", geo.Rs, Xf - rho[:, None, None] * geo.ps)  # in I_o (row time)
+    Xf = _mtv(geo.R0f, Y[:, None, :] - rho[:, None, None] * geo.p0f)  # ρ · landmark in I_f
+    Xo = Xf if geo.s is None else _mtv(geo.Rs, Xf - rho[:, None, None] * geo.ps)  # in I_o (row time)
     h = (Xo - rho[:, None, None] * p_IC) @ R_IC  # eq. 29
     front = (h[..., 2] > 0) if check_in_front else (np.abs(h[..., 2]) > 1e-12)
     behind = ok & ~np.all(front | ~valid, axis=1)
@@ -206,13 +210,13 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
         return out
     Jh, Ji, Jd = Jh.reshape(L, M, 2, 3), Ji.reshape(L, M, 2, 4), Jd.reshape(L, M, 2, 4)
     G = (Jh @ R_IC.T) * (w * vmask[..., None])  # ∂r/∂X_o, zero on padding
-    A0 = G @ _swap(geo.Rs) @ _swap(geo.R0f)  # ∂r/∂(ρ · landmark in I_0)
+    A0 = (G if geo.s is None else G @ _swap(geo.Rs)) @ _swap(geo.R0f)  # ∂r/∂(ρ · landmark in I_0)
     A = A0 @ geo.R0a[:, None]  # ∂r/∂(ρ · landmark in I_a)
     J_lam = np.empty((L, M, 2, 3))
     J_lam[..., :2] = A @ R_IC @ bearing_jacobian(phi, psi)[:, None]
-    q = np.einsum("lmji,lmj->lmi", geo.R0f, (geo.R0a @ p_IC)[:, None] - (geo.p0f - geo.p0a[:, None]))
-    dXo_drho = np.einsum("lmji,lmj->lmi", geo.Rs, q - geo.ps)
-    J_lam[..., 2] = np.einsum("lmij,lmj->lmi", G, dXo_drho - p_IC)
+    q = _mtv(geo.R0f, (geo.R0a @ p_IC)[:, None] - (geo.p0f - geo.p0a[:, None]))
+    dXo_drho = q if geo.s is None else _mtv(geo.Rs, q - geo.ps)
+    J_lam[..., 2] = (G @ (dXo_drho - p_IC)[..., None])[..., 0]
     out.J_lam = J_lam.reshape(L, 2 * M, 3)
     if lambda_only:
         return out
@@ -220,9 +224,12 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     n = np.arange(K)
     mask = ((n[None, None, :] >= geo.a[:, None, None]) & (n[None, None, :] < geo.f[:, :, None]))
     mask = (mask & valid[:, :, None]).astype(float)[:, :, None, :, None]
-    B = chain.R0[None, 1:] @ so3.skew(X[:, 1:])  # ∂X_f/∂δθ_n = R_{a,f}ᵀ R_{a,n+1} ⌊X_{n+1}×⌋
-    J_R = np.einsum("lmij,lnjk->lmink", A0, B) * mask
-    J_p = -rho[:, None, None, None, None] * np.einsum("lmij,njk->lmink", A0, chain.R0[:K]) * mask
+    X = _mtv(chain.R0[None, 1:], Y[:, None, :] - rho[:, None, None] * chain.p0[None, 1:])  # in I_n, n = 1..K
+    B = chain.R0[None, 1:] @ so3.skew(X)  # ∂X_f/∂δθ_n = R_{a,f}ᵀ R_{a,n+1} ⌊X_{n+1}×⌋
+    A0r = A0.reshape(L, 2 * M, 3)  # (batched) matrix products in place of 5-index einsums
+    J_R = (A0r @ np.swapaxes(B, 1, 2).reshape(L, 3, 3 * K)).reshape(L, M, 2, K, 3) * mask
+    J_p = (A0r.reshape(-1, 3) @ np.swapaxes(chain.R0[:K], 0, 1).reshape(3, 3 * K)).reshape(L, M, 2, K, 3)
+    J_p *= -rho[:, None, None, None, None] * mask
     J_eff = {}
     if geo.s is not None:
         s, phis, pbar, m, newest = geo.s, geo.phis, geo.pbar, geo.m, geo.newest
@@ -286,9 +293,11 @@ def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray, calib: Calibration, sigma: float,
-                max_iterations: int = 20):
+                max_iterations: int = 20, final_check: bool = True):
     """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons)``;
-    ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``)."""
+    ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``). ``final_check=False`` leaves out
+    the last test that every point is in front of its cameras, for a caller whose next
+    :func:`evaluate` (with ``check_in_front``) makes it."""
     L, M = geo.f.shape
     valid = geo.valid
     reasons = [None] * L
@@ -406,7 +415,7 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     for l in np.flatnonzero(ok & ~(lam[:, 2] > 0)):
         reasons[l], ok[l] = f"inverse depth ρ = {lam[l, 2]:.3g} ≤ 0 after refinement", False
     idx = np.flatnonzero(ok)
-    if idx.size:  # h_o[2] > 0 and ρ > 0: in front of every camera
+    if idx.size and final_check:  # h_o[2] > 0 and ρ > 0: in front of every camera
         res = evaluate(geo.take(idx), chain, lam[idx], calib, calib, sigma, jacobians=False)
         for i, l in enumerate(idx):
             if not res.ok[i]:

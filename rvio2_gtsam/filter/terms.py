@@ -149,7 +149,7 @@ def landmark_batch(state: FilterState, model: Model, tracks, image_t_ns, x_n=Non
     xn = np.empty((L, M, 2))
     for l, xl in enumerate(x_n):
         xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
-    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise)
+    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise, final_check=False)
     out.reasons, out.lam = reasons, lam
     idx = np.flatnonzero(ok)
     if idx.size == 0:

@@ -17,6 +17,7 @@ from ...filter import terms
 from ...filter.state import FilterState
 from .skips import SKIP_REASONS, skip_reason
 
+INTRINSIC_EFFECTS = ("focal_length", "principal_point", "radial_distortion", "tangential_distortion")
 GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
 
 
@@ -44,6 +45,13 @@ class CameraFilterPart:
         self.innovations: list[np.ndarray] = []  # whitened projected innovation of every gated landmark
         self.innovation_accepted: list[bool] = []  # its gate verdict (estimator/noise.py measures σ from both)
         self.pixel_residuals: list[np.ndarray] = []  # its pixel residuals [px] at λ, dof-corrected (estimator/noise.py)
+        # the undistorted rays that start each triangulation: once for the whole run when the model
+        # holds no intrinsic effect (the camera is then the nominal one at every step), else per step
+        self.rays: dict[int, np.ndarray] | None = None
+        tracks = [t for ts in self.schedule.values() for t in ts]
+        if tracks and not filt.model.effects_of(INTRINSIC_EFFECTS):
+            x_n = undistort(filt.model.nominal.camera, np.concatenate([t.uv for t in tracks]))
+            self.rays = dict(zip(map(id, tracks), np.split(x_n, np.cumsum([len(t.uv) for t in tracks])[:-1])))
 
     def start(self, init, calib) -> list:
         return []  # no state blocks of its own (the effects are the model's)
@@ -77,9 +85,12 @@ class CameraFilterPart:
                 usable.append(track)
         if not usable:
             return batch
-        # one undistortion of every pixel of the step (the rays that start each triangulation)
-        x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
-        pending = [(i, t, x, 0) for i, (t, x) in enumerate(zip(usable, np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])))]
+        if self.rays is not None and all(id(t) in self.rays for t in usable):
+            rays = [self.rays[id(t)] for t in usable]
+        else:  # one undistortion of every pixel of the step
+            x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
+            rays = np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])
+        pending = [(i, t, x, 0) for i, (t, x) in enumerate(zip(usable, rays))]
         tested = []  # (position, track, λ, r, r2, J2, d2, w, S)
         while pending:  # trim_track_ends on the whole step: the trimmed tracks are processed again
             rows = terms.landmark_batch(filt.state, model, [p[1] for p in pending], filt.ds.images.t_ns,
