@@ -1,0 +1,183 @@
+"""The filter's vectorized camera term (factors/camera_batch.py, filter/terms.landmark_batch) against
+the per-landmark reference (factors/camera_term.py through filter/terms.landmark_rows), on the
+landmarks of real filter steps: same λ, same projected rows, same rejections (1e-9); and whole
+filter runs with the batched step against runs with the per-landmark step (issue 15)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import simulated
+
+from factors import camera_batch
+from factors.camera_term import LandmarkRejected, project_out_landmark
+from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.estimator.schedule import trim_track_ends
+from rvio2_gtsam.filter import terms
+from rvio2_gtsam.filter.ekf import RobocentricEKF
+from rvio2_gtsam.filter.srf import SquareRootFilter
+from rvio2_gtsam.sensors.camera import filter_part
+from rvio2_gtsam.sensors.camera.skips import skip_reason
+
+CAMERA_EFFECTS_HELD = ("rolling_shutter", "extrinsic_rotation", "extrinsic_translation", "focal_length",
+                       "principal_point", "radial_distortion", "tangential_distortion")
+TOL = 1e-9
+
+
+def _cases():
+    return {
+        "global shutter, radtan, nominal model": (dict(duration=4.0, seed=1, features=60), ()),
+        "rolling shutter, every camera effect held": (
+            dict(duration=4.0, seed=2, features=60, effects={"rolling_shutter": [0.02]}), CAMERA_EFFECTS_HELD),
+        "equidistant camera, intrinsics held": (
+            dict(duration=4.0, seed=3, features=60, distortion_model="equidistant"),
+            ("focal_length", "principal_point", "extrinsic_rotation")),
+    }
+
+
+@pytest.mark.parametrize("case", list(_cases()))
+def test_batch_equals_per_landmark_reference_on_filter_steps(case):
+    config, held = _cases()[case]
+    ds = simulated(**config).dataset
+    model = model_for(ds, effects=held)
+    seen = {"compared": 0, "rejected": 0, "worst_lam": 0.0, "worst_rows": 0.0}
+
+    class Checked(SquareRootFilter):
+        def update(self, linearize):
+            cam = self.part("camera")
+            w0 = self.state.window_frames()[0]
+            tracks = [t for t in cam.schedule.get(self.state.newest, []) if len(t.images) >= 2 and t.images[0] >= w0]
+            if tracks:
+                batch = terms.landmark_batch(self.state, model, tracks, self.ds.images.t_ns,
+                                             row_rotations=cam.row_rotations)
+                for l, t in enumerate(tracks):
+                    try:
+                        r2, J2, lam, r, *_ = terms.landmark_rows(self.state, model, t, self.ds.images.t_ns,
+                                                                 row_rotations=cam.row_rotations)
+                    except LandmarkRejected as err:
+                        assert not batch.ok[l]
+                        assert skip_reason(LandmarkRejected(batch.reasons[l])) == skip_reason(err), \
+                            (batch.reasons[l], str(err))
+                        seen["rejected"] += 1
+                        continue
+                    assert batch.ok[l], batch.reasons[l]
+                    r2b, J2b = batch.rows(l)
+                    assert r2b.shape == r2.shape and J2b.shape == J2.shape
+                    seen["worst_lam"] = max(seen["worst_lam"], np.max(np.abs(batch.lam[l] - lam)) / np.max(np.abs(lam)))
+                    seen["worst_rows"] = max(seen["worst_rows"], np.max(np.abs(r2b - r2)),
+                                             np.max(np.abs(J2b - J2)) / np.max(np.abs(J2)),
+                                             np.max(np.abs(batch.r[l] - r)))
+                    seen["compared"] += 1
+            super().update(linearize)
+
+    Checked(ds, model, init="groundtruth").run()
+    assert seen["compared"] > 100 and seen["rejected"] > 20, seen
+    assert seen["worst_lam"] < TOL and seen["worst_rows"] < TOL, seen
+
+
+def test_project_out_is_lapacks_householder():
+    """The batched nullspace projection (three reflections, zero-padded rows) against np.linalg.qr's Q₂."""
+    rng = np.random.default_rng(0)
+    lengths = [2, 5, 9, 15]
+    R = 2 * max(lengths)
+    J_lam = np.zeros((len(lengths), R, 3))
+    Z = np.zeros((len(lengths), R, 7))
+    for l, m in enumerate(lengths):
+        J_lam[l, :2 * m] = rng.normal(size=(2 * m, 3))
+        Z[l, :2 * m] = rng.normal(size=(2 * m, 7))
+    out = camera_batch.project_out(J_lam, Z)
+    for l, m in enumerate(lengths):
+        r2, J2 = project_out_landmark(Z[l, :2 * m, 0], J_lam[l, :2 * m], Z[l, :2 * m, 1:])
+        assert np.max(np.abs(out[l, :2 * m - 3, 0] - r2)) < 1e-12
+        assert np.max(np.abs(out[l, :2 * m - 3, 1:] - J2)) < 1e-12
+        assert np.all(out[l, 2 * m - 3:] == 0)  # padding stays zero
+
+
+def _per_landmark_linearizer(self, tracks):
+    """The camera part's step before issue 15, landmark by landmark: the reference of the batched step."""
+    from scipy.linalg import cho_factor, solve_triangular
+
+    filt, model = self.filt, self.filt.model
+    batch = filter_part.LandmarkBatch(filt.state, model, filt.ds.images.t_ns, self.row_rotations)
+    for track in tracks:
+        if len(track.images) < 2:
+            self.skipped["single_observation"] += 1
+            continue
+        if track.images[0] < filt.state.window_frames()[0]:
+            self.skipped["outside_window"] += 1
+            continue
+        rows = {}
+
+        def whitened(t):
+            rows["out"] = terms.landmark_rows(filt.state, model, t, filt.ds.images.t_ns, row_rotations=self.row_rotations)
+            return rows["out"][3]
+
+        try:
+            track, dropped = trim_track_ends(track, whitened)
+            self.skipped["track_end_outlier"] += dropped
+            r2, J2, lam, r, *_ = rows["out"]
+        except LandmarkRejected as err:
+            self.skipped[skip_reason(err)] += 1
+            continue
+        S = filt.innovation_covariance(J2)
+        w = solve_triangular(cho_factor(S, lower=True)[0], r2, lower=True)
+        d2 = float(w @ w)
+        accepted = d2 <= filter_part._gate(len(r2))
+        self.innovations.append(w)
+        self.innovation_accepted.append(accepted)
+        m2 = len(r)
+        self.pixel_residuals.append(r * model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
+        filt._landmark_tested(track, r, d2, len(r2), accepted, S)
+        if not accepted:
+            self.skipped["chi2_gate"] += 1
+            continue
+        self.nis += d2
+        self.nis_dof += len(r2)
+        self.cam_sq += float(np.sum((r * model.pixel_noise) ** 2))
+        self.cam_n += len(r)
+        batch.accepted.append((track, lam, r2, J2))
+    return batch
+
+
+@pytest.mark.parametrize("estimator", [SquareRootFilter, RobocentricEKF])
+def test_filter_runs_with_the_batched_step_equal_the_per_landmark_step(estimator, monkeypatch):
+    """Whole runs (2 relinearizations per update, rolling shutter and t_d held): trajectory, covariance,
+    effects, χ², gate verdicts and skip counts as with the per-landmark step."""
+    ds = simulated(duration=3.0, seed=2, features=60, effects={"rolling_shutter": [0.02]}).dataset
+    model = model_for(ds, effects=("rolling_shutter", "time_offset", "extrinsic_rotation"))
+    batched = estimator(ds, model, init="groundtruth", iterations=2).run()
+    monkeypatch.setattr(filter_part.CameraFilterPart, "linearizer", _per_landmark_linearizer)
+    monkeypatch.setattr(filter_part.LandmarkBatch, "__call__", _per_landmark_relinearization)
+    reference = estimator(ds, model, init="groundtruth", iterations=2).run()
+    assert batched.skipped == reference.skipped
+    assert batched.dof == reference.dof and abs(batched.chi2 - reference.chi2) < 1e-6 * reference.chi2
+    assert np.max(np.abs(batched.p_G_I - reference.p_G_I)) < 1e-9
+    assert np.max(np.abs(batched.cov_p - reference.cov_p)) < 1e-12
+    for n in model.effects:
+        assert np.max(np.abs(batched.effects[n] - reference.effects[n])) < 1e-9
+    b, r = batched.extra["camera_innovations"], reference.extra["camera_innovations"]
+    assert np.array_equal(b["accepted"], r["accepted"])
+    assert np.max(np.abs(b["whitened"] - r["whitened"])) < 1e-8
+
+
+def _per_landmark_relinearization(self, state):
+    if state is self.origin:
+        return [(r2, J2) for _, _, r2, J2 in self.accepted]
+    rows = []
+    for track, _, _, _ in self.accepted:
+        try:
+            r2, J2, *_ = terms.landmark_rows(state, self.model, track, self.image_t_ns, row_rotations=self.row_rotations)
+        except LandmarkRejected:
+            continue
+        rows.append((r2, J2))
+    return rows
+
+
+def test_batch_refuses_a_track_outside_the_window():
+    ds = simulated(duration=3.0, seed=1, features=60).dataset
+    model = model_for(ds)
+    filt = SquareRootFilter(ds, model, init="groundtruth")
+    filt.run(max_steps=20)
+    cam = filt.part("camera")
+    old = next(t for ts in cam.schedule.values() for t in ts if t.chain[-1] < filt.state.newest and len(t.images) > 2)
+    with pytest.raises(ValueError, match="not inside the window"):
+        terms.landmark_batch(filt.state, model, [old], ds.images.t_ns)
