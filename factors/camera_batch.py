@@ -85,6 +85,9 @@ class LandmarkBatchGeometry:
     pbar: np.ndarray | None
     C: np.ndarray | None
     c_dot: np.ndarray | None
+    R0o: np.ndarray  # (L,M,3,3) the IMU at the observation's row time in I_0: R0f Rs
+    p0o: np.ndarray  # (L,M,3) p0f + R0f ps
+    dXo_drho: np.ndarray  # (L,M,3) ∂(ρ · landmark in I_o)/∂ρ at fixed bearing: R0oᵀ (R0a p_I_C + p0a − p0o)
 
     def take(self, idx) -> "LandmarkBatchGeometry":
         """The geometry of the landmarks ``idx`` only."""
@@ -108,6 +111,19 @@ def _mtv(R, v):
 def prepare(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bool) -> LandmarkBatchGeometry:
     """Pad the landmarks' observations (``uv_list[l]`` (M_l,2), ``frames_list[l]`` (M_l,) window
     frames, the first the anchor) and compute their row motion (camera_term._chain, CONVENTIONS §2)."""
+    geo = _prepare_rows(chain, uv_list, frames_list, calib, rs)
+    p_IC = np.asarray(calib.p_I_C, dtype=float)
+    if geo["s"] is None:
+        R0o, p0o = geo["R0f"], geo["p0f"]
+    else:
+        R0o = geo["R0f"] @ geo["Rs"]
+        p0o = geo["p0f"] + (geo["R0f"] @ geo["ps"][..., None])[..., 0]
+    dXo_drho = _mtv(R0o, (geo["R0a"] @ p_IC + geo["p0a"])[:, None] - p0o)
+    return LandmarkBatchGeometry(**geo, R0o=R0o, p0o=p0o, dXo_drho=dXo_drho)
+
+
+def _prepare_rows(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bool) -> dict:
+    """The padded observations and their rolling-shutter row motion (fields of LandmarkBatchGeometry)."""
     L = len(uv_list)
     n = np.array([len(x) for x in uv_list])
     M = int(n.max())
@@ -125,7 +141,7 @@ def prepare(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bo
     if not rs:
         out["Rs"] = np.broadcast_to(np.eye(3), (L, M, 3, 3))
         out["ps"] = np.zeros((L, M, 3))
-        return LandmarkBatchGeometry(**out)
+        return out
     if K == 0:
         raise ValueError("rolling shutter needs at least two frames (K ≥ 1) to interpolate")
     dt = chain.frame_dt
@@ -152,7 +168,7 @@ def prepare(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bo
         pbar[newest] = chain.R_rel[K - 1].T @ chain.p_rel[K - 1]
     out.update(Rs=Rs, ps=s[..., None] * pbar, s=s, ds_dtr=ds_dtr, m=m, newest=newest, phis=phis, pbar=pbar, C=C,
                c_dot=c_dot)
-    return LandmarkBatchGeometry(**out)
+    return out
 
 
 @dataclass
@@ -190,8 +206,7 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     u = bearing(phi, psi)  # (L,3)
     Xa = u @ R_IC.T + rho[:, None] * p_IC
     Y = np.einsum("lij,lj->li", geo.R0a, Xa) + rho[:, None] * geo.p0a  # ρ · landmark in I_0
-    Xf = _mtv(geo.R0f, Y[:, None, :] - rho[:, None, None] * geo.p0f)  # ρ · landmark in I_f
-    Xo = Xf if geo.s is None else _mtv(geo.Rs, Xf - rho[:, None, None] * geo.ps)  # in I_o (row time)
+    Xo = _mtv(geo.R0o, Y[:, None, :] - rho[:, None, None] * geo.p0o)  # ρ · landmark in I_o (row time)
     h = (Xo - rho[:, None, None] * p_IC) @ R_IC  # eq. 29
     front = (h[..., 2] > 0) if check_in_front else (np.abs(h[..., 2]) > 1e-12)
     behind = ok & ~np.all(front | ~valid, axis=1)
@@ -201,25 +216,25 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     ok &= ~behind
     h = np.where((ok[:, None] & valid)[..., None], h, [0.0, 0.0, 1.0])  # rejected: harmless numbers
     with np.errstate(all="ignore"):
-        uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(calib.camera, h.reshape(-1, 3), with_jacobians=jacobians)
+        uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(calib.camera, h.reshape(-1, 3), with_jacobians=jacobians,
+                                                            intrinsic_jacobians=not lambda_only)
     w = 1.0 / sigma
     vmask = valid[..., None].astype(float)
     r = (((uv_hat.reshape(L, M, 2) - geo.uv) * w) * vmask).reshape(L, 2 * M)
     out = BatchResidual(ok, reasons, r)
     if not jacobians:
         return out
-    Jh, Ji, Jd = Jh.reshape(L, M, 2, 3), Ji.reshape(L, M, 2, 4), Jd.reshape(L, M, 2, 4)
+    Jh = Jh.reshape(L, M, 2, 3)
     G = (Jh @ R_IC.T) * (w * vmask[..., None])  # ∂r/∂X_o, zero on padding
-    A0 = (G if geo.s is None else G @ _swap(geo.Rs)) @ _swap(geo.R0f)  # ∂r/∂(ρ · landmark in I_0)
+    A0 = G @ _swap(geo.R0o)  # ∂r/∂(ρ · landmark in I_0)
     A = A0 @ geo.R0a[:, None]  # ∂r/∂(ρ · landmark in I_a)
     J_lam = np.empty((L, M, 2, 3))
     J_lam[..., :2] = A @ R_IC @ bearing_jacobian(phi, psi)[:, None]
-    q = _mtv(geo.R0f, (geo.R0a @ p_IC)[:, None] - (geo.p0f - geo.p0a[:, None]))
-    dXo_drho = q if geo.s is None else _mtv(geo.Rs, q - geo.ps)
-    J_lam[..., 2] = (G @ (dXo_drho - p_IC)[..., None])[..., 0]
+    J_lam[..., 2] = (G @ (geo.dXo_drho - p_IC)[..., None])[..., 0]
     out.J_lam = J_lam.reshape(L, 2 * M, 3)
     if lambda_only:
         return out
+    Ji, Jd = Ji.reshape(L, M, 2, 4), Jd.reshape(L, M, 2, 4)
     K = chain.K
     n = np.arange(K)
     mask = ((n[None, None, :] >= geo.a[:, None, None]) & (n[None, None, :] < geo.f[:, :, None]))
@@ -317,9 +332,8 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     R_IC = np.asarray(calib.R_IC, dtype=float)
     p_IC = np.asarray(calib.p_I_C, dtype=float)
     R0aT = _swap(geo.R0a)[:, None]
-    R_ao = R0aT @ geo.R0f @ geo.Rs
-    p_ao = np.einsum("lmij,lmj->lmi", R0aT, geo.p0f - geo.p0a[:, None]
-                     + np.einsum("lmij,lmj->lmi", geo.R0f, geo.ps))
+    R_ao = R0aT @ geo.R0o
+    p_ao = (R0aT @ (geo.p0o - geo.p0a[:, None])[..., None])[..., 0]
     R_CaCo = R_IC.T @ R_ao @ R_IC
     p_CaCo = (np.einsum("lmij,j->lmi", R_ao, p_IC) + p_ao - p_IC) @ R_IC
     d = np.einsum("lmij,lmj->lmi", R_CaCo, np.concatenate([x_n, np.ones((L, M, 1))], axis=2))

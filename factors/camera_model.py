@@ -179,10 +179,11 @@ def distort_jacobians(model: str, dist, x_n):
 
 
 # --------------------------------------------------------------------------- projection
-def project_jacobians(cam: CameraIntrinsics, p_C, with_jacobians: bool = True):
+def project_jacobians(cam: CameraIntrinsics, p_C, with_jacobians: bool = True, intrinsic_jacobians: bool = True):
     """``(uv, J_p, J_intrinsics, J_dist)`` of the projection (CONVENTIONS §3), see below."""
     # uv (N,2) raw pixels; J_p = duv/dp_C (N,2,3); J_intrinsics = duv/d[fu,fv,cu,cv] (N,2,4);
-    # J_dist = duv/d dist (N,2,4). With with_jacobians=False the three Jacobians are None.
+    # J_dist = duv/d dist (N,2,4). With with_jacobians=False the three Jacobians are None;
+    # with intrinsic_jacobians=False J_intrinsics and J_dist are None.
     p, shape = _as_points(p_C, 3)
     xn, Jn = _normalize(p, with_jacobians)
     xd, Jx, Jk = _distort(cam.distortion_model, cam.dist, xn, with_jacobians)
@@ -191,6 +192,8 @@ def project_jacobians(cam: CameraIntrinsics, p_C, with_jacobians: bool = True):
     if not with_jacobians:
         return uv.reshape(shape + (2,)), None, None, None
     J_p = f[None, :, None] * np.matmul(Jx, Jn)
+    if not intrinsic_jacobians:
+        return uv.reshape(shape + (2,)), J_p.reshape(shape + (2, 3)), None, None
     J_i = np.zeros((p.shape[0], 2, 4))
     J_i[:, 0, 0] = xd[:, 0]
     J_i[:, 1, 1] = xd[:, 1]

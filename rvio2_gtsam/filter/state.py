@@ -28,25 +28,32 @@ class FilterState:
 
     keys: list[tuple] = field(default_factory=list)
     values: dict[tuple, np.ndarray] = field(default_factory=dict)
+    _layout: tuple | None = field(default=None, repr=False, compare=False)  # (keys, slices, dim), see slices()
 
     def dim_of(self, key) -> int:
         return 3 if is_rotation(key) else int(np.asarray(self.values[key]).size)
 
     @property
     def dim(self) -> int:
-        return sum(self.dim_of(k) for k in self.keys)
+        return self._columns()[2]
 
     def slices(self) -> dict[tuple, slice]:
-        out, c = {}, 0
-        for k in self.keys:
-            d = self.dim_of(k)
-            out[k] = slice(c, c + d)
-            c += d
-        return out
+        return dict(self._columns()[1])
+
+    def _columns(self):
+        """The column layout, computed once per list of keys (add/remove change it)."""
+        if self._layout is None or self._layout[0] != self.keys:
+            out, c = {}, 0
+            for k in self.keys:
+                d = self.dim_of(k)
+                out[k] = slice(c, c + d)
+                c += d
+            self._layout = (list(self.keys), out, c)
+        return self._layout
 
     def columns(self, keys) -> np.ndarray:
         """Column indices of ``keys`` (in that order)."""
-        sl = self.slices()
+        sl = self._columns()[1]
         return np.concatenate([np.arange(sl[k].start, sl[k].stop) for k in keys])
 
     def add(self, key, value) -> None:
@@ -62,8 +69,8 @@ class FilterState:
 
     def retract(self, delta: np.ndarray) -> "FilterState":
         """``x ⊞ δx``: right perturbation on rotations, addition elsewhere (R-VIO2 eq. 41)."""
-        out = FilterState(list(self.keys), {})
-        for k, s in self.slices().items():
+        out = FilterState(list(self.keys), {}, self._layout)
+        for k, s in self._columns()[1].items():
             x, d = self.values[k], delta[s]
             out.values[k] = x @ so3.exp(d) if is_rotation(k) else x + d
         return out
@@ -77,12 +84,12 @@ class FilterState:
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def copy(self) -> "FilterState":
-        return FilterState(list(self.keys), {k: np.array(v) for k, v in self.values.items()})
+        return FilterState(list(self.keys), {k: np.array(v) for k, v in self.values.items()}, self._layout)
 
     def scatter(self, n_rows: int, blocks: dict[tuple, np.ndarray]) -> np.ndarray:
         """A dense Jacobian (n_rows × dim) from per-key blocks; keys not given are zero."""
         J = np.zeros((n_rows, self.dim))
-        sl = self.slices()
+        sl = self._columns()[1]
         for k, Jk in blocks.items():
             J[:, sl[k]] += Jk
         return J
