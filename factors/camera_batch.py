@@ -88,6 +88,8 @@ class LandmarkBatchGeometry:
     R0o: np.ndarray  # (L,M,3,3) the IMU at the observation's row time in I_0: R0f Rs
     p0o: np.ndarray  # (L,M,3) p0f + R0f ps
     dXo_drho: np.ndarray  # (L,M,3) ∂(ρ · landmark in I_o)/∂ρ at fixed bearing: R0oᵀ (R0a p_I_C + p0a − p0o)
+    C_o: np.ndarray  # (L,M,3,3) eq. 29's C_o = R_ICᵀ R_aoᵀ R_IC: h = C_o u + ρ b_o
+    b_o: np.ndarray  # (L,M,3) eq. 29's p_{Co Ca}: R_ICᵀ (dXo_drho − p_I_C)
 
     def take(self, idx) -> "LandmarkBatchGeometry":
         """The geometry of the landmarks ``idx`` only."""
@@ -118,8 +120,11 @@ def prepare(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bo
     else:
         R0o = geo["R0f"] @ geo["Rs"]
         p0o = geo["p0f"] + (geo["R0f"] @ geo["ps"][..., None])[..., 0]
+    R_IC = np.asarray(calib.R_IC, dtype=float)
     dXo_drho = _mtv(R0o, (geo["R0a"] @ p_IC + geo["p0a"])[:, None] - p0o)
-    return LandmarkBatchGeometry(**geo, R0o=R0o, p0o=p0o, dXo_drho=dXo_drho)
+    C_o = _swap(R0o @ R_IC) @ (geo["R0a"] @ R_IC)[:, None]
+    b_o = (dXo_drho - p_IC) @ R_IC
+    return LandmarkBatchGeometry(**geo, R0o=R0o, p0o=p0o, dXo_drho=dXo_drho, C_o=C_o, b_o=b_o)
 
 
 def _prepare_rows(chain: WindowChain, uv_list, frames_list, calib: Calibration, rs: bool) -> dict:
@@ -204,10 +209,7 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     R_IC = np.asarray(calib.R_IC, dtype=float)
     p_IC = np.asarray(calib.p_I_C, dtype=float)
     u = bearing(phi, psi)  # (L,3)
-    Xa = u @ R_IC.T + rho[:, None] * p_IC
-    Y = np.einsum("lij,lj->li", geo.R0a, Xa) + rho[:, None] * geo.p0a  # ρ · landmark in I_0
-    Xo = _mtv(geo.R0o, Y[:, None, :] - rho[:, None, None] * geo.p0o)  # ρ · landmark in I_o (row time)
-    h = (Xo - rho[:, None, None] * p_IC) @ R_IC  # eq. 29
+    h = (geo.C_o @ u[:, None, :, None])[..., 0] + rho[:, None, None] * geo.b_o  # eq. 29: C_o u + ρ p_{Co Ca}
     front = (h[..., 2] > 0) if check_in_front else (np.abs(h[..., 2]) > 1e-12)
     behind = ok & ~np.all(front | ~valid, axis=1)
     for l in np.flatnonzero(behind):
@@ -224,16 +226,19 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     out = BatchResidual(ok, reasons, r)
     if not jacobians:
         return out
-    Jh = Jh.reshape(L, M, 2, 3)
-    G = (Jh @ R_IC.T) * (w * vmask[..., None])  # ∂r/∂X_o, zero on padding
-    A0 = G @ _swap(geo.R0o)  # ∂r/∂(ρ · landmark in I_0)
-    A = A0 @ geo.R0a[:, None]  # ∂r/∂(ρ · landmark in I_a)
-    J_lam = np.empty((L, M, 2, 3))
-    J_lam[..., :2] = A @ R_IC @ bearing_jacobian(phi, psi)[:, None]
-    J_lam[..., 2] = (G @ (geo.dXo_drho - p_IC)[..., None])[..., 0]
-    out.J_lam = J_lam.reshape(L, 2 * M, 3)
+    Jh = Jh.reshape(L, M, 2, 3) * (w * vmask[..., None])  # ∂r/∂h, zero on padding
+    dh_dlam = np.empty((L, M, 3, 3))  # eq. 53: ∂h/∂u = C_o, ∂h/∂ρ = p_{Co Ca}
+    dh_dlam[..., :2] = geo.C_o @ bearing_jacobian(phi, psi)[:, None]
+    dh_dlam[..., 2] = geo.b_o
+    out.J_lam = (Jh @ dh_dlam).reshape(L, 2 * M, 3)
     if lambda_only:
         return out
+    Xa = u @ R_IC.T + rho[:, None] * p_IC
+    Y = np.einsum("lij,lj->li", geo.R0a, Xa) + rho[:, None] * geo.p0a  # ρ · landmark in I_0
+    Xo = _mtv(geo.R0o, Y[:, None, :] - rho[:, None, None] * geo.p0o)  # ρ · landmark in I_o (row time)
+    G = Jh @ R_IC.T  # ∂r/∂X_o
+    A0 = G @ _swap(geo.R0o)  # ∂r/∂(ρ · landmark in I_0)
+    A = A0 @ geo.R0a[:, None]  # ∂r/∂(ρ · landmark in I_a)
     Ji, Jd = Ji.reshape(L, M, 2, 4), Jd.reshape(L, M, 2, 4)
     K = chain.K
     n = np.arange(K)
@@ -267,8 +272,8 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     for name in effects:
         if name == "extrinsic_rotation":
             theta = get_effect(name).value(calib, nominal)
-            J = (Jh * w) @ so3.skew(h) - (A @ R_IC) @ so3.skew(u)[:, None]
-            J_eff[name] = (J @ so3.right_jacobian(theta)) * vmask[..., None]
+            J = Jh @ so3.skew(h) - (A @ R_IC) @ so3.skew(u)[:, None]
+            J_eff[name] = J @ so3.right_jacobian(theta)
         elif name == "extrinsic_translation":
             J_eff[name] = rho[:, None, None, None] * (A - G)
         elif name == "focal_length":
@@ -308,11 +313,13 @@ def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray, calib: Calibration, sigma: float,
-                max_iterations: int = 20, final_check: bool = True):
+                max_iterations: int = 20, final_check: bool = True, lam0: np.ndarray | None = None):
     """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons)``;
     ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``). ``final_check=False`` leaves out
     the last test that every point is in front of its cameras, for a caller whose next
-    :func:`evaluate` (with ``check_in_front``) makes it."""
+    :func:`evaluate` (with ``check_in_front``) makes it. ``lam0`` (L,3): Gauss–Newton starts there
+    instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
+    linear triangulation is made all the same, and the minimum it converges to is the same."""
     L, M = geo.f.shape
     valid = geo.valid
     reasons = [None] * L
@@ -334,7 +341,7 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     R0aT = _swap(geo.R0a)[:, None]
     R_ao = R0aT @ geo.R0o
     p_ao = (R0aT @ (geo.p0o - geo.p0a[:, None])[..., None])[..., 0]
-    R_CaCo = R_IC.T @ R_ao @ R_IC
+    R_CaCo = _swap(geo.C_o)  # camera of observation o in C_a
     p_CaCo = (np.einsum("lmij,j->lmi", R_ao, p_IC) + p_ao - p_IC) @ R_IC
     d = np.einsum("lmij,lmj->lmi", R_CaCo, np.concatenate([x_n, np.ones((L, M, 1))], axis=2))
     d /= np.linalg.norm(d, axis=2, keepdims=True)
@@ -364,9 +371,13 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     Psafe = np.where(ok[:, None], P, [0.0, 0.0, 1.0])
     lam = np.stack([np.arctan2(Psafe[:, 1], np.hypot(Psafe[:, 0], Psafe[:, 2])), np.arctan2(Psafe[:, 0], Psafe[:, 2]),
                     1.0 / np.linalg.norm(Psafe, axis=1)], -1)
+    if lam0 is not None:
+        warm = np.all(np.isfinite(lam0), axis=1) & (lam0[:, 2] > 0)
+        lam[warm] = lam0[warm]
 
     def ev(idx, l_, check_in_front=True):
-        return evaluate(geo.take(idx), chain, l_, calib, calib, sigma, check_in_front=check_in_front, lambda_only=True)
+        g = geo if len(idx) == L else geo.take(idx)
+        return evaluate(g, chain, l_, calib, calib, sigma, check_in_front=check_in_front, lambda_only=True)
 
     idx = np.flatnonzero(ok)
     r = np.zeros((L, 2 * M))
@@ -430,7 +441,7 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
         reasons[l], ok[l] = f"inverse depth ρ = {lam[l, 2]:.3g} ≤ 0 after refinement", False
     idx = np.flatnonzero(ok)
     if idx.size and final_check:  # h_o[2] > 0 and ρ > 0: in front of every camera
-        res = evaluate(geo.take(idx), chain, lam[idx], calib, calib, sigma, jacobians=False)
+        res = evaluate(geo if len(idx) == L else geo.take(idx), chain, lam[idx], calib, calib, sigma, jacobians=False)
         for i, l in enumerate(idx):
             if not res.ok[i]:
                 reasons[l], ok[l] = f"after refinement: {res.reasons[i]}", False

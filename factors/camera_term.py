@@ -105,9 +105,13 @@ def bearing(phi, psi) -> np.ndarray:
     if np.ndim(phi) == 0 and np.ndim(psi) == 0:  # one landmark: the common case, without stacking
         cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
         return np.array([cf * sp, sf, cf * cp], dtype=float)
-    phi, psi = np.asarray(phi, dtype=float), np.asarray(psi, dtype=float)
+    phi, psi = np.broadcast_arrays(np.asarray(phi, dtype=float), np.asarray(psi, dtype=float))
     cf = np.cos(phi)
-    return np.stack([cf * np.sin(psi), np.sin(phi) * np.ones_like(psi), cf * np.cos(psi)], -1)
+    u = np.empty(phi.shape + (3,))
+    u[..., 0] = cf * np.sin(psi)
+    u[..., 1] = np.sin(phi)
+    u[..., 2] = cf * np.cos(psi)
+    return u
 
 
 def bearing_jacobian(phi, psi) -> np.ndarray:
@@ -117,10 +121,14 @@ def bearing_jacobian(phi, psi) -> np.ndarray:
         return np.array([[-sf * sp, cf * cp], [cf, 0.0], [-sf * cp, -cf * sp]], dtype=float)
     phi, psi = np.broadcast_arrays(np.asarray(phi, dtype=float), np.asarray(psi, dtype=float))
     cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
-    z = np.zeros_like(phi)
-    return np.stack([np.stack([-sf * sp, cf * cp], -1),
-                     np.stack([cf, z], -1),
-                     np.stack([-sf * cp, -cf * sp], -1)], -2)
+    B = np.empty(phi.shape + (3, 2))
+    B[..., 0, 0] = -sf * sp
+    B[..., 0, 1] = cf * cp
+    B[..., 1, 0] = cf
+    B[..., 1, 1] = 0.0
+    B[..., 2, 0] = -sf * cp
+    B[..., 2, 1] = -cf * sp
+    return B
 
 
 def lambda_from_point(p_C1) -> np.ndarray:

@@ -36,9 +36,10 @@ def prior_jacobian(x0, delta: np.ndarray) -> np.ndarray:
     from .state import is_rotation
 
     D = np.eye(len(delta))
-    for key, sl in x0.slices().items():
-        if is_rotation(key):
-            D[sl, sl] = right_jacobian_inverse(delta[sl])
+    starts = np.array([sl.start for key, sl in x0.slices().items() if is_rotation(key)], dtype=int)
+    if starts.size:
+        idx = starts[:, None] + np.arange(3)  # (n_rot, 3) columns of each rotation block
+        D[idx[:, :, None], idx[:, None, :]] = right_jacobian_inverse(delta[idx])
     return D
 
 

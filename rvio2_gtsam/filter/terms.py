@@ -119,10 +119,11 @@ class StepLandmarkRows:
 
 
 def landmark_batch(state: FilterState, model: Model, tracks, image_t_ns, x_n=None,
-                   row_rotations=None) -> StepLandmarkRows:
+                   row_rotations=None, lam0=None) -> StepLandmarkRows:
     """:func:`landmark_rows` of every track of a step at once (factors.camera_batch): the tracks'
     chains end at the window's newest image. ``x_n``: the tracks' undistorted pixels (list) when
-    the caller has them. Equal to landmark_rows, landmark by landmark, to round-off
+    the caller has them; ``lam0`` (L,3): λ at a nearby state to start Gauss–Newton from (the
+    iterations of an update). Equal to landmark_rows, landmark by landmark, to round-off
     (tests/test_camera_batch.py)."""
     x = state.values
     frames_w = np.array(state.window_frames())
@@ -149,7 +150,8 @@ def landmark_batch(state: FilterState, model: Model, tracks, image_t_ns, x_n=Non
     xn = np.empty((L, M, 2))
     for l, xl in enumerate(x_n):
         xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
-    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise, final_check=False)
+    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise, final_check=False,
+                                                lam0=None if lam0 is None else np.asarray(lam0, dtype=float))
     out.reasons, out.lam = reasons, lam
     idx = np.flatnonzero(ok)
     if idx.size == 0:

@@ -91,7 +91,7 @@ class CameraFilterPart:
             x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
             rays = np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])
         pending = [(i, t, x, 0) for i, (t, x) in enumerate(zip(usable, rays))]
-        tested = []  # (position, track, λ, r, r2, J2, d2, w, S)
+        tested = []  # (position, track, rays, λ, r, r2, J2, d2, w, S)
         while pending:  # trim_track_ends on the whole step: the trimmed tracks are processed again
             rows = terms.landmark_batch(filt.state, model, [p[1] for p in pending], filt.ds.images.t_ns,
                                         x_n=[p[2] for p in pending], row_rotations=self.row_rotations)
@@ -111,9 +111,10 @@ class CameraFilterPart:
                 for (l, i, track), S, w in zip(final, S_all, w_all):
                     m = rows.n_rows[l]
                     r2, J2 = rows.rows(l)
-                    tested.append((i, track, rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m], S[:m, :m]))
+                    tested.append((i, track, pending[l][2], rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m],
+                                   S[:m, :m]))
             pending = again
-        for _, track, lam, r, r2, J2, d2, w, S in sorted(tested, key=lambda e: e[0]):
+        for _, track, rays, lam, r, r2, J2, d2, w, S in sorted(tested, key=lambda e: e[0]):
             accepted = d2 <= _gate(len(r2))
             self.innovations.append(w)
             self.innovation_accepted.append(accepted)
@@ -128,6 +129,7 @@ class CameraFilterPart:
             self.cam_sq += float(np.sum((r * model.pixel_noise) ** 2))
             self.cam_n += len(r)
             batch.accepted.append((track, lam, r2, J2))
+            batch.rays.append(rays)
         return batch
 
     def after_update(self, batch) -> None:
@@ -156,12 +158,18 @@ class LandmarkBatch:
         self.origin, self.model, self.image_t_ns = origin, model, image_t_ns
         self.row_rotations = row_rotations
         self.accepted: list[tuple] = []  # (track, λ, r2, J2) at the origin
+        self.lam: np.ndarray | None = None  # (L,3) λ of the latest linearization (each re-triangulation starts there)
+        self.rays: list[np.ndarray] = []  # the accepted tracks' undistorted pixels (triangulation's first rays)
 
     def __call__(self, state: FilterState) -> list[tuple[np.ndarray, np.ndarray]]:
         if state is self.origin:
             return [(r2, J2) for _, _, r2, J2 in self.accepted]
         if not self.accepted:
             return []
+        if self.lam is None:
+            self.lam = np.array([lam for _, lam, _, _ in self.accepted])
         rows = terms.landmark_batch(state, self.model, [t for t, _, _, _ in self.accepted], self.image_t_ns,
-                                    row_rotations=self.row_rotations)
+                                    x_n=self.rays if len(self.rays) == len(self.accepted) else None,
+                                    row_rotations=self.row_rotations, lam0=self.lam)
+        self.lam = np.where(rows.ok[:, None], rows.lam, self.lam)  # the next iteration starts from these
         return [rows.rows(l) for l in np.flatnonzero(rows.ok)]
