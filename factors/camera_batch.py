@@ -198,11 +198,12 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     valid = geo.valid
     reasons = [None] * L
     ok = np.all(np.isfinite(lam), 1)
-    for l in np.flatnonzero(~ok):
-        reasons[l] = "non-finite λ, pixels or poses"
-    lam = np.where(ok[:, None], lam, [0.0, 0.0, 1.0])
+    if not ok.all():
+        for l in np.flatnonzero(~ok):
+            reasons[l] = "non-finite λ, pixels or poses"
+        lam = np.where(ok[:, None], lam, [0.0, 0.0, 1.0])
     phi, psi, rho = lam[:, 0], lam[:, 1], lam[:, 2]
-    if check_in_front:
+    if check_in_front and (rho < 0).any():
         for l in np.flatnonzero(ok & (rho < 0)):
             reasons[l] = f"inverse depth ρ = {rho[l]:.3g} < 0: landmark behind the anchor camera"
             ok[l] = False
@@ -212,11 +213,13 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     h = (geo.C_o @ u[:, None, :, None])[..., 0] + rho[:, None, None] * geo.b_o  # eq. 29: C_o u + ρ p_{Co Ca}
     front = (h[..., 2] > 0) if check_in_front else (np.abs(h[..., 2]) > 1e-12)
     behind = ok & ~np.all(front | ~valid, axis=1)
-    for l in np.flatnonzero(behind):
-        bad = np.flatnonzero(~(h[l, :, 2] > 0) & valid[l])
-        reasons[l] = f"landmark behind the camera of frame(s) {(geo.f[l, bad] - geo.a[l]).tolist()}"
-    ok &= ~behind
-    h = np.where((ok[:, None] & valid)[..., None], h, [0.0, 0.0, 1.0])  # rejected: harmless numbers
+    if behind.any():
+        for l in np.flatnonzero(behind):
+            bad = np.flatnonzero(~(h[l, :, 2] > 0) & valid[l])
+            reasons[l] = f"landmark behind the camera of frame(s) {(geo.f[l, bad] - geo.a[l]).tolist()}"
+        ok &= ~behind
+    if not ok.all() or not geo.valid.all():
+        h = np.where((ok[:, None] & valid)[..., None], h, [0.0, 0.0, 1.0])  # rejected or padding: harmless numbers
     with np.errstate(all="ignore"):
         uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(calib.camera, h.reshape(-1, 3), with_jacobians=jacobians,
                                                             intrinsic_jacobians=not lambda_only)
@@ -326,6 +329,8 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     ok = np.ones(L, dtype=bool)
 
     def reject(mask, text):
+        if not mask.any():
+            return
         for l in np.flatnonzero(ok & mask):
             reasons[l] = text(l) if callable(text) else text
         ok[mask] = False
