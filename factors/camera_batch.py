@@ -317,10 +317,10 @@ def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray, calib: Calibration, sigma: float,
                 max_iterations: int = 20, final_check: bool = True, lam0: np.ndarray | None = None):
-    """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons)``;
-    ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``). ``final_check=False`` leaves out
-    the last test that every point is in front of its cameras, for a caller whose next
-    :func:`evaluate` (with ``check_in_front``) makes it. ``lam0`` (L,3): Gauss–Newton starts there
+    """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons, r (L,2M))``
+    with ``r`` the residual at λ; ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``).
+    ``final_check=False`` leaves out the last test that every point is in front of its cameras (and
+    ``r`` is zero), for a caller whose next :func:`evaluate` (with ``check_in_front``) makes it. ``lam0`` (L,3): Gauss–Newton starts there
     instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
     linear triangulation is made all the same, and the minimum it converges to is the same."""
     L, M = geo.f.shape
@@ -445,9 +445,11 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     for l in np.flatnonzero(ok & ~(lam[:, 2] > 0)):
         reasons[l], ok[l] = f"inverse depth ρ = {lam[l, 2]:.3g} ≤ 0 after refinement", False
     idx = np.flatnonzero(ok)
+    r = np.zeros((L, 2 * M))
     if idx.size and final_check:  # h_o[2] > 0 and ρ > 0: in front of every camera
         res = evaluate(geo if len(idx) == L else geo.take(idx), chain, lam[idx], calib, calib, sigma, jacobians=False)
+        r[idx] = res.r
         for i, l in enumerate(idx):
             if not res.ok[i]:
                 reasons[l], ok[l] = f"after refinement: {res.reasons[i]}", False
-    return lam, ok, reasons
+    return lam, ok, reasons, r

@@ -118,63 +118,103 @@ class StepLandmarkRows:
         return self.r2[l, :m], self.J2[l, :m]
 
 
+class StepCamera:
+    """The camera term of the landmarks processed at one step, at one state (factors.camera_batch):
+    the window's chain of poses and the calibration are composed once and serve every call."""
+
+    def __init__(self, state: FilterState, model: Model, image_t_ns, row_rotations=None):
+        x = state.values
+        self.state, self.model = state, model
+        self.frames = np.array(state.window_frames())
+        self.w0, self.newest = int(self.frames[0]), int(self.frames[-1])
+        self.chain = camera_batch.window_chain([x[("R_rel", i)] for i in self.frames[1:]],
+                                               [x[("p_rel", i)] for i in self.frames[1:]],
+                                               np.diff(image_t_ns[self.frames]) * 1e-9,
+                                               chain_row_rotations(row_rotations, self.frames))
+        self.calib = current_calibration(state, model)
+        self.effects = model.effects_of(CAMERA_EFFECTS)
+        self.rolling_shutter = self.calib.t_r != 0 or "rolling_shutter" in self.effects
+
+    def _geometry(self, tracks):
+        for t in tracks:
+            if int(t.chain[-1]) != self.newest or int(t.images[0]) < self.w0:
+                raise ValueError(f"landmark_batch: track {t.feature_id} (images {t.images[0]}..{t.chain[-1]}) "
+                                 f"is not inside the window {self.w0}..{self.newest} ending at the newest image")
+        return camera_batch.prepare(self.chain, [t.uv for t in tracks], [t.images - self.w0 for t in tracks],
+                                    self.calib, self.rolling_shutter)
+
+    def triangulate(self, tracks, x_n=None, lam0=None):
+        """λ of every track (camera_term.triangulate_landmark): ``(λ (L,3), ok (L,), reasons, r)`` with
+        ``r[l]`` the (2M_l,) whitened residual at λ. ``x_n``: the tracks' undistorted pixels (list)
+        when the caller has them; ``lam0`` (L,3): where Gauss–Newton starts (NaN rows: the midpoint)."""
+        geo = self._geometry(tracks)
+        if x_n is None:
+            from factors.camera_model import undistort
+
+            x_n = np.split(undistort(self.calib.camera, np.concatenate([t.uv for t in tracks])),
+                           np.cumsum([len(t.uv) for t in tracks])[:-1])
+        L, M = geo.f.shape
+        xn = np.empty((L, M, 2))
+        for l, xl in enumerate(x_n):
+            xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
+        lam, ok, reasons, r = camera_batch.triangulate(geo, self.chain, xn, self.calib, self.model.pixel_noise,
+                                                       lam0=None if lam0 is None else np.asarray(lam0, dtype=float))
+        n = geo.n_obs
+        return lam, ok, reasons, [r[l, :2 * n[l]] for l in range(L)]
+
+    def rows(self, tracks, lam) -> "StepLandmarkRows":
+        """The camera terms of ``tracks`` at their λ (L,3) with λ eliminated (eq. 34–37)."""
+        state, names = self.state, self.effects
+        out = StepLandmarkRows(len(tracks), state.dim)
+        if not tracks:
+            return out
+        geo = self._geometry(tracks)
+        L, M = geo.f.shape
+        out.lam = np.asarray(lam, dtype=float).reshape(L, 3)
+        res = camera_batch.evaluate(geo, self.chain, out.lam, self.calib, self.model.nominal, self.model.pixel_noise,
+                                    effects=names)
+        K = self.chain.K
+        keys = [key for i in self.frames[1:] for key in (("R_rel", int(i)), ("p_rel", int(i)))]
+        cols = state.columns(keys + [("effect", n) for n in names])
+        Z = np.concatenate([res.r[..., None], np.stack([res.J_R, res.J_p], axis=3).reshape(L, 2 * M, 6 * K)]
+                           + [res.J_eff[n] for n in names], axis=2)
+        P = camera_batch.project_out(res.J_lam, Z)
+        out.r2 = P[..., 0]
+        out.J2 = np.zeros((L, P.shape[1], state.dim))
+        out.J2[:, :, cols] = P[..., 1:]
+        n_obs = geo.n_obs
+        for l in range(L):
+            if not res.ok[l]:
+                out.reasons[l] = res.reasons[l]
+                continue
+            out.ok[l] = True
+            out.r[l] = res.r[l, :2 * n_obs[l]]
+            out.n_rows[l] = 2 * n_obs[l] - 3
+        return out
+
+
 def landmark_batch(state: FilterState, model: Model, tracks, image_t_ns, x_n=None,
                    row_rotations=None, lam0=None) -> StepLandmarkRows:
-    """:func:`landmark_rows` of every track of a step at once (factors.camera_batch): the tracks'
-    chains end at the window's newest image. ``x_n``: the tracks' undistorted pixels (list) when
-    the caller has them; ``lam0`` (L,3): λ at a nearby state to start Gauss–Newton from (the
-    iterations of an update). Equal to landmark_rows, landmark by landmark, to round-off
-    (tests/test_camera_batch.py)."""
-    x = state.values
-    frames_w = np.array(state.window_frames())
-    w0, newest = int(frames_w[0]), int(frames_w[-1])
+    """:func:`landmark_rows` of every track of a step at once (StepCamera: triangulation, then the
+    rows): the tracks' chains end at the window's newest image. ``x_n``: the tracks' undistorted
+    pixels (list) when the caller has them; ``lam0`` (L,3): λ at a nearby state to start
+    Gauss–Newton from (the iterations of an update). Equal to landmark_rows, landmark by landmark,
+    to round-off (tests/test_camera_batch.py)."""
     out = StepLandmarkRows(len(tracks), state.dim)
     if not tracks:
         return out
-    for t in tracks:
-        if int(t.chain[-1]) != newest or int(t.images[0]) < w0:
-            raise ValueError(f"landmark_batch: track {t.feature_id} (images {t.images[0]}..{t.chain[-1]}) "
-                             f"is not inside the window {w0}..{newest} ending at the newest image")
-    chain = camera_batch.window_chain([x[("R_rel", i)] for i in frames_w[1:]], [x[("p_rel", i)] for i in frames_w[1:]],
-                                      np.diff(image_t_ns[frames_w]) * 1e-9, chain_row_rotations(row_rotations, frames_w))
-    calib = current_calibration(state, model)
-    names = model.effects_of(CAMERA_EFFECTS)
-    rs = calib.t_r != 0 or "rolling_shutter" in names
-    geo = camera_batch.prepare(chain, [t.uv for t in tracks], [t.images - w0 for t in tracks], calib, rs)
-    if x_n is None:
-        from factors.camera_model import undistort
-
-        x_n = np.split(undistort(calib.camera, np.concatenate([t.uv for t in tracks])),
-                       np.cumsum([len(t.uv) for t in tracks])[:-1])
-    L, M = geo.f.shape
-    xn = np.empty((L, M, 2))
-    for l, xl in enumerate(x_n):
-        xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
-    lam, ok, reasons = camera_batch.triangulate(geo, chain, xn, calib, model.pixel_noise, final_check=False,
-                                                lam0=None if lam0 is None else np.asarray(lam0, dtype=float))
-    out.reasons, out.lam = reasons, lam
+    cam = StepCamera(state, model, image_t_ns, row_rotations)
+    lam, ok, reasons, _ = cam.triangulate(tracks, x_n, lam0)
     idx = np.flatnonzero(ok)
-    if idx.size == 0:
-        return out
-    res = camera_batch.evaluate(geo.take(idx), chain, lam[idx], calib, model.nominal, model.pixel_noise, effects=names)
-    K = chain.K
-    keys = [key for i in frames_w[1:] for key in (("R_rel", int(i)), ("p_rel", int(i)))] + [("effect", n) for n in names]
-    cols = state.columns(keys)
-    Z = np.concatenate([res.r[..., None], np.stack([res.J_R, res.J_p], axis=3).reshape(len(idx), 2 * M, 6 * K)]
-                       + [res.J_eff[n] for n in names], axis=2)
-    P = camera_batch.project_out(res.J_lam, Z)
-    out.r2 = np.zeros((L, P.shape[1]))
-    out.J2 = np.zeros((L, P.shape[1], state.dim))
-    out.r2[idx] = P[..., 0]
-    out.J2[np.ix_(idx, np.arange(P.shape[1]), cols)] = P[..., 1:]
-    n_obs = geo.n_obs
+    rows = cam.rows([tracks[l] for l in idx], lam[idx])
+    out.lam, out.reasons = lam, list(reasons)
+    out.r2 = np.zeros((len(tracks),) + rows.r2.shape[1:])
+    out.J2 = np.zeros((len(tracks),) + rows.J2.shape[1:])
+    out.r2[idx], out.J2[idx] = rows.r2, rows.J2
     for i, l in enumerate(idx):
-        if not res.ok[i]:
-            out.reasons[l] = res.reasons[i]
-            continue
-        out.ok[l] = True
-        out.r[l] = res.r[i, :2 * n_obs[l]]
-        out.n_rows[l] = 2 * n_obs[l] - 3
+        out.ok[l], out.n_rows[l], out.r[l] = rows.ok[i], rows.n_rows[i], rows.r[i]
+        if not rows.ok[i]:
+            out.reasons[l] = rows.reasons[i]
     return out
 
 

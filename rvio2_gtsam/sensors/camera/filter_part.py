@@ -90,31 +90,41 @@ class CameraFilterPart:
         else:  # one undistortion of every pixel of the step
             x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
             rays = np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])
-        pending = [(i, t, x, 0) for i, (t, x) in enumerate(zip(usable, rays))]
-        tested = []  # (position, track, rays, λ, r, r2, J2, d2, w, S)
-        while pending:  # trim_track_ends on the whole step: the trimmed tracks are processed again
-            rows = terms.landmark_batch(filt.state, model, [p[1] for p in pending], filt.ds.images.t_ns,
-                                        x_n=[p[2] for p in pending], row_rotations=self.row_rotations)
-            final, again = [], []
-            for l, (i, track, x, dropped) in enumerate(pending):
-                if not rows.ok[l]:
-                    self.skipped[skip_reason(LandmarkRejected(rows.reasons[l]))] += 1
-                elif (end := end_to_drop(track, rows.r[l])) is not None:
-                    again.append((i, without_end(track, end), x[1:] if end == 0 else x[:-1], dropped + 1))
+        cam = terms.StepCamera(filt.state, model, filt.ds.images.t_ns, self.row_rotations)
+        pending = [(i, t, x, 0, np.full(3, np.nan)) for i, (t, x) in enumerate(zip(usable, rays))]
+        final = []  # (position, track, rays, λ)
+        while pending:  # trim_track_ends on the whole step: a trimmed track is triangulated again (from its λ)
+            lam, ok, reasons, r = cam.triangulate([p[1] for p in pending], [p[2] for p in pending],
+                                                  np.array([p[4] for p in pending]))
+            again = []
+            for l, (i, track, x, dropped, _) in enumerate(pending):
+                if not ok[l]:
+                    self.skipped[skip_reason(LandmarkRejected(reasons[l]))] += 1
+                elif (end := end_to_drop(track, r[l])) is not None:
+                    # without its last observation the anchor stays and λ is a start; without its first it moves
+                    start = lam[l] if end == -1 else np.full(3, np.nan)
+                    again.append((i, without_end(track, end), x[1:] if end == 0 else x[:-1], dropped + 1, start))
                 else:
                     self.skipped["track_end_outlier"] += dropped
-                    final.append((l, i, track))
-            if final:
-                sel = np.array([l for l, _, _ in final])
-                S_all = filt.innovation_covariances(rows.J2[sel])
-                w_all = np.linalg.solve(np.linalg.cholesky(S_all), rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
-                for (l, i, track), S, w in zip(final, S_all, w_all):
-                    m = rows.n_rows[l]
-                    r2, J2 = rows.rows(l)
-                    tested.append((i, track, pending[l][2], rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m],
-                                   S[:m, :m]))
+                    final.append((i, track, x, lam[l]))
             pending = again
-        for _, track, rays, lam, r, r2, J2, d2, w, S in sorted(tested, key=lambda e: e[0]):
+        if not final:
+            return batch
+        final.sort(key=lambda e: e[0])
+        rows = cam.rows([f[1] for f in final], np.array([f[3] for f in final]))
+        sel = np.flatnonzero(rows.ok)
+        for l in np.flatnonzero(~rows.ok):
+            self.skipped[skip_reason(LandmarkRejected(rows.reasons[l]))] += 1
+        tested = []  # (track, rays, λ, r, r2, J2, d2, w, S)
+        if sel.size:
+            S_all = filt.innovation_covariances(rows.J2[sel])
+            w_all = np.linalg.solve(np.linalg.cholesky(S_all), rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
+            for l, S, w in zip(sel, S_all, w_all):
+                m = rows.n_rows[l]
+                r2, J2 = rows.rows(l)
+                tested.append((final[l][1], final[l][2], rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m],
+                               S[:m, :m]))
+        for track, rays, lam, r, r2, J2, d2, w, S in tested:
             accepted = d2 <= _gate(len(r2))
             self.innovations.append(w)
             self.innovation_accepted.append(accepted)
