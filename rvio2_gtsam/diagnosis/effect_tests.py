@@ -127,7 +127,7 @@ from factors.calibration import RADTAN
 from factors.effects import EFFECT_NAMES, get_effect
 
 from ..estimator.model import Model
-from .recording import FitRecord, fit
+from .recording import FitRecord, RefitDiverged, fit
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
@@ -195,7 +195,8 @@ class EffectTest:
     diverged: bool = False  # the refit fits worse than the base: its linearization failed (nested models)
     plausible: bool = True  # every component within PLAUSIBLE_PRIOR_SIGMAS prior σ of the nominal value
     prior_sigmas_from_nominal: float = float("nan")  # max_i |θ̂_i − θ₀_i| / σ_prior
-    error: str | None = None
+    error: str | None = None  # the refit failed, or was stopped early (then ``diverged`` and ``stopped_at``)
+    stopped_at: float | None = None  # share of the data at which a diverging refit was stopped
     seconds: float = float("nan")
     # likelihood-ratio test by refitting (the same refit): see likelihood_ratio()
     lr_statistic: float = float("nan")
@@ -262,8 +263,17 @@ def _job(args):
     dataset, model, window, init, options = args
     try:
         return fit(dataset, model, window=window, init=init, **options)
+    except RefitDiverged as stop:  # stopped early: reported as diverged
+        return stop
     except Exception as err:  # a refit that fails is reported, not fatal
         return f"{type(err).__name__}: {err}"
+
+
+def _pool(workers: int):
+    # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
+    # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
+    # factors/_threads.py) is inherited.
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
 
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
@@ -275,11 +285,64 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     if workers == 1:
         return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=None if progress else True)]
-    # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
-    # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
-    # factors/_threads.py) is inherited.
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with _pool(workers) as pool:
         return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=None if progress else True))
+
+
+def run_base_and_refits(dataset, model: Model, refit_models: list[Model], window: int = 15, init: str = "rest",
+                        workers: int | None = None, options: dict | None = None, progress: bool = False,
+                        say=None) -> tuple:
+    """The base fit and the refits on ``workers`` processes, the base first: while it runs, the
+    other workers start refits; once it is done, it says how long the rest will take (``say``, a
+    callable taking a line) and the remaining refits run with the base's running χ² as their
+    early-stop reference (recording.RefitDiverged). Returns ``(base, [refit, …])``."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from tqdm import tqdm
+
+    opts = dict(options or {})
+    workers = max(1, min(workers or os.cpu_count() or 1, 1 + len(refit_models)))
+    bar = tqdm(total=1 + len(refit_models), desc="diagnose", unit="fit", disable=None if progress else True)
+    results: list = [None] * len(refit_models)
+
+    def eta(base, started: int) -> None:
+        if say is None or isinstance(base, str) or not refit_models:
+            return
+        left = len(refit_models) - started
+        rounds = -(-left // workers) + (1 if started else 0)
+        say(f"diagnose: the base fit took {base.seconds:.0f} s; {len(refit_models)} refits on {workers} "
+            f"worker{'s' if workers > 1 else ''}: about {rounds * base.seconds:.0f} s more "
+            "(a refit that diverges is stopped early)")
+
+    if workers == 1:
+        base = _job((dataset, model, window, init, opts))
+        bar.update()
+        eta(base, 0)
+        ref = None if isinstance(base, str) else base.chi2_by_step()
+        for i, m in enumerate(refit_models):
+            results[i] = _job((dataset, m, window, init, dict(opts, stop_reference=ref)))
+            bar.update()
+        bar.close()
+        return base, results
+    with _pool(workers) as pool:
+        base_future = pool.submit(_job, (dataset, model, window, init, opts))
+        futures = {pool.submit(_job, (dataset, m, window, init, opts)): i
+                   for i, m in enumerate(refit_models[:workers - 1])}
+        wait([base_future])
+        base = base_future.result()
+        bar.update()
+        eta(base, len(futures))
+        ref = None if isinstance(base, str) else base.chi2_by_step()
+        for i, m in enumerate(refit_models[workers - 1:], start=workers - 1):
+            futures[pool.submit(_job, (dataset, m, window, init, dict(opts, stop_reference=ref)))] = i
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                results[futures[f]] = f.result()
+                bar.update()
+    bar.close()
+    return base, results
 
 
 def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
@@ -509,14 +572,21 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     """The base fit and one refit per candidate effect (in parallel), tested and ranked."""
     t0 = time.perf_counter()
     names, skipped = candidate_effects(model)
-    models = ([] if base is not None else [model]) + [model.with_effect(n) for n in names]
-    fits = run_fits(dataset, models, window, init, workers, options, progress)
+    models = [model.with_effect(n) for n in names]
     if base is None:
-        base, fits = fits[0], fits[1:]
+        base, fits = run_base_and_refits(dataset, model, models, window, init, workers, options, progress,
+                                         say=_say if progress else None)
+    else:
+        ref = base.chi2_by_step()
+        fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress)
     if isinstance(base, str):
         raise ValueError(f"{dataset.root}: the base fit failed: {base}")
     refits, tests = {}, []
     for name, f in zip(names, fits):
+        if isinstance(f, RefitDiverged):
+            tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=str(f), diverged=True,
+                                    stopped_at=f.fraction, seconds=f.seconds))
+            continue
         if isinstance(f, str):
             tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=f))
             continue
@@ -548,6 +618,12 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     ranked = rank(tests)
     return Candidates(model, base, refits, ranked, alpha, threshold, band, consistent, skipped,
                       time.perf_counter() - t0, noise_tests(base, model.pixel_noise, alpha), verdict(ranked, consistent))
+
+
+def _say(line: str) -> None:
+    import sys
+
+    print(line, file=sys.stderr, flush=True)
 
 
 def _ate(result, dataset) -> float | None:

@@ -21,6 +21,12 @@ in its estimate; it additionally keeps, for every landmark that reaches the upda
   feature id, sub-track part and processing image; an aiding sensor's measurement: (sensor, stamp)), so that two fits are compared on the
   measurements both used.
 
+A refit can be given the base fit's running χ² (``stop_reference``, :meth:`FitRecord.chi2_by_step`):
+it then stops as soon as it fits clearly worse than the base did on the same images
+(:func:`worse_than_reference`) and raises :class:`RefitDiverged`: a refit's model contains the
+base model, so a refit that falls that far behind has left its linearization, and the rest of its
+run would be spent on a verdict ("diverged: not evidence") that is already known.
+
 One deliberate difference from the plain filter: with ``gyro_g_sensitivity`` in the model the
 initial prior on the gyro bias is widened (``init_prior``), because the rest initialization
 cannot tell ``b_g`` from ``T_g g``; everything else is identical.
@@ -38,6 +44,35 @@ import numpy as np
 from ..estimator.result import EstimatorResult
 from ..filter import terms
 from ..filter.srf import SquareRootFilter
+
+
+# Early stop of a diverging refit: once it has used EARLY_STOP_MIN_SHARE of the base fit's landmark
+# dof, a refit whose ungated χ²/dof so far exceeds the base's at the same image by EARLY_STOP_RATIO
+# (plus 4 sampling σ) is stopped. The final verdict (effect_tests.diverged) uses 1.02: the early
+# rule is looser, so that it stops only refits that the final rule would call diverged as well.
+EARLY_STOP_MIN_SHARE = 0.2
+EARLY_STOP_RATIO = 1.25
+
+
+class RefitDiverged(Exception):
+    """A refit stopped early: it fits clearly worse than the base fit on the same images."""
+
+    def __init__(self, fraction: float, chi2_per_dof: float, base_chi2_per_dof: float, seconds: float):
+        self.fraction, self.chi2_per_dof, self.base_chi2_per_dof = fraction, chi2_per_dof, base_chi2_per_dof
+        self.seconds = seconds
+        super().__init__(f"stopped early at {100 * fraction:.0f} % of the data: ungated χ²/dof {chi2_per_dof:.3g} "
+                         f"against the base fit's {base_chi2_per_dof:.3g} on the same images (diverged)")
+
+    def __reduce__(self):  # picklable across the process pool
+        return (RefitDiverged, (self.fraction, self.chi2_per_dof, self.base_chi2_per_dof, self.seconds))
+
+
+def worse_than_reference(c: float, d: int, c0: float, d0: int) -> bool:
+    """Whether a refit with ungated χ² ``c`` over ``d`` dof has fallen clearly behind the base fit's
+    ``c0`` over ``d0`` on the same images (EARLY_STOP_RATIO plus 4 sampling σ)."""
+    if d <= 0 or d0 <= 0:
+        return False
+    return c / d > EARLY_STOP_RATIO * c0 / d0 + 4.0 * np.sqrt(2.0 / min(d, d0))
 
 
 @dataclass
@@ -99,6 +134,16 @@ class FitRecord:
         terms = [v for k, v in self.result.chi2_by_term.items() if k != "camera"]
         return float(sum(c for c, _ in terms)), int(sum(d for _, d in terms))
 
+    def chi2_by_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(image, cumulative ungated landmark χ², cumulative dof)`` after each processing image: what a
+        refit is compared with while it runs (``RecordingFilter(stop_reference=...)``)."""
+        lm = self.landmarks
+        order = np.argsort(lm.step, kind="stable")
+        steps, idx = np.unique(lm.step[order], return_index=True)
+        c, d = np.cumsum(lm.d2[order]), np.cumsum(lm.dof[order])
+        last = np.r_[idx[1:], len(order)] - 1
+        return steps, c[last] if len(order) else c, d[last] if len(order) else d
+
     @property
     def chi2_gated(self) -> tuple[float, int]:
         a = self.landmarks.accepted
@@ -126,8 +171,11 @@ class RecordingFilter(SquareRootFilter):
 
     name = "filter"
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, stop_reference=None, **kwargs):
         super().__init__(*args, **kwargs)
+        self.stop_reference = stop_reference  # FitRecord.chi2_by_step() of the base fit, or None
+        self._c, self._d = 0.0, 0  # running ungated landmark χ² and dof
+        self._t0 = None
         self._obs: list[tuple] = []
         self._lm: list[tuple] = []
         self._imu: list[tuple] = []
@@ -158,6 +206,8 @@ class RecordingFilter(SquareRootFilter):
         # estimator trims an end observation, so two fits' innovations of one landmark stay matched
         key = (int(track.feature_id), int(track.part), int(track.chain[-1]))
         self._lm.append((d2, dof, accepted, int(self.state.newest), _logdet(S), key))
+        self._c += float(d2)
+        self._d += int(dof)
         t = self.ds.images.t_ns[track.images] * 1e-9
         vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
         self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
@@ -165,6 +215,17 @@ class RecordingFilter(SquareRootFilter):
 
     def _measurement_tested(self, sensor, m, d2, dof, S) -> None:
         self._aiding[(sensor, int(m.t_ns))] = (float(d2), int(dof), _logdet(S))
+
+    def _step(self, k: int) -> None:
+        super()._step(k)
+        if self.stop_reference is not None:
+            steps, c0, d0 = self.stop_reference
+            i = int(np.searchsorted(steps, k, side="right")) - 1
+            if i >= 0 and self._d >= EARLY_STOP_MIN_SHARE * d0[-1] and worse_than_reference(self._c, self._d, c0[i], d0[i]):
+                import time
+
+                raise RefitDiverged(float(d0[i] / d0[-1]), self._c / self._d, float(c0[i] / d0[i]),
+                                    time.perf_counter() - self._t0)
 
     def update(self, linearize) -> None:
         super().update(linearize)
@@ -184,7 +245,7 @@ class RecordingFilter(SquareRootFilter):
     def run_recorded(self, progress: bool = False) -> FitRecord:
         import time
 
-        t0 = time.perf_counter()
+        t0 = self._t0 = time.perf_counter()
         result = self.run(progress=progress)
         cov = {n: self.covariance(self.state.columns([("effect", n)])) for n in self.model.effects}
         if self._obs:

@@ -248,6 +248,8 @@ def _p_html(e: dict) -> str:
 
 def status_words(t, c: Candidates) -> str:
     """What the diagnosis concludes about one candidate, in words (report table, terminal, json)."""
+    if t.error is not None and t.diverged:
+        return f"refit diverged (stopped at {100 * t.stopped_at:.0f} % of the data): not evidence"
     if t.error is not None:
         return "refit failed"
     if getattr(t, "absorbed_by", None):
@@ -391,7 +393,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                                       "common_fraction": _f(t.lr_common_fraction)},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
                            "gated_fraction": _f(t.gated_fraction), "ate_m": _f(t.ate_m), "seconds": _f(t.seconds)},
-                 "error": t.error}
+                 "error": t.error, "stopped_at": _f(getattr(t, "stopped_at", None))}
         if t.diverged:
             entry["explanation"] += (" The refit with this effect fits the data worse than the model without it, "
                                      "so the filter diverged: not evidence either way.")
@@ -468,6 +470,8 @@ def held_effects(d) -> list[dict]:
 # ------------------------------------------------------------------------------ figures of the tests
 def _style(t) -> tuple[str, str, str]:
     """(colour, hatch, legend group) of a candidate in the test figures."""
+    if t.error is not None and t.diverged:
+        return "white", "//", "refit diverged: stopped early"
     if t.error is not None:
         return "white", "", "refit failed"
     if getattr(t, "absorbed_by", None):
@@ -513,7 +517,8 @@ def effect_figure(d: Diagnosis, path: Path) -> None:
     for yi, t, v, sv in zip(y, tests, vals, shown):
         col, hatch, _ = _style(t)
         ax.barh(yi, sv, color=col, hatch=hatch, edgecolor="0.3", lw=0.5)
-        txt = ("refit failed" if t.error is not None else "–" if not np.isfinite(v) else
+        txt = ("refit stopped early (diverged)" if t.error is not None and t.diverged else
+               "refit failed" if t.error is not None else "–" if not np.isfinite(v) else
                f"< {floor:g}" if v < floor else f"{v:,.0f}" if v >= 100 else f"{v:.3g}")
         if t.error is None and not t.observable:
             txt += "  (unobservable: never a finding)"
