@@ -27,6 +27,7 @@ from . import camera_model, so3
 from .calibration import Calibration
 from .camera_term import MIN_PARALLAX_DEG, bearing, bearing_jacobian
 from .effects import get_effect
+from . import triangulation_kernel
 
 __all__ = ["WindowChain", "LandmarkBatchGeometry", "window_chain", "prepare", "evaluate", "triangulate",
            "project_out"]
@@ -316,11 +317,11 @@ def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray, calib: Calibration, sigma: float,
-                max_iterations: int = 20, final_check: bool = True, lam0: np.ndarray | None = None):
+                max_iterations: int = 20, lam0: np.ndarray | None = None, kernel: bool | None = None):
     """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons, r (L,2M))``
     with ``r`` the residual at λ; ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``).
-    ``final_check=False`` leaves out the last test that every point is in front of its cameras (and
-    ``r`` is zero), for a caller whose next :func:`evaluate` (with ``check_in_front``) makes it. ``lam0`` (L,3): Gauss–Newton starts there
+    ``kernel``: refine with the compiled loop (factors/triangulation_kernel.py; default: when numba
+    is there) or the numpy loop below (False); both make the same decisions. ``lam0`` (L,3): Gauss–Newton starts there
     instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
     linear triangulation is made all the same, and the minimum it converges to is the same."""
     L, M = geo.f.shape
@@ -379,6 +380,11 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     if lam0 is not None:
         warm = np.all(np.isfinite(lam0), axis=1) & (lam0[:, 2] > 0)
         lam[warm] = lam0[warm]
+
+    if kernel is None:
+        kernel = triangulation_kernel.available()
+    if kernel:
+        return _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations)
 
     def ev(idx, l_, check_in_front=True):
         g = geo if len(idx) == L else geo.take(idx)
@@ -446,10 +452,33 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
         reasons[l], ok[l] = f"inverse depth ρ = {lam[l, 2]:.3g} ≤ 0 after refinement", False
     idx = np.flatnonzero(ok)
     r = np.zeros((L, 2 * M))
-    if idx.size and final_check:  # h_o[2] > 0 and ρ > 0: in front of every camera
+    if idx.size:  # h_o[2] > 0 and ρ > 0: in front of every camera
         res = evaluate(geo if len(idx) == L else geo.take(idx), chain, lam[idx], calib, calib, sigma, jacobians=False)
         r[idx] = res.r
         for i, l in enumerate(idx):
             if not res.ok[i]:
                 reasons[l], ok[l] = f"after refinement: {res.reasons[i]}", False
+    return lam, ok, reasons, r
+
+
+def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations):
+    """The Gauss–Newton part of :func:`triangulate` by the compiled kernel; the reasons of the
+    landmarks it rejects are the numpy evaluation's own words."""
+    K = triangulation_kernel
+    lam_out, code, r = K.gauss_newton(geo.C_o, geo.b_o, geo.uv, geo.n_obs, lam, ok, calib.camera, sigma,
+                                      max_iterations)
+    for l in np.flatnonzero(ok & (code != K.OK)):
+        c = code[l]
+        if c == K.REJECTED_AT_START:
+            res = evaluate(geo.take([l]), chain, lam[l:l + 1], calib, calib, sigma, lambda_only=True)
+            reasons[l] = f"refinement: {res.reasons[0]}"
+        elif c == K.NOT_CONVERGED:
+            reasons[l] = f"Gauss-Newton on λ did not converge in {max_iterations} iterations"
+        elif c == K.NON_POSITIVE_DEPTH:
+            reasons[l] = f"inverse depth ρ = {lam_out[l, 2]:.3g} ≤ 0 after refinement"
+        else:
+            res = evaluate(geo.take([l]), chain, lam_out[l:l + 1], calib, calib, sigma, jacobians=False)
+            reasons[l] = f"after refinement: {res.reasons[0]}"
+        ok[l] = False
+    lam = np.where(ok[:, None] | (code != K.OK)[:, None], lam_out, lam)
     return lam, ok, reasons, r

@@ -83,7 +83,8 @@ def normalize_jacobian(p_C) -> np.ndarray:
 
 # --------------------------------------------------------------------------- distortion
 def _radtan(dist: np.ndarray, xn: np.ndarray, with_jac: bool):
-    k1, k2, p1, p2 = dist
+    # written for numpy and for numba alike (factors/triangulation_kernel.py compiles it)
+    k1, k2, p1, p2 = dist[0], dist[1], dist[2], dist[3]
     x, y = xn[:, 0], xn[:, 1]
     xx, yy, xy = x * x, y * y, x * y
     r2 = xx + yy
@@ -115,26 +116,28 @@ def _radtan(dist: np.ndarray, xn: np.ndarray, with_jac: bool):
 
 def _horner(coeffs, u):
     out = np.full_like(u, coeffs[-1])
-    for c in coeffs[-2::-1]:
-        out = out * u + c
+    for i in range(len(coeffs) - 2, -1, -1):
+        out = out * u + coeffs[i]
     return out
 
 
 # u = r²:  atan(r)/r = Σ (-1)^n u^n/(2n+1)
 #          (d/dr[atan(r)/r])/r = Σ_{n≥1} (-1)^n 2n u^(n-1)/(2n+1)
-_A_SERIES = [(-1.0) ** n / (2 * n + 1) for n in range(_N_SERIES)]
-_H_SERIES = [(-1.0) ** n * 2 * n / (2 * n + 1) for n in range(1, _N_SERIES + 1)]
+_A_SERIES = np.array([(-1.0) ** n / (2 * n + 1) for n in range(_N_SERIES)])
+_H_SERIES = np.array([(-1.0) ** n * 2 * n / (2 * n + 1) for n in range(1, _N_SERIES + 1)])
 
 
 def _equidistant(dist: np.ndarray, xn: np.ndarray, with_jac: bool):
-    k1, k2, k3, k4 = dist
+    # written for numpy and for numba alike (factors/triangulation_kernel.py compiles it): no
+    # errstate, the divisions by r guarded where the series is used instead
+    k1, k2, k3, k4 = dist[0], dist[1], dist[2], dist[3]
     r2 = xn[:, 0] ** 2 + xn[:, 1] ** 2
     r = np.sqrt(r2)
     th = np.arctan(r)
     small = r < _EQ_SERIES_R
     u_s = np.minimum(r2, _EQ_SERIES_R**2)  # series argument (only used where small)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(small, _horner(_A_SERIES, u_s), th / r)  # θ/r
+    r_safe = np.where(small, 1.0, r)
+    a = np.where(small, _horner(_A_SERIES, u_s), th / r_safe)  # θ/r
     t2 = th * th
     P = 1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))  # θ_d/θ
     s = a * P  # θ_d/r
@@ -142,15 +145,15 @@ def _equidistant(dist: np.ndarray, xn: np.ndarray, with_jac: bool):
     if not with_jac:
         return xd, None, None
     dP = k1 + t2 * (2.0 * k2 + t2 * (3.0 * k3 + t2 * 4.0 * k4))  # dP/d(θ²)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        h = np.where(small, _horner(_H_SERIES, u_s), (r / (1.0 + r2) - th) / (r2 * r))
+    h = np.where(small, _horner(_H_SERIES, u_s), (r_safe / (1.0 + r2) - th) / (np.where(small, 1.0, r2) * r_safe))
     g = h * P + 2.0 * a * a * dP / (1.0 + r2)  # (ds/dr)/r
     Jx = g[:, None, None] * (xn[:, :, None] * xn[:, None, :])
     Jx[:, 0, 0] += s
     Jx[:, 1, 1] += s
     # d x_d / d k_i = x · θ^(2i+1)/r = x · a · θ^(2i)
     t4 = t2 * t2
-    powers = np.stack([t2, t4, t4 * t2, t4 * t4], axis=-1) * a[:, None]  # (N,4)
+    powers = np.empty((len(t2), 4))
+    powers[:, 0], powers[:, 1], powers[:, 2], powers[:, 3] = t2 * a, t4 * a, t4 * t2 * a, t4 * t4 * a  # (N,4)
     Jk = xn[:, :, None] * powers[:, None, :]
     return xd, Jx, Jk
 

@@ -74,6 +74,43 @@ def test_batch_equals_per_landmark_reference_on_filter_steps(case):
     assert seen["worst_lam"] < TOL and seen["worst_rows"] < TOL, seen
 
 
+@pytest.mark.parametrize("case", list(_cases()))
+def test_compiled_refinement_equals_the_numpy_loop(case):
+    """factors/triangulation_kernel.py (numba) against the numpy Gauss-Newton loop it replaces (the
+    fallback without numba): same λ, same verdicts, same residual at λ, on the landmarks of filter steps."""
+    from factors import triangulation_kernel
+
+    if not triangulation_kernel.available():
+        pytest.skip("numba is not installed: only the numpy loop runs")
+    config, held = _cases()[case]
+    ds = simulated(**config).dataset
+    model = model_for(ds, effects=held)
+    seen = {"landmarks": 0, "rejected": 0, "worst": 0.0}
+    original = camera_batch.triangulate
+
+    def both(geo, chain, x_n, calib, sigma, **kw):
+        kw.pop("kernel", None)
+        lam_k, ok_k, why_k, r_k = original(geo, chain, x_n, calib, sigma, kernel=True, **kw)
+        lam_n, ok_n, why_n, r_n = original(geo, chain, x_n, calib, sigma, kernel=False, **kw)
+        assert np.array_equal(ok_k, ok_n)
+        for a, b in zip(why_k, why_n):
+            assert (a is None) == (b is None) and (a is None or skip_reason(LandmarkRejected(a)) ==
+                                                   skip_reason(LandmarkRejected(b))), (a, b)
+        if ok_k.any():
+            seen["worst"] = max(seen["worst"], np.max(np.abs(lam_k[ok_k] - lam_n[ok_n])), np.max(np.abs(r_k - r_n)))
+        seen["landmarks"] += int(ok_k.sum())
+        seen["rejected"] += int((~ok_k).sum())
+        return lam_k, ok_k, why_k, r_k
+
+    camera_batch.triangulate = both
+    try:
+        SquareRootFilter(ds, model, init="groundtruth").run()
+    finally:
+        camera_batch.triangulate = original
+    assert seen["landmarks"] > 100 and seen["rejected"] > 20, seen
+    assert seen["worst"] < TOL, seen
+
+
 def test_project_out_is_lapacks_householder():
     """The batched nullspace projection (three reflections, zero-padded rows) against np.linalg.qr's Q₂."""
     rng = np.random.default_rng(0)

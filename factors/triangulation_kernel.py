@@ -1,0 +1,183 @@
+"""A compiled Gauss–Newton refinement of λ for the landmarks of one filter step (issue 15, item 4).
+
+``factors.camera_batch.triangulate`` refines every landmark's ``λ = (φ, ψ, ρ)`` by Gauss–Newton on
+its pixel residuals (eq. 30), with the backtracking and convergence rules of
+``factors.camera_term.triangulate_landmark``. In numpy that loop is a few hundred small array
+operations per step whatever the number of landmarks, and on real data (≈ 10 landmarks a step,
+trimmed track ends triangulated again) it was the largest part of a step (benchmarks/bench_filters.py,
+docs/results/bench_filters.md). This module runs the same loop, landmark by landmark, compiled by
+numba; the projection and distortion are ``factors.camera_model``'s own functions, compiled from
+the same source. Without numba (or with ``RVIO2_NO_KERNEL=1``) ``available()`` is false and the numpy
+loop runs; tests/test_camera_batch.py checks that both give the same λ to 1e-9.
+
+The residual of one landmark is eq. 29 in the form ``h_o = C_o u(φ, ψ) + ρ b_o`` (C_o and b_o per
+observation, ``LandmarkBatchGeometry``), projected and whitened: ``r = (π(h_o) − z_o) / σ``.
+"""
+from __future__ import annotations
+
+import os
+import types
+
+import numpy as np
+
+from . import camera_model
+
+try:  # numba is optional: pip install "rvio2-gtsam[fast]"
+    if os.environ.get("RVIO2_NO_KERNEL"):
+        raise ImportError("RVIO2_NO_KERNEL is set")
+    import numba
+except ImportError:  # pragma: no cover - the fallback is tested by setting RVIO2_NO_KERNEL
+    numba = None
+
+# codes of gauss_newton (the reasons camera_batch.triangulate writes for them)
+OK, REJECTED_AT_START, NOT_CONVERGED, NON_POSITIVE_DEPTH, REJECTED_AFTER = 0, 1, 2, 3, 4
+
+
+def available() -> bool:
+    """Whether the compiled kernel can be used (numba importable)."""
+    return numba is not None
+
+
+def _jit(f):
+    """Compiled (numba, cached on disk next to the source) when numba is there, else ``f`` itself."""
+    return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
+
+
+_radtan = _jit(camera_model._radtan)
+# camera_model._equidistant as it is, with its helper _horner compiled too: a copy of the function
+# whose globals name the compiled helper
+_horner = _jit(camera_model._horner)
+_equidistant = _jit(types.FunctionType(camera_model._equidistant.__code__,
+                                       dict(vars(camera_model), _horner=_horner), "_equidistant"))
+
+
+@_jit
+def _residual(C_o, b_o, uv, n, lam, intr, dist, equi, sigma, check_in_front, r, J):
+    """r (2n,), J (2n,3) of one landmark at λ; False where it is rejected (behind a camera, ρ < 0)."""
+    phi, psi, rho = lam[0], lam[1], lam[2]
+    if not (np.isfinite(phi) and np.isfinite(psi) and np.isfinite(rho)):
+        return False
+    if check_in_front and rho < 0:
+        return False
+    cf, sf, cp, sp = np.cos(phi), np.sin(phi), np.cos(psi), np.sin(psi)
+    u0, u1, u2 = cf * sp, sf, cf * cp
+    h = np.empty((n, 3))
+    for o in range(n):
+        for i in range(3):
+            h[o, i] = C_o[o, i, 0] * u0 + C_o[o, i, 1] * u1 + C_o[o, i, 2] * u2 + rho * b_o[o, i]
+        if check_in_front:
+            if not h[o, 2] > 0:
+                return False
+        elif not abs(h[o, 2]) > 1e-12:
+            return False
+    xn = np.empty((n, 2))
+    for o in range(n):
+        xn[o, 0] = h[o, 0] / h[o, 2]
+        xn[o, 1] = h[o, 1] / h[o, 2]
+    if equi:
+        xd, Jx, _ = _equidistant(dist, xn, True)
+    else:
+        xd, Jx, _ = _radtan(dist, xn, True)
+    fu, fv, cu, cv = intr[0], intr[1], intr[2], intr[3]
+    for o in range(n):
+        r[2 * o] = (fu * xd[o, 0] + cu - uv[o, 0]) / sigma
+        r[2 * o + 1] = (fv * xd[o, 1] + cv - uv[o, 1]) / sigma
+        iz = 1.0 / h[o, 2]
+        # ∂x_n/∂h = [[1/z, 0, −x/z], [0, 1/z, −y/z]]; ∂r/∂h = f Jx ∂x_n/∂h / σ
+        for row in range(2):
+            f = fu if row == 0 else fv
+            a0 = f * Jx[o, row, 0] * iz / sigma
+            a1 = f * Jx[o, row, 1] * iz / sigma
+            a2 = -(a0 * xn[o, 0] + a1 * xn[o, 1])
+            # ∂h/∂φ = C_o ∂u/∂φ, ∂h/∂ψ = C_o ∂u/∂ψ, ∂h/∂ρ = b_o
+            dphi0, dphi1, dphi2 = -sf * sp, cf, -sf * cp
+            dpsi0, dpsi1, dpsi2 = cf * cp, 0.0, -cf * sp
+            for c in range(3):
+                if c == 0:
+                    d0 = C_o[o, 0, 0] * dphi0 + C_o[o, 0, 1] * dphi1 + C_o[o, 0, 2] * dphi2
+                    d1 = C_o[o, 1, 0] * dphi0 + C_o[o, 1, 1] * dphi1 + C_o[o, 1, 2] * dphi2
+                    d2 = C_o[o, 2, 0] * dphi0 + C_o[o, 2, 1] * dphi1 + C_o[o, 2, 2] * dphi2
+                elif c == 1:
+                    d0 = C_o[o, 0, 0] * dpsi0 + C_o[o, 0, 1] * dpsi1 + C_o[o, 0, 2] * dpsi2
+                    d1 = C_o[o, 1, 0] * dpsi0 + C_o[o, 1, 1] * dpsi1 + C_o[o, 1, 2] * dpsi2
+                    d2 = C_o[o, 2, 0] * dpsi0 + C_o[o, 2, 1] * dpsi1 + C_o[o, 2, 2] * dpsi2
+                else:
+                    d0, d1, d2 = b_o[o, 0], b_o[o, 1], b_o[o, 2]
+                J[2 * o + row, c] = a0 * d0 + a1 * d1 + a2 * d2
+    return True
+
+@_jit
+def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_iterations):
+    """λ, code (OK …) and the residual at λ of every landmark (``todo``: those to refine)."""
+    L, M = uv.shape[0], uv.shape[1]
+    lam_out = lam0.copy()
+    code = np.zeros(L, dtype=np.int64)
+    r_out = np.zeros((L, 2 * M))
+    for l in range(L):
+        if not todo[l]:
+            continue
+        n = n_obs[l]
+        r = np.zeros(2 * n)
+        J = np.zeros((2 * n, 3))
+        lam = lam0[l].copy()
+        if not _residual(C_o[l], b_o[l], uv[l], n, lam, intr, dist, equi, sigma, True, r, J):
+            code[l] = REJECTED_AT_START
+            continue
+        rt = np.zeros(2 * n)
+        Jt = np.zeros((2 * n, 3))
+        converged = False
+        for _ in range(max_iterations):
+            cost = np.dot(r, r)
+            A = J.T @ J
+            g = J.T @ r
+            det = np.linalg.det(A)
+            if det != 0.0:
+                step = -np.linalg.solve(A, g)
+            else:
+                step = -np.linalg.lstsq(J, r)[0]
+            if not np.all(np.isfinite(step)):
+                break
+            big = np.max(np.abs(step))
+            scale = 1.0 + np.max(np.abs(lam))
+            if big <= 1e-8 * scale:  # converged: the last (round-off sized) Gauss-Newton step
+                lam = lam + step
+                converged = True
+                break
+            t = 1.0
+            allowed = cost + 1e-9 * (1.0 + cost)
+            accepted = False
+            for _ in range(30):
+                trial = lam + t * step
+                if _residual(C_o[l], b_o[l], uv[l], n, trial, intr, dist, equi, sigma, False, rt, Jt):
+                    if np.dot(rt, rt) <= allowed:
+                        accepted = True
+                        break
+                t *= 0.5
+            if not accepted:  # no descent possible: at the minimum up to round-off, or stuck
+                converged = big <= 1e-6 * scale
+                break
+            lam = lam + t * step
+            r[:] = rt
+            J[:, :] = Jt
+        lam_out[l] = lam
+        if not converged:
+            code[l] = NOT_CONVERGED
+        elif not lam[2] > 0:
+            code[l] = NON_POSITIVE_DEPTH
+        elif not _residual(C_o[l], b_o[l], uv[l], n, lam, intr, dist, equi, sigma, True, r, J):
+            code[l] = REJECTED_AFTER
+        else:
+            r_out[l, :2 * n] = r
+    return lam_out, code, r_out
+
+
+def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iterations: int = 20):
+    """Run the compiled refinement (without numba: the same loop interpreted, slowly): ``(λ (L,3), code (L,), r (L,2M))``."""
+    from .calibration import EQUIDISTANT, canonical_distortion_model
+
+    intr = np.array([camera.fu, camera.fv, camera.cu, camera.cv], dtype=float)
+    equi = canonical_distortion_model(camera.distortion_model) == EQUIDISTANT
+    return _gauss_newton(np.ascontiguousarray(C_o, dtype=float), np.ascontiguousarray(b_o, dtype=float),
+                  np.ascontiguousarray(uv, dtype=float), np.asarray(n_obs, dtype=np.int64),
+                  np.ascontiguousarray(lam0, dtype=float), np.asarray(todo, dtype=np.bool_), intr,
+                  np.asarray(camera.dist, dtype=float).reshape(4), bool(equi), float(sigma), int(max_iterations))
