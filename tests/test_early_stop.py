@@ -1,0 +1,66 @@
+"""A diagnosis refit that diverges is stopped early (diagnosis/recording.RefitDiverged, issue 15):
+against the base fit's running χ² it stops once it fits clearly worse, and only then; the effect
+test that gets it is reported as diverged, never as a finding."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import simulated
+
+from rvio2_gtsam.diagnosis import effect_tests
+from rvio2_gtsam.diagnosis.recording import (EARLY_STOP_MIN_SHARE, RefitDiverged, fit, worse_than_reference)
+from rvio2_gtsam.diagnosis.report import status_words
+from rvio2_gtsam.estimator.model import model_for
+
+
+@pytest.fixture(scope="module")
+def base():
+    ds = simulated(duration=5.0, seed=4, features=80).dataset
+    model = model_for(ds)
+    return ds, model, fit(ds, model)
+
+
+def test_the_running_chi2_is_the_fits_own(base):
+    _, _, rec = base
+    steps, c, d = rec.chi2_by_step()
+    assert np.all(np.diff(steps) > 0) and np.all(np.diff(d) >= 0)
+    assert c[-1] == pytest.approx(rec.landmarks.d2.sum()) and d[-1] == rec.landmarks.dof.sum()
+
+
+def test_a_refit_as_good_as_the_base_runs_to_the_end(base):
+    ds, model, rec = base
+    again = fit(ds, model.with_effect("time_offset"), stop_reference=rec.chi2_by_step())
+    assert len(again.result.t_ns) == len(rec.result.t_ns)
+
+
+def test_a_refit_far_worse_than_the_reference_stops_early_and_is_diverged(base):
+    ds, model, rec = base
+    steps, c, d = rec.chi2_by_step()
+    with pytest.raises(RefitDiverged) as stop:  # a reference 3× better than this fit: it falls behind at once
+        fit(ds, model.with_effect("time_offset"), stop_reference=(steps, c / 3.0, d))
+    assert EARLY_STOP_MIN_SHARE <= stop.value.fraction < 0.5
+    assert stop.value.chi2_per_dof > 2.5 * stop.value.base_chi2_per_dof
+    assert "stopped early" in str(stop.value)
+
+
+def test_the_early_rule_is_looser_than_the_final_verdict():
+    """A refit stopped early would also be called diverged at the end (effect_tests.diverged: 1.02)."""
+    for d in (100, 1000, 100000):
+        for c0 in (0.9, 1.0, 3.0):
+            assert not worse_than_reference(1.2 * c0 * d, d, c0 * d, d)  # 20 % worse: not stopped
+            assert worse_than_reference(2.0 * c0 * d, d, c0 * d, d) == (2.0 * c0 > 1.25 * c0 + 4 * np.sqrt(2 / d))
+
+
+def test_a_stopped_refit_is_a_diverged_test_never_a_finding(base, monkeypatch):
+    ds, model, rec = base
+    steps, c, d = rec.chi2_by_step()
+    real = effect_tests.run_fits
+
+    def stops_every_refit(dataset, models, window, init, workers, options, progress):
+        return [RefitDiverged(0.3, 5.0, 1.0, 1.0) for _ in models]
+
+    monkeypatch.setattr(effect_tests, "run_fits", stops_every_refit)
+    cand = effect_tests.run_effect_tests(ds, model, workers=1, base=rec)
+    monkeypatch.setattr(effect_tests, "run_fits", real)
+    assert cand.tests and all(t.diverged and not t.finding and not t.recommended for t in cand.tests)
+    assert status_words(cand.tests[0], cand) == "refit diverged (stopped at 30 % of the data): not evidence"
