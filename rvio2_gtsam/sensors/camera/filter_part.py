@@ -27,6 +27,39 @@ def _gate(dof: int) -> float:
     return float(chi2.ppf(GATE_PROBABILITY, dof))
 
 
+_SCHEDULES: dict = {}  # data digest, window, delay, camera -> (schedule, rays): the last few of this process
+
+
+def _digest(ds) -> str:
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    for a in (ds.tracks.t_ns, ds.tracks.feature_id, ds.tracks.uv, ds.images.t_ns):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _schedule_and_rays(ds, window: int, delay: int, camera):
+    """The landmark schedule (estimator/schedule.py) and, with a fixed ``camera`` (None: the model
+    holds intrinsic effects), the undistorted rays that start each triangulation ({id(track): x_n}).
+    Neither depends on the model's effects beyond the delay and the camera, so the fits of one
+    process (a diagnosis worker's base fit and refits) compute them once per data set."""
+    key = (_digest(ds), window, delay, None if camera is None else
+           (camera.width, camera.height, camera.fu, camera.fv, camera.cu, camera.cv, camera.distortion_model,
+            tuple(np.asarray(camera.dist, dtype=float).tolist())))
+    if key not in _SCHEDULES:
+        schedule = landmark_schedule(ds.tracks, ds.images, window, delay)
+        rays = None
+        tracks = [t for ts in schedule.values() for t in ts]
+        if tracks and camera is not None:
+            x_n = undistort(camera, np.concatenate([t.uv for t in tracks]))
+            rays = dict(zip(map(id, tracks), np.split(x_n, np.cumsum([len(t.uv) for t in tracks])[:-1])))
+        while len(_SCHEDULES) >= 4:
+            _SCHEDULES.pop(next(iter(_SCHEDULES)))
+        _SCHEDULES[key] = (schedule, rays)
+    return _SCHEDULES[key]
+
+
 class CameraFilterPart:
     """The camera in one filter run (``filt``: filter.driver.RobocentricFilter)."""
 
@@ -35,7 +68,9 @@ class CameraFilterPart:
     def __init__(self, filt):
         self.filt = filt
         ds = filt.ds
-        self.schedule = landmark_schedule(ds.tracks, ds.images, filt.window, rolling_shutter_delay(filt.model))
+        held_intrinsics = bool(filt.model.effects_of(INTRINSIC_EFFECTS))
+        self.schedule, self.rays = _schedule_and_rays(ds, filt.window, rolling_shutter_delay(filt.model),
+                                                      None if held_intrinsics else filt.model.nominal.camera)
         self.keeps_window = len(ds.tracks) > 0  # its terms reach the window's older relative poses
         self.max_features = filt.max_features
         self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
@@ -45,13 +80,6 @@ class CameraFilterPart:
         self.innovations: list[np.ndarray] = []  # whitened projected innovation of every gated landmark
         self.innovation_accepted: list[bool] = []  # its gate verdict (estimator/noise.py measures σ from both)
         self.pixel_residuals: list[np.ndarray] = []  # its pixel residuals [px] at λ, dof-corrected (estimator/noise.py)
-        # the undistorted rays that start each triangulation: once for the whole run when the model
-        # holds no intrinsic effect (the camera is then the nominal one at every step), else per step
-        self.rays: dict[int, np.ndarray] | None = None
-        tracks = [t for ts in self.schedule.values() for t in ts]
-        if tracks and not filt.model.effects_of(INTRINSIC_EFFECTS):
-            x_n = undistort(filt.model.nominal.camera, np.concatenate([t.uv for t in tracks]))
-            self.rays = dict(zip(map(id, tracks), np.split(x_n, np.cumsum([len(t.uv) for t in tracks])[:-1])))
 
     def start(self, init, calib) -> list:
         return []  # no state blocks of its own (the effects are the model's)
