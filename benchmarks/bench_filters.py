@@ -106,7 +106,9 @@ def profile_rows(ds, top: int = 14) -> tuple[list[str], float]:
 
 
 _BEFORE_SCRIPT = r"""
-import json, sys, time, numpy as np
+import json, sys, time
+import rvio2_gtsam  # first: its one-BLAS-thread setting must precede numpy (factors/_threads.py)
+import numpy as np
 sys.path.insert(0, {bench!r})
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.estimator.run import run_estimator
