@@ -157,21 +157,7 @@ def _per_landmark_linearizer(self, tracks):
             continue
         S = filt.innovation_covariance(J2)
         w = solve_triangular(cho_factor(S, lower=True)[0], r2, lower=True)
-        d2 = float(w @ w)
-        accepted = d2 <= filter_part._gate(len(r2))
-        self.innovations.append(w)
-        self.innovation_accepted.append(accepted)
-        m2 = len(r)
-        self.pixel_residuals.append(r * model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
-        filt._landmark_tested(track, r, d2, len(r2), accepted, S)
-        if not accepted:
-            self.skipped["chi2_gate"] += 1
-            continue
-        self.nis += d2
-        self.nis_dof += len(r2)
-        self.cam_sq += float(np.sum((r * model.pixel_noise) ** 2))
-        self.cam_n += len(r)
-        batch.accepted.append((track, lam, r2, J2))
+        self.record_tested(batch, track, None, lam, r, r2, J2, float(w @ w), w, S)
     return batch
 
 

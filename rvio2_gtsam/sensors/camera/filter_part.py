@@ -152,23 +152,29 @@ class CameraFilterPart:
                 r2, J2 = rows.rows(l)
                 tested.append((final[l][1], final[l][2], rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m],
                                S[:m, :m]))
-        for track, rays, lam, r, r2, J2, d2, w, S in tested:
-            accepted = d2 <= _gate(len(r2))
-            self.innovations.append(w)
-            self.innovation_accepted.append(accepted)
-            m2 = len(r)  # 2M pixel residuals at the triangulated λ: E r² = σ² (2M − 3)/(2M) per coordinate
-            self.pixel_residuals.append(r * model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
-            filt._landmark_tested(track, r, d2, len(r2), accepted, S)
-            if not accepted:
-                self.skipped["chi2_gate"] += 1
-                continue
-            self.nis += d2
-            self.nis_dof += len(r2)
-            self.cam_sq += float(np.sum((r * model.pixel_noise) ** 2))
-            self.cam_n += len(r)
-            batch.accepted.append((track, lam, r2, J2))
-            batch.rays.append(rays)
+        for entry in tested:
+            self.record_tested(batch, *entry)
         return batch
+
+    def record_tested(self, batch, track, rays, lam, r, r2, J2, d2: float, w, S) -> None:
+        """One landmark that reached the χ² gate: its verdict, innovation and pixel residuals recorded,
+        and its rows added to ``batch`` when the gate accepts it."""
+        model = self.filt.model
+        accepted = d2 <= _gate(len(r2))
+        self.innovations.append(w)
+        self.innovation_accepted.append(accepted)
+        m2 = len(r)  # 2M pixel residuals at the triangulated λ: E r² = σ² (2M − 3)/(2M) per coordinate
+        self.pixel_residuals.append(r * model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
+        self.filt._landmark_tested(track, r, d2, len(r2), accepted, S)
+        if not accepted:
+            self.skipped["chi2_gate"] += 1
+            return
+        self.nis += d2
+        self.nis_dof += len(r2)
+        self.cam_sq += float(np.sum((r * model.pixel_noise) ** 2))
+        self.cam_n += len(r)
+        batch.accepted.append((track, lam, r2, J2))
+        batch.rays.append(rays)
 
     def after_update(self, batch) -> None:
         pass
