@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from rvio2_gtsam.estimator.model import model_for
 from rvio2_gtsam.estimator.run import run_estimator
 from rvio2_gtsam.io.euroc import read_dataset
@@ -51,6 +53,9 @@ def main() -> None:
             raise SystemExit(f"rvio2 diagnose failed: {proc.stderr}")
         js = json.loads((Path(tmp) / "diag" / "diagnosis.json").read_text())
     n_fits = 1 + len(js["effects"])
+    eta = next((x for x in proc.stderr.replace("\r", "\n").splitlines() if x.startswith("diagnose: the base fit took")), None)
+    stopped = [e["name"] for e in js["effects"] if e.get("stopped_at") is not None]
+    refit_s = [e["refit"]["seconds"] for e in js["effects"] if e["refit"].get("seconds")]
     lines = ["# Diagnosis: cost", "",
              f"`python benchmarks/bench_diagnose.py --duration {args.duration:g}` on {platform.machine()} "
              f"({os.cpu_count()} cores), Python {platform.python_version()}; simulated `handheld`, "
@@ -60,7 +65,10 @@ def main() -> None:
              f"| `rvio2 diagnose` ({n_fits} fits: base + {n_fits - 1} candidate effects, all cores) | {t_diag:.1f} | "
              f"{t_diag / t_fit:.1f} |", "",
              f"First-ranked effect: `{js['effects'][0]['name']}` (finding: {js['effects'][0]['finding']}); "
-             f"data duration {args.duration:g} s: the diagnosis takes {t_diag / args.duration:.1f}× the data's duration.", ""]
+             f"data duration {args.duration:g} s: the diagnosis takes {t_diag / args.duration:.1f}× the data's duration.", "",
+             f"What it said once the base fit was done: `{eta}`." if eta else "It printed no estimate of the time left.", "",
+             f"Refits: {len(refit_s)} ran, median {np.median(refit_s):.1f} s each (two at a time on the two cores); "
+             f"stopped early as diverged: {', '.join(stopped) if stopped else 'none'}.", ""]
     write_report(args.out, lines)
 
 
