@@ -143,7 +143,9 @@ def test_diagnosis_json_and_report_have_their_fields(demo):
     for e in js["effects"]:
         assert EFFECT_KEYS <= set(e), e["name"]
         assert len(e["estimate"]) == len(e["sigma"]) == e["dof"] and all(s > 0 for s in e["sigma"])
-        assert isinstance(e["observable"], bool) and e["explanation"] and 0.0 <= e["p_value"] <= 1.0
+        stopped = e["stopped_at"] is not None  # a diverging refit stopped early: no test, no p-value
+        assert isinstance(e["observable"], bool) and e["explanation"]
+        assert (e["p_value"] is None and e["diverged"]) if stopped else 0.0 <= e["p_value"] <= 1.0
     html = (d / "report.html").read_text()
     assert js["figures"]
     for f in js["figures"].values():

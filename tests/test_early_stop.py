@@ -41,6 +41,8 @@ def test_a_refit_far_worse_than_the_reference_stops_early_and_is_diverged(base):
     assert EARLY_STOP_MIN_SHARE <= stop.value.fraction < 0.5
     assert stop.value.chi2_per_dof > 2.5 * stop.value.base_chi2_per_dof
     assert "stopped early" in str(stop.value)
+    est, sig = stop.value.effects["time_offset"]  # the estimate where it stopped, for the report
+    assert len(est) == len(sig) == 1 and sig[0] > 0
 
 
 def test_the_early_rule_is_looser_than_the_final_verdict():
@@ -57,7 +59,7 @@ def test_a_stopped_refit_is_a_diverged_test_never_a_finding(base, monkeypatch):
     real = effect_tests.run_fits
 
     def stops_every_refit(dataset, models, window, init, workers, options, progress):
-        return [RefitDiverged(0.3, 5.0, 1.0, 1.0) for _ in models]
+        return [RefitDiverged(0.3, 5.0, 1.0, 1.0, {m.effects[-1]: ([0.0] * 9, [1.0] * 9)}) for m in models]
 
     monkeypatch.setattr(effect_tests, "run_fits", stops_every_refit)
     cand = effect_tests.run_effect_tests(ds, model, workers=1, base=rec)

@@ -277,64 +277,52 @@ def _pool(workers: int):
 
 
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
-             options: dict | None = None, progress: bool = False) -> list:
-    """Fit every model (recording filter), on ``workers`` local processes (default: every core)."""
-    from tqdm import tqdm
+             options: dict | None = None, progress: bool = False, base_first: bool = False, say=None) -> list:
+    """Fit every model (recording filter), on ``workers`` local processes (default: every core).
 
-    jobs = [(dataset, m, window, init, dict(options or {})) for m in models]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    if workers == 1:
-        return [_job(j) for j in tqdm(jobs, desc="diagnose", unit="fit", disable=None if progress else True)]
-    with _pool(workers) as pool:
-        return list(tqdm(pool.map(_job, jobs), total=len(jobs), desc="diagnose", unit="fit", disable=None if progress else True))
-
-
-def run_base_and_refits(dataset, model: Model, refit_models: list[Model], window: int = 15, init: str = "rest",
-                        workers: int | None = None, options: dict | None = None, progress: bool = False,
-                        say=None) -> tuple:
-    """The base fit and the refits on ``workers`` processes, the base first: while it runs, the
-    other workers start refits; once it is done, it says how long the rest will take (``say``, a
-    callable taking a line) and the remaining refits run with the base's running χ² as their
-    early-stop reference (recording.RefitDiverged). Returns ``(base, [refit, …])``."""
+    ``base_first``: ``models[0]`` is the base fit. It starts first, the other workers start refits
+    beside it; once it is done, ``say`` (a callable taking a line) is told how long the rest will
+    take, and every refit started after it runs with the base's running χ² as its early-stop
+    reference (recording.RefitDiverged, returned in its place)."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
     from tqdm import tqdm
 
     opts = dict(options or {})
-    workers = max(1, min(workers or os.cpu_count() or 1, 1 + len(refit_models)))
-    bar = tqdm(total=1 + len(refit_models), desc="diagnose", unit="fit", disable=None if progress else True)
-    results: list = [None] * len(refit_models)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(models)))
+    bar = tqdm(total=len(models), desc="diagnose", unit="fit", disable=None if progress else True)
+    results: list = [None] * len(models)
 
-    def eta(base, started: int) -> None:
-        if say is None or isinstance(base, str) or not refit_models:
-            return
-        left = len(refit_models) - started
-        rounds = -(-left // workers) + (1 if started else 0)
-        say(f"diagnose: the base fit took {base.seconds:.0f} s; {len(refit_models)} refits on {workers} "
-            f"worker{'s' if workers > 1 else ''}: about {rounds * base.seconds:.0f} s more "
-            "(a refit that diverges is stopped early)")
+    def after_base(base, started: int) -> dict:
+        """The options of the refits started from now on (the early-stop reference); says the time left."""
+        if isinstance(base, str):
+            return opts
+        left = len(models) - 1 - started
+        if say is not None and len(models) > 1:
+            rounds = -(-left // workers) + (1 if started else 0)
+            say(f"diagnose: the base fit took {base.seconds:.0f} s; {len(models) - 1} refits on {workers} "
+                f"worker{'s' if workers > 1 else ''}: about {rounds * base.seconds:.0f} s more "
+                "(a refit that diverges is stopped early)")
+        return dict(opts, stop_reference=base.chi2_by_step())
 
     if workers == 1:
-        base = _job((dataset, model, window, init, opts))
-        bar.update()
-        eta(base, 0)
-        ref = None if isinstance(base, str) else base.chi2_by_step()
-        for i, m in enumerate(refit_models):
-            results[i] = _job((dataset, m, window, init, dict(opts, stop_reference=ref)))
+        refit_opts = opts
+        for i, m in enumerate(models):
+            results[i] = _job((dataset, m, window, init, refit_opts))
             bar.update()
+            if base_first and i == 0:
+                refit_opts = after_base(results[0], 0)
         bar.close()
-        return base, results
+        return results
     with _pool(workers) as pool:
-        base_future = pool.submit(_job, (dataset, model, window, init, opts))
-        futures = {pool.submit(_job, (dataset, m, window, init, opts)): i
-                   for i, m in enumerate(refit_models[:workers - 1])}
-        wait([base_future])
-        base = base_future.result()
-        bar.update()
-        eta(base, len(futures))
-        ref = None if isinstance(base, str) else base.chi2_by_step()
-        for i, m in enumerate(refit_models[workers - 1:], start=workers - 1):
-            futures[pool.submit(_job, (dataset, m, window, init, dict(opts, stop_reference=ref)))] = i
+        first = workers - 1 if base_first else len(models) - 1
+        futures = {pool.submit(_job, (dataset, m, window, init, opts)): i for i, m in enumerate(models[:first + 1])}
+        if base_first:
+            base_future = next(f for f, i in futures.items() if i == 0)
+            wait([base_future])
+            refit_opts = after_base(base_future.result(), first)
+            for i, m in enumerate(models[first + 1:], start=first + 1):
+                futures[pool.submit(_job, (dataset, m, window, init, refit_opts))] = i
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -342,7 +330,7 @@ def run_base_and_refits(dataset, model: Model, refit_models: list[Model], window
                 results[futures[f]] = f.result()
                 bar.update()
     bar.close()
-    return base, results
+    return results
 
 
 def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
@@ -574,8 +562,9 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     names, skipped = candidate_effects(model)
     models = [model.with_effect(n) for n in names]
     if base is None:
-        base, fits = run_base_and_refits(dataset, model, models, window, init, workers, options, progress,
-                                         say=_say if progress else None)
+        fits = run_fits(dataset, [model] + models, window, init, workers, options, progress, base_first=True,
+                        say=_say if progress else None)
+        base, fits = fits[0], fits[1:]
     else:
         ref = base.chi2_by_step()
         fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress)
@@ -583,9 +572,14 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         raise ValueError(f"{dataset.root}: the base fit failed: {base}")
     refits, tests = {}, []
     for name, f in zip(names, fits):
-        if isinstance(f, RefitDiverged):
-            tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=str(f), diverged=True,
-                                    stopped_at=f.fraction, seconds=f.seconds))
+        if isinstance(f, RefitDiverged):  # the estimate and σ where it stopped, no test
+            e = get_effect(name)
+            est, sig = f.effects.get(name, ([], []))
+            tests.append(EffectTest(name=name, dof=e.dim, error=str(f), diverged=True, stopped_at=f.fraction,
+                                    seconds=f.seconds, estimate=list(est), sigma=list(sig),
+                                    nominal=e.nominal_value(model.nominal).tolist(),
+                                    sigma_ratio=(np.asarray(sig) / e.prior_sigma).tolist() if len(sig) else [],
+                                    chi2_per_dof_ungated=f.chi2_per_dof))
             continue
         if isinstance(f, str):
             tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=f))

@@ -57,14 +57,16 @@ EARLY_STOP_RATIO = 1.25
 class RefitDiverged(Exception):
     """A refit stopped early: it fits clearly worse than the base fit on the same images."""
 
-    def __init__(self, fraction: float, chi2_per_dof: float, base_chi2_per_dof: float, seconds: float):
+    def __init__(self, fraction: float, chi2_per_dof: float, base_chi2_per_dof: float, seconds: float,
+                 effects: dict | None = None):
         self.fraction, self.chi2_per_dof, self.base_chi2_per_dof = fraction, chi2_per_dof, base_chi2_per_dof
         self.seconds = seconds
+        self.effects = dict(effects or {})  # name -> (estimate, σ) where it stopped
         super().__init__(f"stopped early at {100 * fraction:.0f} % of the data: ungated χ²/dof {chi2_per_dof:.3g} "
                          f"against the base fit's {base_chi2_per_dof:.3g} on the same images (diverged)")
 
     def __reduce__(self):  # picklable across the process pool
-        return (RefitDiverged, (self.fraction, self.chi2_per_dof, self.base_chi2_per_dof, self.seconds))
+        return (RefitDiverged, (self.fraction, self.chi2_per_dof, self.base_chi2_per_dof, self.seconds, self.effects))
 
 
 def worse_than_reference(c: float, d: int, c0: float, d0: int) -> bool:
@@ -224,8 +226,11 @@ class RecordingFilter(SquareRootFilter):
             if i >= 0 and self._d >= EARLY_STOP_MIN_SHARE * d0[-1] and worse_than_reference(self._c, self._d, c0[i], d0[i]):
                 import time
 
+                at_stop = {n: (self.state.values[("effect", n)].tolist(),
+                               np.sqrt(np.clip(np.diag(self.covariance(self.state.columns([("effect", n)]))), 0, None)).tolist())
+                           for n in self.model.effects}
                 raise RefitDiverged(float(d0[i] / d0[-1]), self._c / self._d, float(c0[i] / d0[i]),
-                                    time.perf_counter() - self._t0)
+                                    time.perf_counter() - self._t0, at_stop)
 
     def update(self, linearize) -> None:
         super().update(linearize)
