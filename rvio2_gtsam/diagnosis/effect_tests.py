@@ -301,8 +301,8 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
         if say is not None and len(models) > 1:
             rounds = -(-left // workers) + (1 if started else 0)
             say(f"diagnose: the base fit took {base.seconds:.0f} s; {len(models) - 1} refits on {workers} "
-                f"worker{'s' if workers > 1 else ''}: about {rounds * base.seconds:.0f} s more "
-                "(a refit that diverges is stopped early)")
+                f"worker{'s' if workers > 1 else ''}: about {rounds * base.seconds:.0f} s more for them (a refit that "
+                "diverges is stopped early), then the drift test and the report")
         return dict(opts, stop_reference=base.chi2_by_step())
 
     if workers == 1:
