@@ -320,7 +320,7 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
         if base_first:
             base_future = next(f for f, i in futures.items() if i == 0)
             wait([base_future])
-            refit_opts = after_base(base_future.result(), first)
+            refit_opts = after_base(base_future.result(), min(first, len(models) - 1))
             for i, m in enumerate(models[first + 1:], start=first + 1):
                 futures[pool.submit(_job, (dataset, m, window, init, refit_opts))] = i
         pending = set(futures)
