@@ -405,35 +405,63 @@ def predictive_gains(base: FitRecord, refit: FitRecord) -> tuple[float, float]:
     return float(gain.sum()), float(gain[late].sum()) if late.any() else float("nan")
 
 
-def corrections(base: FitRecord, refit: FitRecord) -> dict:
-    """``{(feature id, image): (Δ, r)}``: the refit's correction ``Δ = r − r_refit`` [px] and the model's
-    residual ``r`` of every camera observation both fits processed (pixel residuals at the predicted
+@dataclass
+class Corrections:
+    """A refit's corrections (``corrections``): per observation (``key`` = feature id · 2³² + image,
+    sorted) the correction ``delta`` = r − r_refit and the model's residual ``r`` (N, 2) [px]."""
+
+    key: np.ndarray
+    delta: np.ndarray
+    r: np.ndarray
+
+
+def corrections(base: FitRecord, refit: FitRecord) -> Corrections:
+    """The refit's correction ``Δ = r − r_refit`` [px] and the model's residual ``r`` of every camera
+    observation both fits processed, matched by (feature id, image) (pixel residuals at the predicted
     window, recording.py; residuals beyond ``OUTLIER_PX`` in either fit left out)."""
     from .residuals import OUTLIER_PX
 
     def obs(f):
         L = f.landmarks
         if len(L.residual_px) == 0:
-            return {}
+            return np.zeros(0, np.int64), np.zeros((0, 2))
         fid = np.asarray(L.key)[np.asarray(L.landmark), 0] if len(L.key) else np.asarray(L.landmark)
-        r = np.asarray(L.residual_px, dtype=float)
+        r = np.asarray(L.residual_px, dtype=float).reshape(-1, 2)
         ok = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) < OUTLIER_PX)
-        return {(int(a), int(b)): v for a, b, v in zip(fid[ok], np.asarray(L.image)[ok], r[ok])}
+        key = (np.asarray(fid, dtype=np.int64)[ok] << 32) + np.asarray(L.image, dtype=np.int64)[ok]
+        key, r = key[::-1], r[ok][::-1]
+        key, last = np.unique(key, return_index=True)  # an observation recorded twice: its last record
+        return key, r[last]
 
-    a, b = obs(base), obs(refit)
-    return {k: (a[k] - b[k], a[k]) for k in a.keys() & b.keys()}
+    (ka, ra), (kb, rb) = obs(base), obs(refit)
+    key, ia, ib = np.intersect1d(ka, kb, assume_unique=True, return_indices=True)
+    return Corrections(key, ra[ia] - rb[ib], ra[ia])
 
 
-def absorbed_share(corr_y: dict, corr_x: dict) -> float:
+def _pairs(c) -> tuple[list, np.ndarray, np.ndarray]:
+    """``(keys, Δ, r)`` of corrections given as :class:`Corrections` or as ``{key: (Δ, r)}``."""
+    if isinstance(c, Corrections):
+        return c.key, c.delta, c.r
+    keys = list(c)
+    return keys, np.array([c[k][0] for k in keys], dtype=float).reshape(-1, 2), \
+        np.array([c[k][1] for k in keys], dtype=float).reshape(-1, 2)
+
+
+def absorbed_share(corr_y, corr_x) -> float:
     """The share of what ``Y``'s refit explains of the model's residual that ``X``'s refit removes as
-    well: ``Σ Δ_Y·Δ_X / Σ Δ_Y·r`` over the observations both hold (``corrections``); NaN when ``Y``
-    explains nothing (``Σ Δ_Y·r ≤ 0``) or nothing is in common."""
-    keys = corr_y.keys() & corr_x.keys()
-    if not keys:
+    well: ``Σ Δ_Y·Δ_X / Σ Δ_Y·r`` over the observations both hold (``corrections``, or dicts
+    ``{key: (Δ, r)}``); NaN when ``Y`` explains nothing (``Σ Δ_Y·r ≤ 0``) or nothing is in common."""
+    ky, dy, r = _pairs(corr_y)
+    kx, dx, _ = _pairs(corr_x)
+    if isinstance(corr_y, Corrections) and isinstance(corr_x, Corrections):
+        _, iy, ix = np.intersect1d(ky, kx, assume_unique=True, return_indices=True)
+    else:
+        where = {k: i for i, k in enumerate(kx)}
+        iy = np.array([i for i, k in enumerate(ky) if k in where], dtype=int)
+        ix = np.array([where[ky[i]] for i in iy], dtype=int)
+    if iy.size == 0:
         return float("nan")
-    dy = np.array([corr_y[k][0] for k in keys], dtype=float).reshape(-1, 2)
-    r = np.array([corr_y[k][1] for k in keys], dtype=float).reshape(-1, 2)
-    dx = np.array([corr_x[k][0] for k in keys], dtype=float).reshape(-1, 2)
+    dy, r, dx = dy[iy], r[iy], dx[ix]
     den = float(np.sum(dy * r))
     return float(np.sum(dy * dx) / den) if den > 0 else float("nan")
 

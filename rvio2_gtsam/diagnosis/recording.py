@@ -106,6 +106,17 @@ class ImuRecord:
     accel: np.ndarray  # (S,3)
 
 
+def _chi2_quantiles(q: float, dof: np.ndarray) -> np.ndarray:
+    """The χ²(dof) quantile ``q`` of every entry of ``dof``, one scipy call per distinct dof."""
+    from scipy.stats import chi2
+
+    dof = np.asarray(dof, dtype=int)
+    if dof.size == 0:
+        return np.zeros(0)
+    u, inv = np.unique(dof, return_inverse=True)
+    return chi2.ppf(q, u)[inv.reshape(-1)]
+
+
 @dataclass
 class FitRecord:
     """One fit: the estimator result plus the diagnostic records (small, picklable)."""
@@ -122,13 +133,17 @@ class FitRecord:
         positions): −2 log-likelihood up to a constant, by the prediction-error decomposition.
         ``cap_quantile``: each ``d²`` capped at that χ²(dof) quantile (a robust score: on real data a few
         outlier landmarks with d² in the thousands otherwise decide any comparison of two fits)."""
-        from scipy.stats import chi2
-
-        cap = (lambda d, n: min(d, float(chi2.ppf(cap_quantile, n)))) if cap_quantile else (lambda d, n: d)  # noqa: E731
         lm = self.landmarks
-        out = {("landmark", *map(int, k)): (float(cap(d, n) + ld), int(n))
-               for k, d, ld, n in zip(lm.key, lm.d2, lm.logdet, lm.dof)}
-        out.update({(name, int(t)): (float(cap(d, n) + ld), int(n)) for (name, t), (d, n, ld) in self.aiding_nll.items()})
+        d2 = np.asarray(lm.d2, dtype=float)
+        dof = np.asarray(lm.dof, dtype=int)
+        if cap_quantile:  # the quantile once per dof (scipy's ppf costs ~0.1 ms a call)
+            d2 = np.minimum(d2, _chi2_quantiles(cap_quantile, dof))
+        out = {("landmark", *map(int, k)): (float(v), int(n))
+               for k, v, n in zip(lm.key, d2 + np.asarray(lm.logdet, dtype=float), dof)}
+        for (name, t), (d, n, ld) in self.aiding_nll.items():
+            if cap_quantile:
+                d = min(d, float(_chi2_quantiles(cap_quantile, np.array([n]))[0]))
+            out[(name, int(t))] = (float(d + ld), int(n))
         return out
 
     def _aiding_chi2(self) -> tuple[float, int]:
