@@ -29,6 +29,8 @@ from .camera_term import MIN_PARALLAX_DEG, bearing, bearing_jacobian
 from .effects import get_effect
 from . import triangulation_kernel
 
+RETRY = "retry"  # triangulate(trim=...): a trimmed track the kernel left for its caller to triangulate again
+
 __all__ = ["WindowChain", "LandmarkBatchGeometry", "window_chain", "prepare", "evaluate", "triangulate",
            "project_out"]
 
@@ -317,13 +319,18 @@ def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray, calib: Calibration, sigma: float,
-                max_iterations: int = 20, lam0: np.ndarray | None = None, kernel: bool | None = None):
+                max_iterations: int = 20, lam0: np.ndarray | None = None, kernel: bool | None = None,
+                trim: tuple[float, int] | None = None):
     """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons, r (L,2M))``
     with ``r`` the residual at λ; ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``).
     ``kernel``: refine with the compiled loop (factors/triangulation_kernel.py; default: when numba
     is there) or the numpy loop below (False); both make the same decisions. ``lam0`` (L,3): Gauss–Newton starts there
     instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
-    linear triangulation is made all the same, and the minimum it converges to is the same."""
+    linear triangulation is made all the same, and the minimum it converges to is the same.
+    ``trim = (gate, min_obs)``: the compiled loop also drops last observations by
+    estimator/schedule.end_to_drop's rule (triangulation_kernel._gauss_newton) and a fifth output
+    ``kept`` (L,) says how many observations each landmark kept (λ and ``r`` are of those); the
+    numpy loop keeps them all (its caller trims)."""
     L, M = geo.f.shape
     valid = geo.valid
     reasons = [None] * L
@@ -384,7 +391,8 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     if kernel is None:
         kernel = triangulation_kernel.available()
     if kernel:
-        return _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations)
+        return _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations,
+                                None if trim is None else ((d, p_CaCo, R_CaCo), *trim))
 
     def ev(idx, l_, check_in_front=True):
         g = geo if len(idx) == L else geo.take(idx)
@@ -458,17 +466,24 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
         for i, l in enumerate(idx):
             if not res.ok[i]:
                 reasons[l], ok[l] = f"after refinement: {res.reasons[i]}", False
-    return lam, ok, reasons, r
+    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r, geo.n_obs.copy())
 
 
-def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations):
+def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations, trim=None):
     """The Gauss–Newton part of :func:`triangulate` by the compiled kernel; the reasons of the
-    landmarks it rejects are the numpy evaluation's own words."""
+    landmarks it rejects are the numpy evaluation's own words. ``trim``: ``(linear, gate, min_obs)``
+    (:func:`triangulate`); a landmark the kernel could not finish after a trim (code RETRY) keeps ``ok``,
+    with ``kept`` its observations and ``reasons[l] = "retry"``: the caller triangulates it again from λ."""
     K = triangulation_kernel
-    lam_out, code, r = K.gauss_newton(geo.C_o, geo.b_o, geo.uv, geo.n_obs, lam, ok, calib.camera, sigma,
-                                      max_iterations)
+    linear, gate, min_obs = trim if trim is not None else (None, None, 3)
+    lam_out, code, r, kept = K.gauss_newton(geo.C_o, geo.b_o, geo.uv, geo.n_obs, lam, ok, calib.camera, sigma,
+                                            max_iterations, linear=linear, trim_gate=gate, min_obs=min_obs,
+                                            min_parallax_deg=MIN_PARALLAX_DEG)
     for l in np.flatnonzero(ok & (code != K.OK)):
         c = code[l]
+        if c == K.RETRY:
+            reasons[l] = RETRY
+            continue
         if c == K.REJECTED_AT_START:
             res = evaluate(geo.take([l]), chain, lam[l:l + 1], calib, calib, sigma, lambda_only=True)
             reasons[l] = f"refinement: {res.reasons[0]}"
@@ -481,4 +496,4 @@ def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations)
             reasons[l] = f"after refinement: {res.reasons[0]}"
         ok[l] = False
     lam = np.where(ok[:, None] | (code != K.OK)[:, None], lam_out, lam)
-    return lam, ok, reasons, r
+    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r, kept)

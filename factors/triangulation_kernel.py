@@ -31,6 +31,9 @@ except ImportError:  # pragma: no cover - the fallback is tested by setting RVIO
 
 # codes of gauss_newton (the reasons camera_batch.triangulate writes for them)
 OK, REJECTED_AT_START, NOT_CONVERGED, NON_POSITIVE_DEPTH, REJECTED_AFTER = 0, 1, 2, 3, 4
+# with end trimming: a track whose last observation was dropped failed again; triangulate its kept
+# observations again outside the kernel (from the returned λ), where the reasons are worded
+RETRY = 5
 
 
 def available() -> bool:
@@ -107,77 +110,155 @@ def _residual(C_o, b_o, uv, n, lam, intr, dist, equi, sigma, check_in_front, r, 
     return True
 
 @_jit
-def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_iterations):
-    """λ, code (OK …) and the residual at λ of every landmark (``todo``: those to refine)."""
+def _refine_one(C_o, b_o, uv, n, lam0, intr, dist, equi, sigma, max_iterations, r):
+    """Gauss–Newton on the λ of one landmark with its first ``n`` observations: ``(λ, code)``, and
+    ``r[:2n]`` the residual at λ when the code is OK."""
+    J = np.zeros((2 * n, 3))
+    rr = np.zeros(2 * n)
+    lam = lam0.copy()
+    if not _residual(C_o, b_o, uv, n, lam, intr, dist, equi, sigma, True, rr, J):
+        return lam, REJECTED_AT_START
+    rt = np.zeros(2 * n)
+    Jt = np.zeros((2 * n, 3))
+    converged = False
+    for _ in range(max_iterations):
+        cost = np.dot(rr, rr)
+        A = J.T @ J
+        g = J.T @ rr
+        det = np.linalg.det(A)
+        if det != 0.0:
+            step = -np.linalg.solve(A, g)
+        else:
+            step = -np.linalg.lstsq(J, rr)[0]
+        if not np.all(np.isfinite(step)):
+            break
+        big = np.max(np.abs(step))
+        scale = 1.0 + np.max(np.abs(lam))
+        if big <= 1e-8 * scale:  # converged: the last (round-off sized) Gauss-Newton step
+            lam = lam + step
+            converged = True
+            break
+        t = 1.0
+        allowed = cost + 1e-9 * (1.0 + cost)
+        accepted = False
+        for _ in range(30):
+            trial = lam + t * step
+            if _residual(C_o, b_o, uv, n, trial, intr, dist, equi, sigma, False, rt, Jt):
+                if np.dot(rt, rt) <= allowed:
+                    accepted = True
+                    break
+            t *= 0.5
+        if not accepted:  # no descent possible: at the minimum up to round-off, or stuck
+            converged = big <= 1e-6 * scale
+            break
+        lam = lam + t * step
+        rr[:] = rt
+        J[:, :] = Jt
+    if not converged:
+        return lam, NOT_CONVERGED
+    if not lam[2] > 0:
+        return lam, NON_POSITIVE_DEPTH
+    if not _residual(C_o, b_o, uv, n, lam, intr, dist, equi, sigma, True, rr, J):
+        return lam, REJECTED_AFTER
+    r[:2 * n] = rr
+    return lam, OK
+
+
+@_jit
+def _linear_ok(d, p_CaCo, R_CaCo, n, min_parallax_deg):
+    """The tests of camera_batch.triangulate's linear (midpoint) triangulation on the first ``n``
+    observations: parallax, ray geometry, in front of every camera."""
+    cmin = 1.0
+    for a in range(n):
+        for b in range(n):
+            c = d[a, 0] * d[b, 0] + d[a, 1] * d[b, 1] + d[a, 2] * d[b, 2]
+            cmin = min(cmin, c)
+    if np.degrees(np.arccos(min(max(cmin, -1.0), 1.0))) < min_parallax_deg:
+        return False
+    A = np.zeros((3, 3))
+    bb = np.zeros(3)
+    for o in range(n):
+        for i in range(3):
+            for j in range(3):
+                pn = (1.0 if i == j else 0.0) - d[o, i] * d[o, j]
+                A[i, j] += pn
+                bb[i] += pn * p_CaCo[o, j]
+    if not abs(np.linalg.det(A)) > 0:
+        return False
+    P = np.linalg.solve(A, bb)
+    if not (np.all(np.isfinite(P)) and np.sqrt(np.dot(P, P)) > 0):
+        return False
+    for o in range(n):
+        depth = 0.0
+        for j in range(3):
+            depth += R_CaCo[o, j, 2] * (P[j] - p_CaCo[o, j])
+        if not depth > 0:
+            return False
+    return True
+
+
+@_jit
+def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_iterations,
+                  d, p_CaCo, R_CaCo, trim_gate, min_obs, min_parallax_deg):
+    """λ, code (OK …), the residual at λ and the observations kept of every landmark (``todo``:
+    those to refine). ``trim_gate`` > 0: while the last observation is a track's worst and its
+    squared whitened residual exceeds ``trim_gate`` (and more than ``min_obs`` remain), it is
+    dropped and λ refined again from where it was (estimator/schedule.end_to_drop's rule for the
+    last end; the first end moves the anchor and is left to the caller)."""
     L, M = uv.shape[0], uv.shape[1]
     lam_out = lam0.copy()
     code = np.zeros(L, dtype=np.int64)
+    kept = n_obs.copy()
     r_out = np.zeros((L, 2 * M))
+    r = np.zeros(2 * M)
     for l in range(L):
         if not todo[l]:
             continue
         n = n_obs[l]
-        r = np.zeros(2 * n)
-        J = np.zeros((2 * n, 3))
-        lam = lam0[l].copy()
-        if not _residual(C_o[l], b_o[l], uv[l], n, lam, intr, dist, equi, sigma, True, r, J):
-            code[l] = REJECTED_AT_START
-            continue
-        rt = np.zeros(2 * n)
-        Jt = np.zeros((2 * n, 3))
-        converged = False
-        for _ in range(max_iterations):
-            cost = np.dot(r, r)
-            A = J.T @ J
-            g = J.T @ r
-            det = np.linalg.det(A)
-            if det != 0.0:
-                step = -np.linalg.solve(A, g)
-            else:
-                step = -np.linalg.lstsq(J, r)[0]
-            if not np.all(np.isfinite(step)):
+        start = lam0[l].copy()
+        while True:
+            lam, c = _refine_one(C_o[l], b_o[l], uv[l], n, start, intr, dist, equi, sigma, max_iterations, r)
+            if c != OK:
+                if n < n_obs[l]:  # failed after a trim: the caller words it
+                    lam_out[l], code[l] = start, RETRY
+                else:
+                    lam_out[l], code[l] = lam, c
+                kept[l] = n
                 break
-            big = np.max(np.abs(step))
-            scale = 1.0 + np.max(np.abs(lam))
-            if big <= 1e-8 * scale:  # converged: the last (round-off sized) Gauss-Newton step
-                lam = lam + step
-                converged = True
-                break
-            t = 1.0
-            allowed = cost + 1e-9 * (1.0 + cost)
-            accepted = False
-            for _ in range(30):
-                trial = lam + t * step
-                if _residual(C_o[l], b_o[l], uv[l], n, trial, intr, dist, equi, sigma, False, rt, Jt):
-                    if np.dot(rt, rt) <= allowed:
-                        accepted = True
+            if trim_gate > 0 and n > min_obs:
+                worst, e_worst = 0, -1.0
+                for o in range(n):
+                    e = r[2 * o] * r[2 * o] + r[2 * o + 1] * r[2 * o + 1]
+                    if e > e_worst:
+                        worst, e_worst = o, e
+                if e_worst > trim_gate and worst == n - 1:
+                    if not _linear_ok(d[l], p_CaCo[l], R_CaCo[l], n - 1, min_parallax_deg):
+                        lam_out[l], code[l], kept[l] = lam, RETRY, n - 1
                         break
-                t *= 0.5
-            if not accepted:  # no descent possible: at the minimum up to round-off, or stuck
-                converged = big <= 1e-6 * scale
-                break
-            lam = lam + t * step
-            r[:] = rt
-            J[:, :] = Jt
-        lam_out[l] = lam
-        if not converged:
-            code[l] = NOT_CONVERGED
-        elif not lam[2] > 0:
-            code[l] = NON_POSITIVE_DEPTH
-        elif not _residual(C_o[l], b_o[l], uv[l], n, lam, intr, dist, equi, sigma, True, r, J):
-            code[l] = REJECTED_AFTER
-        else:
-            r_out[l, :2 * n] = r
-    return lam_out, code, r_out
+                    start = lam
+                    n -= 1
+                    continue
+            lam_out[l], code[l], kept[l] = lam, OK, n
+            r_out[l, :2 * n] = r[:2 * n]
+            break
+    return lam_out, code, r_out, kept
 
 
-def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iterations: int = 20):
-    """Run the compiled refinement (without numba: the same loop interpreted, slowly): ``(λ (L,3), code (L,), r (L,2M))``."""
+def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iterations: int = 20,
+                 linear=None, trim_gate: float | None = None, min_obs: int = 3, min_parallax_deg: float = 0.0):
+    """Run the compiled refinement (without numba: the same loop interpreted, slowly):
+    ``(λ (L,3), code (L,), r (L,2M), kept (L,))``. ``linear``: ``(d, p_CaCo, R_CaCo)`` of the linear
+    triangulation (camera_batch.triangulate), needed with ``trim_gate`` (see ``_gauss_newton``)."""
     from .calibration import EQUIDISTANT, canonical_distortion_model
 
     intr = np.array([camera.fu, camera.fv, camera.cu, camera.cv], dtype=float)
     equi = canonical_distortion_model(camera.distortion_model) == EQUIDISTANT
+    L, M = np.shape(uv)[:2]
+    if linear is None or trim_gate is None:
+        linear, trim_gate = (np.zeros((L, M, 3)), np.zeros((L, M, 3)), np.zeros((L, M, 3, 3))), 0.0
+    d, p_CaCo, R_CaCo = (np.ascontiguousarray(a, dtype=float) for a in linear)
     return _gauss_newton(np.ascontiguousarray(C_o, dtype=float), np.ascontiguousarray(b_o, dtype=float),
-                  np.ascontiguousarray(uv, dtype=float), np.asarray(n_obs, dtype=np.int64),
-                  np.ascontiguousarray(lam0, dtype=float), np.asarray(todo, dtype=np.bool_), intr,
-                  np.asarray(camera.dist, dtype=float).reshape(4), bool(equi), float(sigma), int(max_iterations))
+                         np.ascontiguousarray(uv, dtype=float), np.asarray(n_obs, dtype=np.int64),
+                         np.ascontiguousarray(lam0, dtype=float), np.asarray(todo, dtype=np.bool_), intr,
+                         np.asarray(camera.dist, dtype=float).reshape(4), bool(equi), float(sigma), int(max_iterations),
+                         d, p_CaCo, R_CaCo, float(trim_gate), int(min_obs), float(min_parallax_deg))

@@ -90,6 +90,7 @@ def test_compiled_refinement_equals_the_numpy_loop(case):
 
     def both(geo, chain, x_n, calib, sigma, **kw):
         kw.pop("kernel", None)
+        trim = kw.pop("trim", None)  # the kernel's own end trimming: test_trimming_inside_the_kernel_…
         lam_k, ok_k, why_k, r_k = original(geo, chain, x_n, calib, sigma, kernel=True, **kw)
         lam_n, ok_n, why_n, r_n = original(geo, chain, x_n, calib, sigma, kernel=False, **kw)
         assert np.array_equal(ok_k, ok_n)
@@ -100,7 +101,7 @@ def test_compiled_refinement_equals_the_numpy_loop(case):
             seen["worst"] = max(seen["worst"], np.max(np.abs(lam_k[ok_k] - lam_n[ok_n])), np.max(np.abs(r_k - r_n)))
         seen["landmarks"] += int(ok_k.sum())
         seen["rejected"] += int((~ok_k).sum())
-        return lam_k, ok_k, why_k, r_k
+        return original(geo, chain, x_n, calib, sigma, trim=trim, **kw) if trim else (lam_k, ok_k, why_k, r_k)
 
     camera_batch.triangulate = both
     try:
@@ -180,6 +181,38 @@ def test_filter_runs_with_the_batched_step_equal_the_per_landmark_step(estimator
     b, r = batched.extra["camera_innovations"], reference.extra["camera_innovations"]
     assert np.array_equal(b["accepted"], r["accepted"])
     assert np.max(np.abs(b["whitened"] - r["whitened"])) < 1e-8
+
+
+def test_trimming_inside_the_kernel_equals_trimming_in_python(monkeypatch):
+    """The compiled refinement drops a track's last observations itself (trim_track_ends' rule for the
+    last end, triangulation_kernel._gauss_newton); with numba off the linearizer's loop drops them one
+    round at a time. On data a time offset the model lacks makes misfit (ends dropped by the
+    thousand): the same trajectory, χ², gate verdicts and skip counts."""
+    from factors import triangulation_kernel
+
+    if not triangulation_kernel.available():
+        pytest.skip("numba is not installed: only the numpy loop runs")
+    ds = simulated(duration=4.0, seed=4, features=80, effects={"time_offset": [0.01]}).dataset
+    model = model_for(ds)
+    drops = {"last": 0}
+    original = filter_part.end_to_drop
+
+    def counted(track, r):
+        end = original(track, r)
+        drops["last"] += end == -1
+        return end
+
+    monkeypatch.setattr(filter_part, "end_to_drop", counted)
+    kernel = SquareRootFilter(ds, model, init="groundtruth", iterations=1).run()
+    assert drops["last"] == 0  # the kernel dropped every last end itself
+    monkeypatch.setattr(triangulation_kernel, "available", lambda: False)
+    python = SquareRootFilter(ds, model, init="groundtruth", iterations=1).run()
+    assert drops["last"] > 100, drops  # …which the Python loop drops one round at a time
+    assert kernel.skipped == python.skipped and kernel.skipped["track_end_outlier"] > 100
+    assert kernel.dof == python.dof and abs(kernel.chi2 - python.chi2) < 1e-9 * python.chi2
+    assert np.max(np.abs(kernel.p_G_I - python.p_G_I)) < 1e-9
+    k, p = kernel.extra["camera_innovations"], python.extra["camera_innovations"]
+    assert np.array_equal(k["accepted"], p["accepted"])
 
 
 def _per_landmark_relinearization(self, state):

@@ -110,6 +110,13 @@ def without_end(track: LandmarkTrack, end: int) -> LandmarkTrack:
     return replace(track, images=track.images[keep], uv=track.uv[keep], chain_end=int(track.chain[-1]))
 
 
+def first_observations(track: LandmarkTrack, n: int) -> LandmarkTrack:
+    """``track`` with its first ``n`` observations (``without_end(track, -1)`` repeated); the chain is unchanged."""
+    if n == len(track.images):
+        return track
+    return replace(track, images=track.images[:n], uv=track.uv[:n], chain_end=int(track.chain[-1]))
+
+
 def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTrack, int]:
     """Drop the first or last observation of a track while it is the track's worst and its squared
     whitened residual (at the triangulated landmark) exceeds the χ²(2) ``OBSERVATION_GATE`` quantile,

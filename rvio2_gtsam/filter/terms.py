@@ -14,12 +14,18 @@ from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate, whiten
 from factors.row_motion import chain_row_rotations, row_rotation
 
 from ..estimator.model import Model
-from ..estimator.schedule import rolling_shutter_delay
+from ..estimator.schedule import (MIN_TRIMMED_OBSERVATIONS, OBSERVATION_GATE, _chi2_2_quantile,
+                                  rolling_shutter_delay)
 from .state import FilterState
 
 
 def effect_values(state: FilterState, model: Model) -> dict[str, np.ndarray]:
     return {n: state.values[("effect", n)] for n in model.effects}
+
+
+def _trim_gate() -> float:
+    """The squared whitened residual beyond which trim_track_ends drops an end observation."""
+    return _chi2_2_quantile(OBSERVATION_GATE)
 
 
 def current_calibration(state: FilterState, model: Model):
@@ -143,10 +149,14 @@ class StepCamera:
         return camera_batch.prepare(self.chain, [t.uv for t in tracks], [t.images - self.w0 for t in tracks],
                                     self.calib, self.rolling_shutter)
 
-    def triangulate(self, tracks, x_n=None, lam0=None):
+    def triangulate(self, tracks, x_n=None, lam0=None, trim: bool = False):
         """λ of every track (camera_term.triangulate_landmark): ``(λ (L,3), ok (L,), reasons, r)`` with
         ``r[l]`` the (2M_l,) whitened residual at λ. ``x_n``: the tracks' undistorted pixels (list)
-        when the caller has them; ``lam0`` (L,3): where Gauss–Newton starts (NaN rows: the midpoint)."""
+        when the caller has them; ``lam0`` (L,3): where Gauss–Newton starts (NaN rows: the midpoint).
+        ``trim``: the compiled refinement also drops last observations as trim_track_ends does
+        (camera_batch.triangulate); a fifth output ``kept`` (L,) counts the observations each track
+        kept (λ and ``r`` are of those), and ``reasons[l] == camera_batch.RETRY`` marks a trimmed track
+        to triangulate again from ``λ[l]``."""
         geo = self._geometry(tracks)
         if x_n is None:
             from factors.camera_model import undistort
@@ -157,10 +167,13 @@ class StepCamera:
         xn = np.empty((L, M, 2))
         for l, xl in enumerate(x_n):
             xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
-        lam, ok, reasons, r = camera_batch.triangulate(geo, self.chain, xn, self.calib, self.model.pixel_noise,
-                                                       lam0=None if lam0 is None else np.asarray(lam0, dtype=float))
-        n = geo.n_obs
-        return lam, ok, reasons, [r[l, :2 * n[l]] for l in range(L)]
+        out = camera_batch.triangulate(geo, self.chain, xn, self.calib, self.model.pixel_noise,
+                                       lam0=None if lam0 is None else np.asarray(lam0, dtype=float),
+                                       trim=(_trim_gate(), MIN_TRIMMED_OBSERVATIONS) if trim else None)
+        lam, ok, reasons, r = out[:4]
+        n = out[4] if trim else geo.n_obs
+        r = [r[l, :2 * n[l]] for l in range(L)]
+        return (lam, ok, reasons, r, n) if trim else (lam, ok, reasons, r)
 
     def rows(self, tracks, lam) -> "StepLandmarkRows":
         """The camera terms of ``tracks`` at their λ (L,3) with λ eliminated (eq. 34–37)."""

@@ -10,9 +10,11 @@ import numpy as np
 from scipy.stats import chi2
 
 from factors.camera_model import undistort
+from factors.camera_batch import RETRY
 from factors.camera_term import LandmarkRejected
 
-from ...estimator.schedule import end_to_drop, landmark_schedule, rolling_shutter_delay, without_end
+from ...estimator.schedule import (end_to_drop, first_observations, landmark_schedule, rolling_shutter_delay,
+                                   without_end)
 from ...filter import terms
 from ...filter.state import FilterState
 from .skips import SKIP_REASONS, skip_reason
@@ -122,11 +124,17 @@ class CameraFilterPart:
         pending = [(i, t, x, 0, np.full(3, np.nan)) for i, (t, x) in enumerate(zip(usable, rays))]
         final = []  # (position, track, rays, λ)
         while pending:  # trim_track_ends on the whole step: a trimmed track is triangulated again (from its λ)
-            lam, ok, reasons, r = cam.triangulate([p[1] for p in pending], [p[2] for p in pending],
-                                                  np.array([p[4] for p in pending]))
+            # (the compiled refinement drops last observations itself: `kept`)
+            lam, ok, reasons, r, kept = cam.triangulate([p[1] for p in pending], [p[2] for p in pending],
+                                                        np.array([p[4] for p in pending]), trim=True)
             again = []
             for l, (i, track, x, dropped, _) in enumerate(pending):
-                if not ok[l]:
+                if kept[l] < len(track.images):
+                    dropped += len(track.images) - int(kept[l])
+                    track, x = first_observations(track, int(kept[l])), x[:int(kept[l])]
+                if reasons[l] is RETRY:
+                    again.append((i, track, x, dropped, lam[l]))
+                elif not ok[l]:
                     self.skipped[skip_reason(LandmarkRejected(reasons[l]))] += 1
                 elif (end := end_to_drop(track, r[l])) is not None:
                     # without its last observation the anchor stays and λ is a start; without its first it moves
