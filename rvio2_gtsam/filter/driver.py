@@ -32,6 +32,13 @@ NO_CAMERA_WINDOW = 2  # relative poses kept when no sensor's term reaches older 
 # above 1: 3.21 / 3.23 at 60 ms/step (docs/estimators.md, docs/results/mc_filters.md).
 RELINEARIZE_ABOVE = 3.0
 ADAPTIVE_ITERATIONS = 3
+# The adaptive iterations stop early once an iteration's Gauss–Newton step is negligible: its squared
+# length in the posterior's metric (δᵀ P⁺⁻¹ δ, the decrement) below CONVERGED_DECREMENT, i.e. the state
+# moved by less than 0.3 % of its σ along any direction. Each iteration shrinks the step 10–1000×
+# (V1_01: medians 3e-3, 4e-6, 5e-9 after the first, second, third; the simulated Monte Carlo's
+# iterations 0.07–3.6, 5e-4–0.3, 1e-6–2e-3), so the one skipped would move it by far less. Fixed
+# ``iterations`` always run in full (the equivalence tests compare them).
+CONVERGED_DECREMENT = 1e-5
 
 
 class RobocentricFilter:
@@ -51,6 +58,7 @@ class RobocentricFilter:
         self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)
         self.relinearize_above = None if relinearize_above is None else float(relinearize_above)
         self.relinearized_steps = 0  # steps at which the adaptive rule iterated
+        self.converged_early = 0  # of those, the ones whose iterations stopped before ADAPTIVE_ITERATIONS (converged)
         # the sensors (rvio2_gtsam/sensors): one part each, in the registry's order
         self.max_features = max_features  # the camera's landmarks per step (None: all)
         self.parts = sensor_parts(dataset, model, lambda sensor: sensor.filter_part(self))
@@ -72,6 +80,16 @@ class RobocentricFilter:
             self.relinearized_steps += 1
             return max(self.iterations, ADAPTIVE_ITERATIONS)
         return self.iterations
+
+    def converged(self, decrement: float, done: int) -> bool:
+        """Whether the iterations of an adaptive relinearization stop after ``done`` of them, the last
+        step's decrement ``δᵀ P⁺⁻¹ δ`` being ``decrement`` (CONVERGED_DECREMENT); fixed ``iterations`` never stop early."""
+        if done < self.iterations:
+            return False
+        if decrement < CONVERGED_DECREMENT:
+            self.converged_early += 1
+            return True
+        return False
 
     # ------------------------------------------------------------------ algebra (subclasses)
     def init_prior(self, sigmas: np.ndarray) -> None:
@@ -219,7 +237,8 @@ class RobocentricFilter:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
             chi2=sum(c for c, _ in by_term.values()), dof=sum(d for _, d in by_term.values()), chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=skipped,
-            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps, "zero_velocity_steps": self.zero_velocity_steps,
+            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps, "converged_early": self.converged_early,
+                                                                         "zero_velocity_steps": self.zero_velocity_steps,
                                                                          "init_notes": self.init_notes})
 
 

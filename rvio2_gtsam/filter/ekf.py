@@ -159,7 +159,10 @@ class RobocentricEKF(RobocentricFilter):
         x = x_bar.retract(mu)
         correction = float(mu @ np.linalg.solve(self.P.astype(float), mu))  # δxᵀ P⁻¹ δx
         iterations = self.iterations_after(correction)
-        for _ in range(iterations):
+        decrement = float("inf")
+        for done in range(iterations):
+            if done and self.converged(decrement, done):
+                break
             rows = linearize(x)
             if not rows:
                 break
@@ -170,6 +173,10 @@ class RobocentricEKF(RobocentricFilter):
             U, S, K = self._gain(J)
             mu_new = -(K @ (r - J @ mu.astype(self.dtype))).astype(float)
             step = float(np.max(np.abs(mu_new - mu)))
+            if iterations > self.iterations:  # adaptive: the step's decrement (mu_new − mu)ᵀ P⁺⁻¹ (mu_new − mu)
+                Jf = J.astype(float)
+                d = mu_new - mu
+                decrement = float(d @ np.linalg.solve(self.P.astype(float), d) + np.sum((Jf @ d) ** 2))
             mu = mu_new
             x = x_bar.retract(mu)
             if step < 1e-10:

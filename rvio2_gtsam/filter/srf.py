@@ -78,7 +78,9 @@ class SquareRootFilter(RobocentricFilter):
         self.state = self.state.retract(delta)
         self.R = R
         correction = float(np.sum((R_prior.astype(float) @ delta) ** 2))  # δxᵀ P⁻¹ δx
-        for _ in range(self.iterations_after(correction) if rows else self.iterations):
+        for done in range(self.iterations_after(correction) if rows else self.iterations):
+            if done and self.converged(float(c @ c), done):  # ‖c‖² = ‖R δ‖²: the last step's decrement
+                break
             xi = self.state
             r_I, J_I = terms.imu_rows(xi, self.model, self.pre, self.k_new)
             rows = linearize(xi)

@@ -70,9 +70,17 @@ class FilterState:
     def retract(self, delta: np.ndarray) -> "FilterState":
         """``x ⊞ δx``: right perturbation on rotations, addition elsewhere (R-VIO2 eq. 41)."""
         out = FilterState(list(self.keys), {}, self._layout)
+        rot = []
         for k, s in self._columns()[1].items():
-            x, d = self.values[k], delta[s]
-            out.values[k] = x @ so3.exp(d) if is_rotation(k) else x + d
+            if is_rotation(k):
+                rot.append((k, s.start))
+            else:
+                out.values[k] = self.values[k] + delta[s]
+        if rot:  # every rotation block's Exp in one call
+            E = so3.exp(delta[np.array([st for _, st in rot])[:, None] + np.arange(3)])
+            for (k, _), Ek in zip(rot, E):
+                out.values[k] = self.values[k] @ Ek
+        out.values = {k: out.values[k] for k in self.keys}  # the layout's order
         return out
 
     def local(self, other: "FilterState") -> np.ndarray:

@@ -140,8 +140,22 @@ class StepCamera:
         self.calib = current_calibration(state, model)
         self.effects = model.effects_of(CAMERA_EFFECTS)
         self.rolling_shutter = self.calib.t_r != 0 or "rolling_shutter" in self.effects
+        self._last = None  # (id → position, geometry, tracks) of the last _geometry call
 
     def _geometry(self, tracks):
+        """The tracks' LandmarkBatchGeometry; of the last call's tracks (or some of them: the ones
+        that triangulated, for their rows) it is the last one's, not computed again."""
+        ids = [id(t) for t in tracks]
+        if self._last is not None:
+            where = self._last[0]
+            if all(i in where for i in ids):
+                pos = [where[i] for i in ids]
+                return self._last[1] if pos == list(range(len(where))) else self._last[1].take(pos)
+        geo = self._prepare(tracks)
+        self._last = ({i: n for n, i in enumerate(ids)}, geo, list(tracks))  # the tracks: their ids stay theirs
+        return geo
+
+    def _prepare(self, tracks):
         for t in tracks:
             if int(t.chain[-1]) != self.newest or int(t.images[0]) < self.w0:
                 raise ValueError(f"landmark_batch: track {t.feature_id} (images {t.images[0]}..{t.chain[-1]}) "
