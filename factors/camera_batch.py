@@ -327,10 +327,11 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     is there) or the numpy loop below (False); both make the same decisions. ``lam0`` (L,3): Gauss–Newton starts there
     instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
     linear triangulation is made all the same, and the minimum it converges to is the same.
-    ``trim = (gate, min_obs)``: the compiled loop also drops last observations by
+    ``trim = (gate, min_obs)``: the compiled loop also drops end observations by
     estimator/schedule.end_to_drop's rule (triangulation_kernel._gauss_newton) and a fifth output
-    ``kept`` (L,) says how many observations each landmark kept (λ and ``r`` are of those); the
-    numpy loop keeps them all (its caller trims)."""
+    ``kept`` (L,2) says which each landmark kept: ``first`` dropped at the start, then ``n`` (λ, in
+    the frame of the first kept observation, and ``r`` are of those); the numpy loop keeps them
+    all (its caller trims)."""
     L, M = geo.f.shape
     valid = geo.valid
     reasons = [None] * L
@@ -466,17 +467,18 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
         for i, l in enumerate(idx):
             if not res.ok[i]:
                 reasons[l], ok[l] = f"after refinement: {res.reasons[i]}", False
-    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r, geo.n_obs.copy())
+    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r,
+                                                       np.stack([np.zeros(L, dtype=int), geo.n_obs], axis=1))
 
 
 def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations, trim=None):
     """The Gauss–Newton part of :func:`triangulate` by the compiled kernel; the reasons of the
     landmarks it rejects are the numpy evaluation's own words. ``trim``: ``(linear, gate, min_obs)``
     (:func:`triangulate`); a landmark the kernel could not finish after a trim (code RETRY) keeps ``ok``,
-    with ``kept`` its observations and ``reasons[l] = "retry"``: the caller triangulates it again from λ."""
+    with ``kept`` its observations and ``reasons[l] = RETRY``: the caller triangulates it again from λ."""
     K = triangulation_kernel
     linear, gate, min_obs = trim if trim is not None else (None, None, 3)
-    lam_out, code, r, kept = K.gauss_newton(geo.C_o, geo.b_o, geo.uv, geo.n_obs, lam, ok, calib.camera, sigma,
+    lam_out, code, r, n_kept, first = K.gauss_newton(geo.C_o, geo.b_o, geo.uv, geo.n_obs, lam, ok, calib.camera, sigma,
                                             max_iterations, linear=linear, trim_gate=gate, min_obs=min_obs,
                                             min_parallax_deg=MIN_PARALLAX_DEG)
     for l in np.flatnonzero(ok & (code != K.OK)):
@@ -496,4 +498,4 @@ def _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations,
             reasons[l] = f"after refinement: {res.reasons[0]}"
         ok[l] = False
     lam = np.where(ok[:, None] | (code != K.OK)[:, None], lam_out, lam)
-    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r, kept)
+    return (lam, ok, reasons, r) if trim is None else (lam, ok, reasons, r, np.stack([first, n_kept], axis=1))

@@ -165,16 +165,17 @@ def _refine_one(C_o, b_o, uv, n, lam0, intr, dist, equi, sigma, max_iterations, 
 
 
 @_jit
-def _linear_ok(d, p_CaCo, R_CaCo, n, min_parallax_deg):
-    """The tests of camera_batch.triangulate's linear (midpoint) triangulation on the first ``n``
-    observations: parallax, ray geometry, in front of every camera."""
+def _linear(d, p_CaCo, R_CaCo, n, min_parallax_deg):
+    """camera_batch.triangulate's linear (midpoint) triangulation of the first ``n`` observations and
+    its tests (parallax, ray geometry, in front of every camera): ``(ok, λ at the midpoint)``."""
+    lam = np.full(3, np.nan)
     cmin = 1.0
     for a in range(n):
         for b in range(n):
             c = d[a, 0] * d[b, 0] + d[a, 1] * d[b, 1] + d[a, 2] * d[b, 2]
             cmin = min(cmin, c)
     if np.degrees(np.arccos(min(max(cmin, -1.0), 1.0))) < min_parallax_deg:
-        return False
+        return False, lam
     A = np.zeros((3, 3))
     bb = np.zeros(3)
     for o in range(n):
@@ -184,40 +185,67 @@ def _linear_ok(d, p_CaCo, R_CaCo, n, min_parallax_deg):
                 A[i, j] += pn
                 bb[i] += pn * p_CaCo[o, j]
     if not abs(np.linalg.det(A)) > 0:
-        return False
+        return False, lam
     P = np.linalg.solve(A, bb)
-    if not (np.all(np.isfinite(P)) and np.sqrt(np.dot(P, P)) > 0):
-        return False
+    norm = np.sqrt(np.dot(P, P))
+    if not (np.all(np.isfinite(P)) and norm > 0):
+        return False, lam
     for o in range(n):
         depth = 0.0
         for j in range(3):
             depth += R_CaCo[o, j, 2] * (P[j] - p_CaCo[o, j])
         if not depth > 0:
-            return False
-    return True
+            return False, lam
+    lam[0] = np.arctan2(P[1], np.hypot(P[0], P[2]))
+    lam[1] = np.arctan2(P[0], P[2])
+    lam[2] = 1.0 / norm
+    return True, lam
+
+
+@_jit
+def _reanchor(C_o, b_o, uv, d, p_CaCo, R_CaCo, n):
+    """The geometry of observations 1..n−1 with observation 1 as the anchor (the track without its
+    first observation): ``X_o = C_o X_a + b_o`` and ``X_1 = C_1 X_a + b_1`` give
+    ``C'_o = C_o C_1ᵀ``, ``b'_o = b_o − C'_o b_1``; the rays and camera poses turn by ``C_1``."""
+    m = n - 1
+    C1, b1 = C_o[1], b_o[1]
+    C2, b2, uv2 = np.empty((m, 3, 3)), np.empty((m, 3)), uv[1:n].copy()
+    d2, p2, R2 = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3, 3))
+    for o in range(m):
+        C2[o] = C_o[o + 1] @ C1.T
+        b2[o] = b_o[o + 1] - C2[o] @ b1
+        d2[o] = C1 @ d[o + 1]
+        p2[o] = C1 @ p_CaCo[o + 1] + b1
+        R2[o] = C1 @ R_CaCo[o + 1]
+    return C2, b2, uv2, d2, p2, R2
 
 
 @_jit
 def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_iterations,
                   d, p_CaCo, R_CaCo, trim_gate, min_obs, min_parallax_deg):
-    """λ, code (OK …), the residual at λ and the observations kept of every landmark (``todo``:
-    those to refine). ``trim_gate`` > 0: while the last observation is a track's worst and its
-    squared whitened residual exceeds ``trim_gate`` (and more than ``min_obs`` remain), it is
-    dropped and λ refined again from where it was (estimator/schedule.end_to_drop's rule for the
-    last end; the first end moves the anchor and is left to the caller)."""
+    """λ, code (OK …), the residual at λ, and the observations kept (``first`` dropped at the start,
+    ``kept`` after them) of every landmark (``todo``: those to refine). ``trim_gate`` > 0: while an end
+    observation is a track's worst and its squared whitened residual exceeds ``trim_gate`` (and more
+    than ``min_obs`` remain), it is dropped and λ refined again (estimator/schedule.end_to_drop's rule):
+    from where it was after the last end, from the linear triangulation at the new anchor after the
+    first (``_reanchor``). A track that fails after a trim is left to the caller (code RETRY, λ where
+    its next attempt starts: NaN for the midpoint)."""
     L, M = uv.shape[0], uv.shape[1]
     lam_out = lam0.copy()
     code = np.zeros(L, dtype=np.int64)
     kept = n_obs.copy()
+    first = np.zeros(L, dtype=np.int64)
     r_out = np.zeros((L, 2 * M))
     r = np.zeros(2 * M)
     for l in range(L):
         if not todo[l]:
             continue
         n = n_obs[l]
+        Cw, bw, uvw = C_o[l], b_o[l], uv[l]
+        dw, pw, Rw = d[l], p_CaCo[l], R_CaCo[l]
         start = lam0[l].copy()
         while True:
-            lam, c = _refine_one(C_o[l], b_o[l], uv[l], n, start, intr, dist, equi, sigma, max_iterations, r)
+            lam, c = _refine_one(Cw, bw, uvw, n, start, intr, dist, equi, sigma, max_iterations, r)
             if c != OK:
                 if n < n_obs[l]:  # failed after a trim: the caller words it
                     lam_out[l], code[l] = start, RETRY
@@ -232,23 +260,33 @@ def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_
                     if e > e_worst:
                         worst, e_worst = o, e
                 if e_worst > trim_gate and worst == n - 1:
-                    if not _linear_ok(d[l], p_CaCo[l], R_CaCo[l], n - 1, min_parallax_deg):
+                    ok, _ = _linear(dw, pw, Rw, n - 1, min_parallax_deg)
+                    if not ok:
                         lam_out[l], code[l], kept[l] = lam, RETRY, n - 1
                         break
                     start = lam
                     n -= 1
                     continue
+                if e_worst > trim_gate and worst == 0:
+                    Cw, bw, uvw, dw, pw, Rw = _reanchor(Cw, bw, uvw, dw, pw, Rw, n)
+                    n -= 1
+                    first[l] += 1
+                    ok, start = _linear(dw, pw, Rw, n, min_parallax_deg)
+                    if not ok:
+                        lam_out[l], code[l], kept[l] = np.full(3, np.nan), RETRY, n
+                        break
+                    continue
             lam_out[l], code[l], kept[l] = lam, OK, n
             r_out[l, :2 * n] = r[:2 * n]
             break
-    return lam_out, code, r_out, kept
+    return lam_out, code, r_out, kept, first
 
 
 def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iterations: int = 20,
                  linear=None, trim_gate: float | None = None, min_obs: int = 3, min_parallax_deg: float = 0.0):
     """Run the compiled refinement (without numba: the same loop interpreted, slowly):
-    ``(λ (L,3), code (L,), r (L,2M), kept (L,))``. ``linear``: ``(d, p_CaCo, R_CaCo)`` of the linear
-    triangulation (camera_batch.triangulate), needed with ``trim_gate`` (see ``_gauss_newton``)."""
+    ``(λ (L,3), code (L,), r (L,2M), kept (L,), first (L,))``. ``linear``: ``(d, p_CaCo, R_CaCo)`` of the
+    linear triangulation (camera_batch.triangulate), needed with ``trim_gate`` (see ``_gauss_newton``)."""
     from .calibration import EQUIDISTANT, canonical_distortion_model
 
     intr = np.array([camera.fu, camera.fv, camera.cu, camera.cv], dtype=float)

@@ -184,30 +184,31 @@ def test_filter_runs_with_the_batched_step_equal_the_per_landmark_step(estimator
 
 
 def test_trimming_inside_the_kernel_equals_trimming_in_python(monkeypatch):
-    """The compiled refinement drops a track's last observations itself (trim_track_ends' rule for the
-    last end, triangulation_kernel._gauss_newton); with numba off the linearizer's loop drops them one
-    round at a time. On data a time offset the model lacks makes misfit (ends dropped by the
-    thousand): the same trajectory, χ², gate verdicts and skip counts."""
+    """The compiled refinement drops a track's end observations itself (trim_track_ends' rule;
+    after the first one it re-anchors the landmark, triangulation_kernel._reanchor); with numba off the
+    linearizer's loop drops them one round at a time. On data a time offset the model lacks makes
+    misfit (ends dropped by the thousand): the same trajectory, χ², gate verdicts and skip counts."""
     from factors import triangulation_kernel
 
     if not triangulation_kernel.available():
         pytest.skip("numba is not installed: only the numpy loop runs")
     ds = simulated(duration=4.0, seed=4, features=80, effects={"time_offset": [0.01]}).dataset
     model = model_for(ds)
-    drops = {"last": 0}
+    drops = {"first": 0, "last": 0}
     original = filter_part.end_to_drop
 
     def counted(track, r):
         end = original(track, r)
+        drops["first"] += end == 0
         drops["last"] += end == -1
         return end
 
     monkeypatch.setattr(filter_part, "end_to_drop", counted)
     kernel = SquareRootFilter(ds, model, init="groundtruth", iterations=1).run()
-    assert drops["last"] == 0  # the kernel dropped every last end itself
+    assert drops == {"first": 0, "last": 0}  # the kernel dropped every end itself
     monkeypatch.setattr(triangulation_kernel, "available", lambda: False)
     python = SquareRootFilter(ds, model, init="groundtruth", iterations=1).run()
-    assert drops["last"] > 100, drops  # …which the Python loop drops one round at a time
+    assert drops["first"] > 20 and drops["last"] > 50, drops  # …which the Python loop drops one round at a time
     assert kernel.skipped == python.skipped and kernel.skipped["track_end_outlier"] > 100
     assert kernel.dof == python.dof and abs(kernel.chi2 - python.chi2) < 1e-9 * python.chi2
     assert np.max(np.abs(kernel.p_G_I - python.p_G_I)) < 1e-9

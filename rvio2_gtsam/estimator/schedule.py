@@ -110,11 +110,12 @@ def without_end(track: LandmarkTrack, end: int) -> LandmarkTrack:
     return replace(track, images=track.images[keep], uv=track.uv[keep], chain_end=int(track.chain[-1]))
 
 
-def first_observations(track: LandmarkTrack, n: int) -> LandmarkTrack:
-    """``track`` with its first ``n`` observations (``without_end(track, -1)`` repeated); the chain is unchanged."""
-    if n == len(track.images):
+def observation_range(track: LandmarkTrack, start: int, stop: int) -> LandmarkTrack:
+    """``track`` with its observations ``start:stop`` (``without_end`` repeated at either end); the chain
+    of poses is unchanged."""
+    if start == 0 and stop == len(track.images):
         return track
-    return replace(track, images=track.images[:n], uv=track.uv[:n], chain_end=int(track.chain[-1]))
+    return replace(track, images=track.images[start:stop], uv=track.uv[start:stop], chain_end=int(track.chain[-1]))
 
 
 def trim_track_ends(track: LandmarkTrack, whitened_residual) -> tuple[LandmarkTrack, int]:

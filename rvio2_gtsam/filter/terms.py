@@ -167,10 +167,10 @@ class StepCamera:
         """λ of every track (camera_term.triangulate_landmark): ``(λ (L,3), ok (L,), reasons, r)`` with
         ``r[l]`` the (2M_l,) whitened residual at λ. ``x_n``: the tracks' undistorted pixels (list)
         when the caller has them; ``lam0`` (L,3): where Gauss–Newton starts (NaN rows: the midpoint).
-        ``trim``: the compiled refinement also drops last observations as trim_track_ends does
-        (camera_batch.triangulate); a fifth output ``kept`` (L,) counts the observations each track
-        kept (λ and ``r`` are of those), and ``reasons[l] == camera_batch.RETRY`` marks a trimmed track
-        to triangulate again from ``λ[l]``."""
+        ``trim``: the compiled refinement also drops end observations as trim_track_ends does
+        (camera_batch.triangulate); a fifth output ``kept`` (L,2) holds, per track, the observations
+        dropped at its start and the number kept after them (λ and ``r`` are of those), and
+        ``reasons[l] == camera_batch.RETRY`` marks a trimmed track to triangulate again from ``λ[l]``."""
         geo = self._geometry(tracks)
         if x_n is None:
             from factors.camera_model import undistort
@@ -185,9 +185,9 @@ class StepCamera:
                                        lam0=None if lam0 is None else np.asarray(lam0, dtype=float),
                                        trim=(_trim_gate(), MIN_TRIMMED_OBSERVATIONS) if trim else None)
         lam, ok, reasons, r = out[:4]
-        n = out[4] if trim else geo.n_obs
+        n = out[4][:, 1] if trim else geo.n_obs
         r = [r[l, :2 * n[l]] for l in range(L)]
-        return (lam, ok, reasons, r, n) if trim else (lam, ok, reasons, r)
+        return (lam, ok, reasons, r, out[4]) if trim else (lam, ok, reasons, r)
 
     def rows(self, tracks, lam) -> "StepLandmarkRows":
         """The camera terms of ``tracks`` at their λ (L,3) with λ eliminated (eq. 34–37)."""

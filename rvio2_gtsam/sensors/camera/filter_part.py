@@ -13,7 +13,7 @@ from factors.camera_model import undistort
 from factors.camera_batch import RETRY
 from factors.camera_term import LandmarkRejected
 
-from ...estimator.schedule import (end_to_drop, first_observations, landmark_schedule, rolling_shutter_delay,
+from ...estimator.schedule import (end_to_drop, landmark_schedule, observation_range, rolling_shutter_delay,
                                    without_end)
 from ...filter import terms
 from ...filter.state import FilterState
@@ -129,9 +129,10 @@ class CameraFilterPart:
                                                         np.array([p[4] for p in pending]), trim=True)
             again = []
             for l, (i, track, x, dropped, _) in enumerate(pending):
-                if kept[l] < len(track.images):
-                    dropped += len(track.images) - int(kept[l])
-                    track, x = first_observations(track, int(kept[l])), x[:int(kept[l])]
+                first, n = int(kept[l, 0]), int(kept[l, 1])
+                if n < len(track.images):
+                    dropped += len(track.images) - n
+                    track, x = observation_range(track, first, first + n), x[first:first + n]
                 if reasons[l] is RETRY:
                     again.append((i, track, x, dropped, lam[l]))
                 elif not ok[l]:
