@@ -66,3 +66,19 @@ def test_a_stopped_refit_is_a_diverged_test_never_a_finding(base, monkeypatch):
     monkeypatch.setattr(effect_tests, "run_fits", real)
     assert cand.tests and all(t.diverged and not t.finding and not t.recommended for t in cand.tests)
     assert status_words(cand.tests[0], cand) == "refit diverged (stopped at 30 % of the data): not evidence"
+
+
+def test_track_velocities_are_numpys_gradient_along_each_track():
+    """recording.track_velocities (one vectorized pass over every observation of a fit) against
+    np.gradient track by track: interior central differences, one-sided ends, zero for one observation."""
+    from rvio2_gtsam.diagnosis.recording import track_velocities
+
+    rng = np.random.default_rng(0)
+    lens = [1, 2, 3, 5, 15, 2, 7, 1]
+    ids = np.concatenate([np.full(n, i) for i, n in enumerate(lens)])
+    t = np.concatenate([np.cumsum(rng.uniform(0.04, 0.06, n)) for n in lens])
+    uv = rng.normal(size=(len(t), 2)) * 100
+    got = track_velocities(ids, t, uv)
+    for i, n in enumerate(lens):
+        ref = np.gradient(uv[ids == i], t[ids == i], axis=0) if n > 1 else np.zeros((1, 2))
+        assert np.allclose(got[ids == i], ref, rtol=1e-13, atol=0)

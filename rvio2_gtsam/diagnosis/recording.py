@@ -217,18 +217,17 @@ class RecordingFilter(SquareRootFilter):
             sigmas[cols] = np.hypot(sigmas[cols], at_rest)
         super().init_prior(sigmas)
 
-    def _landmark_tested(self, track, r, d2, dof, accepted, S) -> None:
+    def _landmark_tested(self, track, r, d2, dof, accepted, S, logdet=None) -> None:
         n = len(self._lm)
         # the sub-track's identity in the schedule (feature id, part, processing image): unchanged when the
         # estimator trims an end observation, so two fits' innovations of one landmark stay matched
         key = (int(track.feature_id), int(track.part), int(track.chain[-1]))
-        self._lm.append((d2, dof, accepted, int(self.state.newest), _logdet(S), key))
+        self._lm.append((d2, dof, accepted, int(self.state.newest), _logdet(S) if logdet is None else logdet, key))
         self._c += float(d2)
         self._d += int(dof)
-        t = self.ds.images.t_ns[track.images] * 1e-9
-        vel = np.gradient(track.uv, t, axis=0) if len(t) > 1 else np.zeros_like(track.uv)
-        self._obs.append((np.full(len(t), n), track.images.copy(), track.uv.copy(),
-                          r.reshape(-1, 2) * self.model.pixel_noise, vel))
+        m = len(track.images)
+        self._obs.append((np.full(m, n), track.images.copy(), track.uv.copy(),
+                          r.reshape(-1, 2) * self.model.pixel_noise))
 
     def _measurement_tested(self, sensor, m, d2, dof, S) -> None:
         self._aiding[(sensor, int(m.t_ns))] = (float(d2), int(dof), _logdet(S))
@@ -270,7 +269,9 @@ class RecordingFilter(SquareRootFilter):
         cov = {n: self.covariance(self.state.columns([("effect", n)])) for n in self.model.effects}
         if self._obs:
             cat = lambda i: np.concatenate([o[i] for o in self._obs])  # noqa: E731
-            lmk = LandmarkRecord(cat(0), cat(1), cat(2), cat(3), cat(4),
+            lm_of, images, uv = cat(0), cat(1), cat(2)
+            lmk = LandmarkRecord(lm_of, images, uv, cat(3),
+                                 track_velocities(lm_of, self.ds.images.t_ns[images] * 1e-9, uv),
                                  np.array([x[0] for x in self._lm]), np.array([x[1] for x in self._lm]),
                                  np.array([x[2] for x in self._lm], dtype=bool), np.array([x[3] for x in self._lm]),
                                  np.array([x[4] for x in self._lm]), np.array([x[5] for x in self._lm], dtype=int))
@@ -284,6 +285,34 @@ class RecordingFilter(SquareRootFilter):
         else:
             imu = ImuRecord(np.zeros(0, int), np.zeros((0, 15)), np.zeros((0, 3)), np.zeros((0, 3)))
         return FitRecord(result, lmk, imu, cov, time.perf_counter() - t0, dict(self._aiding))
+
+
+def track_velocities(track_of: np.ndarray, t: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Image velocity [px/s] of every observation, ``np.gradient(uv, t)`` along each track (rows of
+    one track contiguous, ``track_of`` its number): second-order central differences inside a track,
+    one-sided at its ends, zero for a single observation."""
+    track_of, t, uv = np.asarray(track_of), np.asarray(t, dtype=float), np.asarray(uv, dtype=float)
+    N = len(t)
+    vel = np.zeros_like(uv)
+    if N < 2:
+        return vel
+    same = track_of[1:] == track_of[:-1]  # observations i, i+1 of one track
+    dt = np.diff(t)
+    du = np.diff(uv, axis=0)
+    start = np.r_[True, ~same]  # first observation of its track
+    end = np.r_[~same, True]
+    fwd = np.flatnonzero(start & ~end)  # a track's first, with a successor
+    vel[fwd] = du[fwd] / dt[fwd, None]
+    bwd = np.flatnonzero(end & ~start)
+    vel[bwd] = du[bwd - 1] / dt[bwd - 1, None]
+    mid = np.flatnonzero(~start & ~end)
+    if mid.size:  # numpy's non-uniform interior formula
+        h1, h2 = dt[mid - 1][:, None], dt[mid][:, None]
+        a = -h2 / (h1 * (h1 + h2))
+        b = (h2 - h1) / (h1 * h2)
+        c = h1 / (h2 * (h1 + h2))
+        vel[mid] = a * uv[mid - 1] + b * uv[mid] + c * uv[mid + 1]
+    return vel
 
 
 def _logdet(S: np.ndarray) -> float:

@@ -152,10 +152,11 @@ class RobocentricFilter:
         self.init_prior(np.array(sig))  # the prior is centred on the starting values
         return st
 
-    def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool, S: np.ndarray) -> None:
+    def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool, S: np.ndarray,
+                         logdet: float | None = None) -> None:
         """Called with every landmark that reached the χ² gate: its whitened residual ``r`` (before
         λ is eliminated), its projected ``d²`` with ``dof``, the gate's verdict and the innovation
-        covariance ``S``. Nothing here; the diagnosis records them (diagnosis/recording.py)."""
+        covariance ``S`` (``logdet``: its log det, when the caller has it). Nothing here; the diagnosis records them (diagnosis/recording.py)."""
 
     def _measurement_tested(self, sensor: str, m, d2: float, dof: int, S: np.ndarray) -> None:
         """Called with every measurement ``m`` of an aiding sensor used: its innovation ``d²`` with

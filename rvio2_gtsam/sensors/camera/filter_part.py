@@ -155,26 +155,29 @@ class CameraFilterPart:
         tested = []  # (track, rays, λ, r, r2, J2, d2, w, S)
         if sel.size:
             S_all = filt.innovation_covariances(rows.J2[sel])
-            w_all = np.linalg.solve(np.linalg.cholesky(S_all), rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
-            for l, S, w in zip(sel, S_all, w_all):
+            L_all = np.linalg.cholesky(S_all)
+            w_all = np.linalg.solve(L_all, rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
+            # log det S (the padded rows' identity blocks add 0)
+            logdets = 2.0 * np.sum(np.log(np.diagonal(L_all, axis1=1, axis2=2)), axis=1)
+            for l, S, w, ld in zip(sel, S_all, w_all, logdets):
                 m = rows.n_rows[l]
                 r2, J2 = rows.rows(l)
                 tested.append((final[l][1], final[l][2], rows.lam[l], rows.r[l], r2, J2, float(w[:m] @ w[:m]), w[:m],
-                               S[:m, :m]))
+                               S[:m, :m], float(ld)))
         for entry in tested:
             self.record_tested(batch, *entry)
         return batch
 
-    def record_tested(self, batch, track, rays, lam, r, r2, J2, d2: float, w, S) -> None:
+    def record_tested(self, batch, track, rays, lam, r, r2, J2, d2: float, w, S, logdet: float | None = None) -> None:
         """One landmark that reached the χ² gate: its verdict, innovation and pixel residuals recorded,
-        and its rows added to ``batch`` when the gate accepts it."""
+        and its rows added to ``batch`` when the gate accepts it (``logdet``: log det S, when known)."""
         model = self.filt.model
         accepted = d2 <= _gate(len(r2))
         self.innovations.append(w)
         self.innovation_accepted.append(accepted)
         m2 = len(r)  # 2M pixel residuals at the triangulated λ: E r² = σ² (2M − 3)/(2M) per coordinate
         self.pixel_residuals.append(r * model.pixel_noise * np.sqrt(m2 / max(m2 - 3, 1)))
-        self.filt._landmark_tested(track, r, d2, len(r2), accepted, S)
+        self.filt._landmark_tested(track, r, d2, len(r2), accepted, S, logdet)
         if not accepted:
             self.skipped["chi2_gate"] += 1
             return
