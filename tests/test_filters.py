@@ -158,3 +158,19 @@ def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):
               "--covariance", bad, "--out", tmp_path / "cc2")
     one_line_error(r, f"{bad}:4: ", "cov_theta is not positive definite")
     assert not (tmp_path / "cc2").exists()
+
+
+def test_the_structured_prior_jacobian_product_is_the_dense_one():
+    """srf.times_prior_jacobian (the iterated update's prior rows, only the rotation blocks' columns
+    touched) against ``R @ prior_jacobian`` (the dense n×n product it replaces)."""
+    from rvio2_gtsam.filter.srf import SquareRootFilter, prior_jacobian, times_prior_jacobian
+
+    ds = simulated(duration=2.0, seed=1, features=40).dataset
+    f = SquareRootFilter(ds, model_for(ds), init="groundtruth")
+    f.run(max_steps=12)
+    rng = np.random.default_rng(0)
+    delta = rng.normal(size=f.state.dim) * 0.2
+    R = np.triu(rng.normal(size=(f.state.dim + 7, f.state.dim)))
+    dense = R @ prior_jacobian(f.state, delta)
+    assert not np.allclose(dense, R)  # the rotation blocks matter
+    assert np.max(np.abs(times_prior_jacobian(R, f.state, delta) - dense)) < 1e-13

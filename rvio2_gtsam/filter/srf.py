@@ -28,6 +28,22 @@ def triangularize(A: np.ndarray, b: np.ndarray | None = None):
     return (T[:n, :n], None) if b is None else (T[:n, :n], T[:n, n])
 
 
+def times_prior_jacobian(R: np.ndarray, x0, delta: np.ndarray) -> np.ndarray:
+    """``R @ prior_jacobian(x0, delta)`` touching only the rotation blocks' columns (the Jacobian is
+    the identity elsewhere): 3 columns at a time instead of a dense n×n product."""
+    from factors.so3 import right_jacobian_inverse
+
+    from .state import is_rotation
+
+    out = np.array(R, dtype=float)
+    starts = np.array([sl.start for key, sl in x0.slices().items() if is_rotation(key)], dtype=int)
+    if starts.size:
+        idx = starts[:, None] + np.arange(3)
+        Jinv = right_jacobian_inverse(delta[idx])  # (n_rot, 3, 3)
+        out[:, idx] = np.einsum("rbi,bij->rbj", out[:, idx], Jinv)
+    return out
+
+
 def prior_jacobian(x0, delta: np.ndarray) -> np.ndarray:
     """d (x ⊟ x0) / d ε at ``x = x0 ⊞ delta``, moving ``x ⊞ ε``: ``J_r⁻¹`` on rotation blocks, ``I`` elsewhere
     (so that iterating converges to the exact minimum of the prior plus the new terms)."""
@@ -85,7 +101,7 @@ class SquareRootFilter(RobocentricFilter):
             r_I, J_I = terms.imu_rows(xi, self.model, self.pre, self.k_new)
             rows = linearize(xi)
             delta = x0.local(xi)
-            A = [self.R_pad.astype(float) @ prior_jacobian(x0, delta), J_I] + [J for _, J in rows]
+            A = [times_prior_jacobian(self.R_pad, x0, delta), J_I] + [J for _, J in rows]
             b = [-(self.R_pad.astype(float) @ delta), -r_I] + [-r for r, _ in rows]
             R, c = triangularize(np.vstack(A).astype(self.dtype), np.concatenate(b).astype(self.dtype))
             self.state = xi.retract(sla.solve_triangular(R, c).astype(float))
