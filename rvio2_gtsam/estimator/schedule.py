@@ -92,6 +92,11 @@ OBSERVATION_GATE = 0.999  # χ²(2) quantile: an end observation of a track beyo
 MIN_TRIMMED_OBSERVATIONS = 3
 
 
+def observation_gate() -> float:
+    """The squared whitened residual of an end observation beyond which ``trim_track_ends`` drops it."""
+    return _chi2_2_quantile(OBSERVATION_GATE)
+
+
 def end_to_drop(track: LandmarkTrack, r) -> int | None:
     """The end observation ``trim_track_ends`` drops from ``track`` given its whitened residual ``r``
     (2M,): 0 (first), −1 (last) or None."""
@@ -99,7 +104,7 @@ def end_to_drop(track: LandmarkTrack, r) -> int | None:
         return None
     e = np.sum(np.reshape(r, (-1, 2)) ** 2, axis=1)
     worst = int(np.argmax(e))
-    if e[worst] <= _chi2_2_quantile(OBSERVATION_GATE) or worst not in (0, len(e) - 1):
+    if e[worst] <= observation_gate() or worst not in (0, len(e) - 1):
         return None
     return 0 if worst == 0 else -1
 

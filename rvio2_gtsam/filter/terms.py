@@ -14,18 +14,12 @@ from factors.imu_term import IMU_EFFECTS, imu_residual, preintegrate, whiten
 from factors.row_motion import chain_row_rotations, row_rotation
 
 from ..estimator.model import Model
-from ..estimator.schedule import (MIN_TRIMMED_OBSERVATIONS, OBSERVATION_GATE, _chi2_2_quantile,
-                                  rolling_shutter_delay)
+from ..estimator.schedule import MIN_TRIMMED_OBSERVATIONS, observation_gate, rolling_shutter_delay
 from .state import FilterState
 
 
 def effect_values(state: FilterState, model: Model) -> dict[str, np.ndarray]:
     return {n: state.values[("effect", n)] for n in model.effects}
-
-
-def _trim_gate() -> float:
-    """The squared whitened residual beyond which trim_track_ends drops an end observation."""
-    return _chi2_2_quantile(OBSERVATION_GATE)
 
 
 def current_calibration(state: FilterState, model: Model):
@@ -183,7 +177,7 @@ class StepCamera:
             xn[l, :len(xl)], xn[l, len(xl):] = xl, xl[0]
         out = camera_batch.triangulate(geo, self.chain, xn, self.calib, self.model.pixel_noise,
                                        lam0=None if lam0 is None else np.asarray(lam0, dtype=float),
-                                       trim=(_trim_gate(), MIN_TRIMMED_OBSERVATIONS) if trim else None)
+                                       trim=(observation_gate(), MIN_TRIMMED_OBSERVATIONS) if trim else None)
         lam, ok, reasons, r = out[:4]
         n = out[4][:, 1] if trim else geo.n_obs
         r = [r[l, :2 * n[l]] for l in range(L)]

@@ -124,7 +124,7 @@ class CameraFilterPart:
         pending = [(i, t, x, 0, np.full(3, np.nan)) for i, (t, x) in enumerate(zip(usable, rays))]
         final = []  # (position, track, rays, λ)
         while pending:  # trim_track_ends on the whole step: a trimmed track is triangulated again (from its λ)
-            # (the compiled refinement drops last observations itself: `kept`)
+            # (the compiled refinement drops end observations itself: `kept` says which it kept)
             lam, ok, reasons, r, kept = cam.triangulate([p[1] for p in pending], [p[2] for p in pending],
                                                         np.array([p[4] for p in pending]), trim=True)
             again = []
@@ -152,7 +152,7 @@ class CameraFilterPart:
         sel = np.flatnonzero(rows.ok)
         for l in np.flatnonzero(~rows.ok):
             self.skipped[skip_reason(LandmarkRejected(rows.reasons[l]))] += 1
-        tested = []  # (track, rays, λ, r, r2, J2, d2, w, S)
+        tested = []  # (track, rays, λ, r, r2, J2, d2, w, S, log det S)
         if sel.size:
             S_all = filt.innovation_covariances(rows.J2[sel])
             L_all = np.linalg.cholesky(S_all)
