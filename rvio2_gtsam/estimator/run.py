@@ -80,6 +80,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         **blocks,
         **({"ate_in_G": _ate_in_G(result, dataset)} if "position_frame_per_step" in result.extra else {}),
         **({"relinearized_steps": result.extra["relinearized_steps"]} if "relinearized_steps" in result.extra else {}),
+        **({"converged_early": result.extra["converged_early"]} if "converged_early" in result.extra else {}),
         **({"ill_conditioned": result.extra["ill_conditioned"]} if "ill_conditioned" in result.extra else {}),
         **({"zero_velocity_steps": result.extra["zero_velocity_steps"]} if "zero_velocity_steps" in result.extra else {}),
         **({"initialization": result.extra["init_notes"]} if result.extra.get("init_notes") else {}),
