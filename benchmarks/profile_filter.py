@@ -3,7 +3,7 @@
     python benchmarks/profile_filter.py [--duration 10] [--features 200] [--out docs/results/filter_profile.md]
 
 Simulated `handheld`, start from the truth, default settings (adaptive relinearization), after a warm-up run
-(the first filter step of a process loads numba's compiled kernels, about 0.5 s). The table lists
+(a process's one-time costs: imports, numba's kernel cache). The table lists
 the functions with the largest cumulative time (their callees included) and the largest own time.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     from rvio2_gtsam.sim.simulate import SimConfig, simulate
 
     warm = simulate(SimConfig(duration=1.0, seed=1, features=20)).dataset
-    run_estimator("filter", warm, model_for(warm), init="groundtruth")  # the process's one-time costs (numba's cache, ~0.5 s)
+    run_estimator("filter", warm, model_for(warm), init="groundtruth")  # the process's one-time costs (imports, caches)
     ds = simulate(SimConfig(duration=args.duration, seed=0, features=args.features)).dataset
     plain = run_estimator("filter", ds, model_for(ds), init="groundtruth").ms_per_step  # without the profiler
     prof = cProfile.Profile()

@@ -282,6 +282,22 @@ def _gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, intr, dist, equi, sigma, max_
     return lam_out, code, r_out, kept, first
 
 
+_loaded = False
+
+
+def load() -> None:
+    """Load the compiled kernel now (numba's on-disk cache: about 0.5 s a process; a first compile
+    on a new machine about 30 s) instead of inside the first filter step that needs it: an empty call."""
+    global _loaded
+    if _loaded or not available():
+        return
+    z3, z2 = np.zeros((0, 0, 3)), np.zeros((0, 0, 2))
+    _gauss_newton(np.zeros((0, 0, 3, 3)), z3, z2, np.zeros(0, dtype=np.int64), np.zeros((0, 3)),
+                  np.zeros(0, dtype=np.bool_), np.zeros(4), np.zeros(4), False, 1.0, 1, z3, z3,
+                  np.zeros((0, 0, 3, 3)), 0.0, 3, 1.0)
+    _loaded = True
+
+
 def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iterations: int = 20,
                  linear=None, trim_gate: float | None = None, min_obs: int = 3, min_parallax_deg: float = 0.0):
     """Run the compiled refinement (without numba: the same loop interpreted, slowly):

@@ -238,3 +238,19 @@ def test_batch_refuses_a_track_outside_the_window():
     old = next(t for ts in cam.schedule.values() for t in ts if t.chain[-1] < filt.state.newest and len(t.images) > 2)
     with pytest.raises(ValueError, match="not inside the window"):
         terms.landmark_batch(filt.state, model, [old], ds.images.t_ns)
+
+
+def test_the_kernel_is_loaded_when_the_filter_is_built_not_in_its_first_step(monkeypatch):
+    """ms_per_step is a step's cost: the compiled refinement (0.5 s from numba's cache, ~30 s to
+    compile on a new machine) is loaded by the camera part's constructor."""
+    from factors import triangulation_kernel
+
+    if not triangulation_kernel.available():
+        pytest.skip("numba is not installed: only the numpy loop runs")
+    calls = []
+    monkeypatch.setattr(triangulation_kernel, "_loaded", False)
+    original = triangulation_kernel._gauss_newton
+    monkeypatch.setattr(triangulation_kernel, "_gauss_newton", lambda *a: calls.append(a[0].shape) or original(*a))
+    ds = simulated(duration=3.0, seed=1, features=60).dataset
+    SquareRootFilter(ds, model_for(ds), init="groundtruth")
+    assert triangulation_kernel._loaded and calls == [(0, 0, 3, 3)]  # one empty call, before any step
