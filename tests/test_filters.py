@@ -174,3 +174,25 @@ def test_the_structured_prior_jacobian_product_is_the_dense_one():
     dense = R @ prior_jacobian(f.state, delta)
     assert not np.allclose(dense, R)  # the rotation blocks matter
     assert np.max(np.abs(times_prior_jacobian(R, f.state, delta) - dense)) < 1e-13
+
+
+def test_the_relative_relinearization_trigger_uses_the_same_expectation_in_both_filters():
+    """``relinearize_relative`` (benchmarks/relinearize_trigger.py): E = tr(I − P⁻¹P⁺) from the two
+    square-root factors (SRF) equals tr(K J) (EKF), and c·E gates the default's iterations."""
+    from rvio2_gtsam.filter.ekf import RobocentricEKF
+
+    ds = simulated(duration=3.0, seed=1, features=60).dataset
+    model = model_for(ds)
+    seen = {}
+    for cls in (SquareRootFilter, RobocentricEKF):
+        f = cls(ds, model, init="groundtruth", relinearize_above=0.0, relinearize_relative=1e9)
+        got = seen.setdefault(cls.__name__, [])
+        original = f.iterations_after
+        f.iterations_after = lambda c, e=None, _o=original, _g=got: (_g.append((c, e())), _o(c, e))[1]
+        res = f.run()
+        assert res.extra["relinearized_steps"] == 0  # c = 1e9: never
+    a, b = np.array(seen["SquareRootFilter"]), np.array(seen["RobocentricEKF"])
+    assert len(a) == len(b) > 10 and np.all(a[:, 1] > 0)
+    assert np.allclose(a, b, rtol=1e-9)
+    always = SquareRootFilter(ds, model, init="groundtruth", relinearize_above=0.0, relinearize_relative=0.0).run()
+    assert always.extra["relinearized_steps"] == len(a)  # c = 0 and a threshold of 0: every update with rows

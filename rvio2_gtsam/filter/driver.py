@@ -48,7 +48,7 @@ class RobocentricFilter:
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
                  iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
-                 relinearize_above: float | None = RELINEARIZE_ABOVE):
+                 relinearize_above: float | None = RELINEARIZE_ABOVE, relinearize_relative: float | None = None):
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
 
@@ -57,6 +57,9 @@ class RobocentricFilter:
         self.init_seed = init_seed
         self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)
         self.relinearize_above = None if relinearize_above is None else float(relinearize_above)
+        # a study option (benchmarks/relinearize_trigger.py), off by default: iterate only when the correction
+        # also exceeds this many times its expectation under the linear model, E[δxᵀP⁻¹δx] = tr(I − P⁻¹P⁺)
+        self.relinearize_relative = None if relinearize_relative is None else float(relinearize_relative)
         self.relinearized_steps = 0  # steps at which the adaptive rule iterated
         self.converged_early = 0  # of those, the ones whose iterations stopped before ADAPTIVE_ITERATIONS (converged)
         # the sensors (rvio2_gtsam/sensors): one part each, in the registry's order
@@ -73,10 +76,14 @@ class RobocentricFilter:
                 return p
         raise KeyError(f"this run uses no sensor {name!r} (it uses: {', '.join(p.name for p in self.parts)})")
 
-    def iterations_after(self, correction: float) -> int:
+    def iterations_after(self, correction: float, expected=None) -> int:
         """Relinearizations of this update: ``iterations``, or ADAPTIVE_ITERATIONS when the first
-        correction ``δxᵀ P⁻¹ δx`` exceeds ``relinearize_above`` (None: never)."""
-        if self.relinearize_above is not None and correction > self.relinearize_above:
+        correction ``δxᵀ P⁻¹ δx`` exceeds ``relinearize_above`` (None: never) and, with
+        ``relinearize_relative``, ``relinearize_relative × expected()`` (``expected``: a callable giving
+        ``tr(I − P⁻¹P⁺)``, evaluated only then)."""
+        if self.relinearize_above is not None and correction > self.relinearize_above and (
+                self.relinearize_relative is None or expected is None
+                or correction > self.relinearize_relative * expected()):
             self.relinearized_steps += 1
             return max(self.iterations, ADAPTIVE_ITERATIONS)
         return self.iterations

@@ -158,7 +158,7 @@ class RobocentricEKF(RobocentricFilter):
         mu = -(K @ r).astype(float)
         x = x_bar.retract(mu)
         correction = float(mu @ np.linalg.solve(self.P.astype(float), mu))  # δxᵀ P⁻¹ δx
-        iterations = self.iterations_after(correction)
+        iterations = self.iterations_after(correction, lambda: float(np.sum(K * J.T)))  # tr(K J) = tr(I − P⁻¹P⁺)
         decrement = float("inf")
         for done in range(iterations):
             if done and self.converged(decrement, done):

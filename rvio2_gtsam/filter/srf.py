@@ -94,7 +94,11 @@ class SquareRootFilter(RobocentricFilter):
         self.state = self.state.retract(delta)
         self.R = R
         correction = float(np.sum((R_prior.astype(float) @ delta) ** 2))  # δxᵀ P⁻¹ δx
-        for done in range(self.iterations_after(correction) if rows else self.iterations):
+        def expected() -> float:  # tr(I − P⁻¹P⁺) = n − ‖R_prior R⁻¹‖²_F
+            X = sla.solve_triangular(R.astype(float), R_prior.astype(float).T, trans="T")
+            return float(R.shape[1] - np.sum(X * X))
+
+        for done in range(self.iterations_after(correction, expected) if rows else self.iterations):
             if done and self.converged(float(c @ c), done):  # ‖c‖² = ‖R δ‖²: the last step's decrement
                 break
             xi = self.state
