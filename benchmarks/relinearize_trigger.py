@@ -15,7 +15,7 @@ c = 4, and the paper's filter (no iterations), on
 2. the simulated Monte Carlo the default was tuned on (``handheld``, started from a draw of the
    prior): mean NEES of position and orientation (3 = consistent), ATE, iterated steps.
 
-    python benchmarks/relinearize_trigger.py [--runs 8] [--duration 6] [--repeats 2]
+    python benchmarks/relinearize_trigger.py [--runs 20] [--duration 6] [--repeats 2]
 
 Writes docs/results/relinearize_trigger.md. The default is unchanged by this study.
 """
@@ -115,7 +115,7 @@ def mc_rows(runs: int, duration: float) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=8)
+    ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "relinearize_trigger.md")
