@@ -31,8 +31,9 @@ except ImportError:  # pragma: no cover - the fallback is tested by setting RVIO
 
 # codes of gauss_newton (the reasons camera_batch.triangulate writes for them)
 OK, REJECTED_AT_START, NOT_CONVERGED, NON_POSITIVE_DEPTH, REJECTED_AFTER = 0, 1, 2, 3, 4
-# with end trimming: a track whose last observation was dropped failed again; triangulate its kept
-# observations again outside the kernel (from the returned λ), where the reasons are worded
+# with end trimming: a track that failed after one of its end observations was dropped; the caller
+# triangulates its kept observations again outside the kernel (from the returned λ; NaN: the midpoint),
+# where the reasons are worded
 RETRY = 5
 
 

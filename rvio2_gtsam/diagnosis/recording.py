@@ -140,10 +140,12 @@ class FitRecord:
             d2 = np.minimum(d2, _chi2_quantiles(cap_quantile, dof))
         out = {("landmark", *map(int, k)): (float(v), int(n))
                for k, v, n in zip(lm.key, d2 + np.asarray(lm.logdet, dtype=float), dof)}
-        for (name, t), (d, n, ld) in self.aiding_nll.items():
+        if self.aiding_nll:
+            keys = list(self.aiding_nll)
+            d, n, ld = (np.array([v[i] for v in self.aiding_nll.values()]) for i in range(3))
             if cap_quantile:
-                d = min(d, float(_chi2_quantiles(cap_quantile, np.array([n]))[0]))
-            out[(name, int(t))] = (float(d + ld), int(n))
+                d = np.minimum(d, _chi2_quantiles(cap_quantile, n))
+            out.update({(name, int(t)): (float(v), int(m)) for (name, t), v, m in zip(keys, d + ld, n)})
         return out
 
     def _aiding_chi2(self) -> tuple[float, int]:
