@@ -158,6 +158,15 @@ def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):
               "--covariance", bad, "--out", tmp_path / "cc2")
     one_line_error(r, f"{bad}:4: ", "cov_theta is not positive definite")
     assert not (tmp_path / "cc2").exists()
+    # the trigger's option: a negative factor, or one given to the smoother, is refused before anything is written
+    r = rvio2("run", tmp_path / "ds", "--estimator", "filter", "--relinearize-relative", "-1", "--out", tmp_path / "neg")
+    one_line_error(r, "--relinearize-relative -1", "must be ≥ 0")
+    r = rvio2("run", tmp_path / "ds", "--relinearize-relative", "1", "--out", tmp_path / "sm")
+    one_line_error(r, "--relinearize-relative", "filter|ekf only")
+    assert not (tmp_path / "neg").exists() and not (tmp_path / "sm").exists()
+    r = rvio2("run", tmp_path / "ds", "--estimator", "filter", "--init", "groundtruth", "--relinearize-relative", "2",
+              "--out", tmp_path / "rel")
+    assert r.returncode == 0, r.stderr
 
 
 def test_the_structured_prior_jacobian_product_is_the_dense_one():
@@ -196,3 +205,31 @@ def test_the_relative_relinearization_trigger_uses_the_same_expectation_in_both_
     assert np.allclose(a, b, rtol=1e-9)
     always = SquareRootFilter(ds, model, init="groundtruth", relinearize_above=0.0, relinearize_relative=0.0).run()
     assert always.extra["relinearized_steps"] == len(a)  # c = 0 and a threshold of 0: every update with rows
+
+
+@pytest.mark.parametrize("estimator", ["filter", "ekf"])
+def test_the_adaptive_iterations_stop_once_a_step_is_small_and_the_estimate_stays(estimator):
+    """driver.CONVERGED_DECREMENT: every update iterated (threshold 0) from the truth, where one
+    Gauss–Newton step nearly converges. The default stops most of them after one iteration, only when
+    that step's decrement ``δᵀP⁺⁻¹δ`` was below the threshold; the estimate stays within a few % of σ of
+    the run whose iterations never stop early; fixed ``iterations`` always run in full."""
+    from rvio2_gtsam.filter.driver import ADAPTIVE_ITERATIONS, CONVERGED_DECREMENT
+    from rvio2_gtsam.filter.ekf import RobocentricEKF
+
+    cls = SquareRootFilter if estimator == "filter" else RobocentricEKF
+    ds = simulated(duration=3.0, seed=2, features=60).dataset
+    model = model_for(ds)
+    full = cls(ds, model, init="groundtruth", relinearize_above=0.0, converged_decrement=0.0).run()
+    f = cls(ds, model, init="groundtruth", relinearize_above=0.0)
+    calls, original = [], f.converged
+    f.converged = lambda d, done, _o=original: (calls.append((d, done, _o(d, done))), calls[-1][2])[1]
+    early = f.run()
+    n = early.extra["relinearized_steps"]
+    assert n == full.extra["relinearized_steps"] > 15 and full.extra["converged_early"] == 0
+    assert early.extra["converged_early"] > n // 2, (early.extra["converged_early"], n)
+    assert all((d < CONVERGED_DECREMENT) == stop for d, _, stop in calls)
+    assert all(1 <= done < ADAPTIVE_ITERATIONS for _, done, _ in calls)
+    z = np.linalg.norm(early.p_G_I - full.p_G_I, axis=1) / np.sqrt(np.trace(full.cov_p, axis1=1, axis2=2))
+    assert 0 < z.max() < 0.05, z.max()
+    fixed = cls(ds, model, init="groundtruth", iterations=2, relinearize_above=None).run()
+    assert fixed.extra["converged_early"] == 0

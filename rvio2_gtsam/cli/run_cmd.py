@@ -176,21 +176,30 @@ def add_parser(sub) -> None:
     p.add_argument("--no-adaptive", action="store_true",
                    help="filter/ekf: never iterate large updates (with --iterations 0: exactly the papers' filters; "
                         "docs/estimators.md 'Adaptive relinearization')")
+    p.add_argument("--relinearize-relative", type=float, default=None, metavar="C",
+                   help="filter/ekf: iterate a large update only when its correction also exceeds C times its "
+                        "expectation under the linear model (default: off, the absolute threshold alone; "
+                        "docs/estimators.md 'Is the trigger right for real data?')")
     p.add_argument("--float32", action="store_true", help="filter/ekf: float32 linear algebra (as R-VIO2 runs)")
     add_dataset_arguments(p)
 
 
 def run(args) -> int:
-    ds, model = load(args)
     options = {}
-    if args.estimator != "smoother":
+    if args.estimator != "smoother":  # the options are checked before the data are read
         import numpy as np
 
         options = {"iterations": args.iterations, "dtype": np.float32 if args.float32 else np.float64}
         if args.no_adaptive:
             options["relinearize_above"] = None
-    elif args.iterations or args.float32 or args.no_adaptive:
-        raise ValueError("--iterations, --no-adaptive and --float32 apply to --estimator filter|ekf only")
+        if args.relinearize_relative is not None:
+            if not args.relinearize_relative >= 0:
+                raise ValueError(f"--relinearize-relative {args.relinearize_relative:g}: must be ≥ 0")
+            options["relinearize_relative"] = args.relinearize_relative
+    elif args.iterations or args.float32 or args.no_adaptive or args.relinearize_relative is not None:
+        raise ValueError("--iterations, --no-adaptive, --relinearize-relative and --float32 apply to "
+                         "--estimator filter|ekf only")
+    ds, model = load(args)
     result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
     for note in result.extra.get("init_notes", []):
         print(f"init: {note}", file=sys.stderr)

@@ -32,13 +32,15 @@ NO_CAMERA_WINDOW = 2  # relative poses kept when no sensor's term reaches older 
 # above 1: 3.21 / 3.23 at 60 ms/step (docs/estimators.md, docs/results/mc_filters.md).
 RELINEARIZE_ABOVE = 3.0
 ADAPTIVE_ITERATIONS = 3
-# The adaptive iterations stop early once an iteration's Gauss–Newton step is negligible: its squared
-# length in the posterior's metric (δᵀ P⁺⁻¹ δ, the decrement) below CONVERGED_DECREMENT, i.e. the state
-# moved by less than 0.3 % of its σ along any direction. Each iteration shrinks the step 10–1000×
-# (V1_01: medians 3e-3, 4e-6, 5e-9 after the first, second, third; the simulated Monte Carlo's
-# iterations 0.07–3.6, 5e-4–0.3, 1e-6–2e-3), so the one skipped would move it by far less. Fixed
-# ``iterations`` always run in full (the equivalence tests compare them).
-CONVERGED_DECREMENT = 1e-5
+# The adaptive iterations stop early once an iteration's Gauss–Newton step is small: its squared length
+# in the posterior's metric (δᵀ P⁺⁻¹ δ, the decrement) below CONVERGED_DECREMENT, i.e. the state moved by
+# less than 10 % of its σ along any direction. Each iteration shrinks the step 10–1000× (V1_01: medians
+# 3e-3, 4e-6, 5e-9 after the first, second, third), so the step skipped would move it by less than
+# about 1 % of σ; on V1_01 229 of the 230 iterated updates stop after one iteration (6.0 → 4.5–5.3
+# ms/step, ATE 2.543 → 2.529 cm). The simulated Monte Carlo's first iterations move the state far more
+# (0.07–3.6; then 5e-4–0.3, 1e-6–2e-3) and run as before. Fixed ``iterations`` always run in full (the
+# equivalence tests compare them).
+CONVERGED_DECREMENT = 1e-2
 
 
 class RobocentricFilter:
@@ -48,7 +50,8 @@ class RobocentricFilter:
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
                  iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
-                 relinearize_above: float | None = RELINEARIZE_ABOVE, relinearize_relative: float | None = None):
+                 relinearize_above: float | None = RELINEARIZE_ABOVE, relinearize_relative: float | None = None,
+                 converged_decrement: float = CONVERGED_DECREMENT):
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
 
@@ -60,6 +63,8 @@ class RobocentricFilter:
         # a study option (benchmarks/relinearize_trigger.py), off by default: iterate only when the correction
         # also exceeds this many times its expectation under the linear model, E[δxᵀP⁻¹δx] = tr(I − P⁻¹P⁺)
         self.relinearize_relative = None if relinearize_relative is None else float(relinearize_relative)
+        # the adaptive iterations stop once a step's decrement is below this (0: they always run in full)
+        self.converged_decrement = float(converged_decrement)
         self.relinearized_steps = 0  # steps at which the adaptive rule iterated
         self.converged_early = 0  # of those, the ones whose iterations stopped before ADAPTIVE_ITERATIONS (converged)
         # the sensors (rvio2_gtsam/sensors): one part each, in the registry's order
@@ -90,10 +95,11 @@ class RobocentricFilter:
 
     def converged(self, decrement: float, done: int) -> bool:
         """Whether the iterations of an adaptive relinearization stop after ``done`` of them, the last
-        step's decrement ``δᵀ P⁺⁻¹ δ`` being ``decrement`` (CONVERGED_DECREMENT); fixed ``iterations`` never stop early."""
+        step's decrement ``δᵀ P⁺⁻¹ δ`` being ``decrement`` (``converged_decrement``, CONVERGED_DECREMENT);
+        fixed ``iterations`` never stop early."""
         if done < self.iterations:
             return False
-        if decrement < CONVERGED_DECREMENT:
+        if decrement < self.converged_decrement:
             self.converged_early += 1
             return True
         return False
