@@ -121,7 +121,7 @@ def _diagnose(tmp_path, monkeypatch, world=WORLD, noise_scale=1.0, truth=True, b
     monkeypatch.setattr(et, "run_fits", run_fits)
     root = tmp_path / ".demo.partial-x1" / "dataset"
     root.mkdir(parents=True)
-    d = diagnose(_dataset(root, truth), _model())
+    d = diagnose(_dataset(root, truth), _model(), workers=1)  # the fits are fakes: no pool of workers
     return d
 
 

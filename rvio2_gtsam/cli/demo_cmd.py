@@ -32,6 +32,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from factors.effects import get_effect
 
+    from ..diagnosis.effect_tests import shared_pool
     from ..diagnosis.report import diagnose, fmt_pm, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..io import read_dataset
@@ -47,7 +48,7 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
     t0 = time.perf_counter()
-    with atomic_output_dir(args.out) as tmp:
+    with shared_pool(args.workers), atomic_output_dir(args.out) as tmp:  # the workers start during the simulation
         print(f"1. simulate {args.duration:g} s of handheld motion, hidden: {name} = {value}")
         sim = simulate(SimConfig(duration=args.duration, seed=args.seed, effects={name: value}))
         write_simulation(sim, tmp / "dataset")
@@ -89,6 +90,7 @@ def run(args) -> int:
 
 def _run_real(args, name, value) -> int:
     """The loop on the real V1_01 recording with ``name = value`` hidden in its measurements."""
+    from ..diagnosis.effect_tests import shared_pool
     from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..estimator.noise import noise_model
@@ -99,7 +101,7 @@ def _run_real(args, name, value) -> int:
     from .run_cmd import noise_lines
 
     t0 = time.perf_counter()
-    with atomic_output_dir(args.out) as tmp:
+    with shared_pool(args.workers), atomic_output_dir(args.out) as tmp:
         print(f"1. real EuRoC V1_01 (30 s, real IMU + EqVIO's tracks), hidden in the measurements: {name} = {value}")
         hidden, info = hide_effect(eqvio_dataset(read_eqvio_csv()), name, value)
         write_dataset(tmp / "dataset", hidden, omit_defaults=True)

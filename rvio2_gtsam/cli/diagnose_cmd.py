@@ -18,12 +18,14 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from ..diagnosis.effect_tests import shared_pool
     from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
-    ds, model = load(args)
-    d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)
+    with shared_pool(args.workers):  # the workers start while the data are read and the noise measured
+        ds, model = load(args)
+        d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)
     js = write_diagnosis(args.out, d, model.nominal.camera)
     print("\n".join(summary_lines(js)))
     print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")

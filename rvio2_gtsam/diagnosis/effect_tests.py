@@ -117,6 +117,7 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -269,11 +270,52 @@ def _job(args):
         return f"{type(err).__name__}: {err}"
 
 
+def _warm_up() -> None:
+    """A worker's start: import the filter and load the compiled kernel (about 2.5 s a process),
+    so that its first fit does not pay them."""
+    from factors import triangulation_kernel
+
+    from ..filter.srf import SquareRootFilter  # noqa: F401  (the import is the point)
+
+    triangulation_kernel.load()
+
+
 def _pool(workers: int):
     # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
     # factors/_threads.py) is inherited.
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_warm_up)
+
+
+_shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside shared_pool()
+
+
+@contextmanager
+def shared_pool(workers: int | None = None):
+    """One pool of worker processes for every ``run_fits`` inside the block (the diagnosis: the effect
+    tests, then the drift test), started at once and warmed up (``_warm_up``) while the caller does
+    other work (reading the data, measuring the noise): the workers' start, about 2.5 s, is paid once
+    and off the critical path. Without it each ``run_fits`` starts its own pool."""
+    global _shared
+    workers = max(1, workers or os.cpu_count() or 1)
+    if workers == 1 or _shared is not None:
+        yield
+        return
+    pool = _pool(workers)
+    for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
+        pool.submit(time.sleep, 0.05)
+    _shared = (workers, pool)
+    try:
+        yield
+    except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
+        _shared = None
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    _shared = None
+    pool.shutdown(wait=True)
 
 
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
@@ -314,7 +356,8 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
                 refit_opts = after_base(results[0], 0)
         bar.close()
         return results
-    with _pool(workers) as pool:
+    shared = _shared is not None and workers <= _shared[0]
+    with nullcontext(_shared[1]) if shared else _pool(workers) as pool:
         first = workers - 1 if base_first else len(models) - 1
         futures = {pool.submit(_job, (dataset, m, window, init, opts)): i for i, m in enumerate(models[:first + 1])}
         if base_first:

@@ -43,7 +43,7 @@ from factors.effects import get_effect
 
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
-from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests
+from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests, shared_pool
 from .explanations import explanation
 from .figures import pyplot, save_figure
 from .recording import FitRecord
@@ -155,6 +155,11 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
     """Fit, test every candidate effect, pick the verdict's effect (the first recommended finding
     that no other absorbs) as the "after"; with ``drift``, test that effect and every effect the model
     holds as a constant for drift (diagnosis/drift.py)."""
+    with shared_pool(workers):  # one pool for the effect tests and the drift test
+        return _diagnose(dataset, model, window, init, workers, options, truth, progress, drift)
+
+
+def _diagnose(dataset, model, window, init, workers, options, truth, progress, drift) -> Diagnosis:
     from ..estimator.run import ate_against_groundtruth
 
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress)
