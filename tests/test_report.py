@@ -182,19 +182,26 @@ def test_group_findings_puts_the_absorbing_effect_under_the_one_that_explains_th
     assert verdict(ranked, consistent=False) == "add x"
 
 
-def test_when_no_refit_explains_the_data_the_likelihood_orders_them_not_the_chi2(monkeypatch):
-    """Neither refit inside the band: the larger predictive gain (d² + log det S) heads, not the smaller
-    ungated χ²/dof, which a refit lowers by only widening S (real V1_01 with a 15 ms time offset hidden:
-    the rolling-shutter refit χ²/dof 4.3, gain 108; the time-offset refit 8.6, gain 5213)."""
+def test_when_no_refit_explains_the_data_the_wald_test_orders_them_not_the_chi2_nor_the_gain(monkeypatch):
+    """Neither refit inside the band: the stronger Wald test heads, not the smaller ungated χ²/dof (which a
+    refit lowers by only widening S) nor the predictive gain (biased for a rolling-shutter refit, whose
+    landmarks few of the model's innovations match). Real V1_01 with a 15 ms time offset hidden: the
+    rolling-shutter refit χ²/dof 4.3, log10 p −869, gain 108; the time-offset refit 8.6, −1403, 5213."""
     kw = dict(finding=True, recommended=True, observable=True)
-    t = [EffectTest("rolling_shutter", 1, predictive_gain=108.0, log10_p=-869, chi2_per_dof_ungated=4.3, **kw),
-         EffectTest("time_offset", 1, predictive_gain=5213.0, log10_p=-1403, chi2_per_dof_ungated=8.6, **kw)]
     monkeypatch.setattr(et, "corrections", lambda b, refit: {1: (np.array([1.0, 0.0]), np.array([1.0, 0.0]))}
                         if refit == "time_offset" else {2: (np.array([0.0, 1.0]), np.array([0.0, 1.0]))})
-    heads = group_findings(t, SimpleNamespace(), {n.name: n.name for n in t})
-    assert [h.name for h in heads] == ["time_offset", "rolling_shutter"]  # distinct corrections: two heads
-    assert [r.name for r in rank(t)] == ["time_offset", "rolling_shutter"]
-    assert verdict(rank(t), consistent=False) == "add time_offset (explains part of the misfit)"
+    for rs_gain in (108.0, 9000.0):  # the gain does not decide either
+        t = [EffectTest("rolling_shutter", 1, predictive_gain=rs_gain, log10_p=-869, chi2_per_dof_ungated=4.3, **kw),
+             EffectTest("time_offset", 1, predictive_gain=5213.0, log10_p=-1403, chi2_per_dof_ungated=8.6, **kw)]
+        heads = group_findings(t, SimpleNamespace(), {n.name: n.name for n in t})
+        assert [h.name for h in heads] == ["time_offset", "rolling_shutter"]  # distinct corrections: two heads
+        assert [r.name for r in rank(t)] == ["time_offset", "rolling_shutter"]
+        assert verdict(rank(t), consistent=False) == "add time_offset (explains part of the misfit)"
+    # inside the band the refit's χ²/dof decides (the misfit is gone; issue 12's images case)
+    t = [EffectTest("rolling_shutter", 1, predictive_gain=10.0, log10_p=-50, chi2_per_dof_ungated=0.95,
+                    explains_data=True, **kw),
+         EffectTest("time_offset", 1, predictive_gain=20.0, log10_p=-90, chi2_per_dof_ungated=1.10, explains_data=True, **kw)]
+    assert [r.name for r in rank(t)] == ["rolling_shutter", "time_offset"]
 
 
 def test_verdict_never_names_an_absorbed_effect_and_says_when_the_best_explains_only_part():

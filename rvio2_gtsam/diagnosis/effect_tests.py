@@ -76,8 +76,8 @@ and the share of it that ``X``'s refit removes as well is
 ``X`` explains too, ≈ 0 when ``X`` leaves it (a distinct misfit). The noise in a refit's correction
 (landmarks re-triangulated at other poses) is uncorrelated with ``r`` and ``Δ_X`` and cancels from
 both sums. The findings are taken in the order of how well their refit explains the data
-(recommended first, then inside the band, then the larger predictive gain, which counts log det S
-as the χ²/dof does not: ``_explains_order``); a finding
+(recommended first, then inside the band; inside it the smaller ungated χ²/dof of the refit, outside
+it the stronger Wald test: ``_explains_order``); a finding
 ``Y`` whose share under an earlier head ``X`` is at least ``ABSORB_SHARE`` *absorbs the same misfit
 as X*: ``absorbed_by = X``, ranked under ``X``, never the verdict (its own ``recommended`` is kept:
 it passes the test, but what it explains ``X`` explains better). Only recommended findings head a
@@ -105,7 +105,7 @@ expected ``1 − TAIL_QUANTILE`` (binomial, one-sided). They are not §5 effects
 say whether the misfit lives in the noise model.
 
 Ranking (most evident first): groups (a head, then the findings it absorbs); recommended heads first
-(inside the band first, then the larger predictive gain: the one that explains the data), then
+(inside the band first, then ``_explains_order``: the one that explains the data), then
 observable effects before unobservable ones, healthy refits before diverged ones, plausible
 estimates before implausible ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
@@ -511,14 +511,17 @@ def absorbed_share(corr_y, corr_x) -> float:
 
 
 def _explains_order(t: EffectTest):
-    """How well a finding's refit explains the data: recommended first, then inside the band, then the
-    larger predictive gain (a likelihood: d² + log det S), then the smaller ungated χ²/dof of the refit.
-    Not the χ²/dof first: it leaves out log det S, so a refit whose extra parameter only widens S
-    (its prior σ, while the data do not yet inform it) lowers it without explaining anything (real
-    V1_01: a rolling-shutter refit estimating t_r = 0.00001 ± 0.00012 s took χ²/dof 22.98 → 16.1)."""
+    """How well a finding's refit explains the data: recommended first, then inside the band; between
+    refits inside the band the smaller ungated χ²/dof, between the others the stronger Wald test (the
+    smaller log10 p), then the larger predictive gain. Outside the band the χ²/dof does not tell: it
+    leaves out log det S, so a refit whose extra parameter only widens S lowers it without explaining
+    anything (real V1_01: a rolling-shutter refit estimating t_r = 0.00001 ± 0.00012 s took χ²/dof
+    22.98 → 16.1), and the predictive gain is biased for refits that process their landmarks at other
+    images (a rolling shutter's: few innovations match the model's)."""
     c = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
     g = t.predictive_gain if np.isfinite(t.predictive_gain) else -math.inf
-    return (not t.recommended, not t.explains_data, -g, c)
+    lp = t.log10_p if np.isfinite(t.log10_p) else 0.0
+    return (not t.recommended, not t.explains_data, c if t.explains_data else lp, -g)
 
 
 def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
@@ -609,15 +612,14 @@ def diverged(base: FitRecord, refit: FitRecord) -> bool:
 
 def rank(tests: list[EffectTest]) -> list[EffectTest]:
     """Groups (a head, then the findings it absorbs, ``absorbed_by``); between heads: recommended first
-    (the refit inside the band first, then the larger predictive gain: ``_explains_order``), then observable, then healthy
+    (the refit inside the band first, then ``_explains_order``), then observable, then healthy
     refits before diverged ones, then plausible estimates before implausible ones, then smallest p
     (log10_p), then the best refit (ungated χ²/dof)."""
     def key(t):
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        gain = t.predictive_gain if np.isfinite(t.predictive_gain) else -math.inf
-        fit = (not t.explains_data, -gain) if t.recommended else (False, 0.0)
+        fit = _explains_order(t)[1:3] if t.recommended else (False, 0.0)
         return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, fit, round(lp, 6), cd)
 
     ordered = sorted(tests, key=key)
