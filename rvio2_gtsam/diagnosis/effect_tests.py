@@ -518,10 +518,16 @@ def _explains_order(t: EffectTest):
     anything (real V1_01: a rolling-shutter refit estimating t_r = 0.00001 ± 0.00012 s took χ²/dof
     22.98 → 16.1), and the predictive gain is biased for refits that process their landmarks at other
     images (a rolling shutter's: few innovations match the model's)."""
-    c = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
     g = t.predictive_gain if np.isfinite(t.predictive_gain) else -math.inf
+    return (not t.recommended, *_fit_order(t), -g)
+
+
+def _fit_order(t: EffectTest) -> tuple[bool, float]:
+    """Between recommended refits (``_explains_order``): inside the band first; inside it the smaller
+    ungated χ²/dof, outside it the smaller log10 p."""
+    c = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
     lp = t.log10_p if np.isfinite(t.log10_p) else 0.0
-    return (not t.recommended, not t.explains_data, c if t.explains_data else lp, -g)
+    return (not t.explains_data, c if t.explains_data else lp)
 
 
 def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
@@ -619,7 +625,7 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        fit = _explains_order(t)[1:3] if t.recommended else (False, 0.0)
+        fit = _fit_order(t) if t.recommended else (False, 0.0)
         return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, fit, round(lp, 6), cd)
 
     ordered = sorted(tests, key=key)
