@@ -36,9 +36,9 @@ ADAPTIVE_ITERATIONS = 3
 # in the posterior's metric (δᵀ P⁺⁻¹ δ, the decrement) below CONVERGED_DECREMENT, i.e. the state moved by
 # less than 10 % of its σ along any direction. Each iteration shrinks the step 10–1000× (V1_01: medians
 # 3e-3, 4e-6, 5e-9 after the first, second, third), so the step skipped would move it by less than
-# about 1 % of σ; on V1_01 229 of the 230 iterated updates stop after one iteration (6.0 → 4.5–5.3
-# ms/step, ATE 2.543 → 2.529 cm). On the simulated Monte Carlo the first iterations move the state more
-# and most run in full: over the 12 runs of benchmarks/same_results.py the early stops change the mean
+# about 1 % of σ; on V1_01, of 229 iterated updates 164 stop after one iteration and 64 after two (6.0 →
+# 4.5–5.3 ms/step, ATE 2.543 → 2.529 cm). On the simulated Monte Carlo the first iterations move the state more
+# (decrements mostly 0.07–3.6): over the 12 runs of benchmarks/same_results.py the early stops change the mean
 # NEES by ≤ 0.008 and the ATE by ≤ 3 µm. Fixed ``iterations`` always run in full (the equivalence tests
 # compare them).
 CONVERGED_DECREMENT = 1e-2
