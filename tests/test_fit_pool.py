@@ -3,6 +3,8 @@ block every ``run_fits`` uses one pool, started at once; the fits it returns are
 own; an error inside the block ends the workers instead of waiting for them."""
 from __future__ import annotations
 
+import time
+
 import pytest
 from conftest import simulated
 
@@ -36,9 +38,12 @@ def test_an_error_in_the_block_ends_the_workers():
         with effect_tests.shared_pool(2):
             procs = list(effect_tests._shared[1]._processes.values())
             raise ValueError("bad input")
-    for p in procs:
-        p.join(timeout=10)
-        assert not p.is_alive()
+    # join(timeout) can return early here while the process is still going (seen after a terminate
+    # during the worker's start): poll instead
+    deadline = time.monotonic() + 10
+    while any(p.is_alive() for p in procs) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(p.is_alive() for p in procs)
     assert effect_tests._shared is None
 
 
@@ -46,3 +51,69 @@ def test_one_worker_needs_no_pool(monkeypatch):
     monkeypatch.setattr(effect_tests, "_pool", lambda workers: pytest.fail("a pool for one worker"))
     with effect_tests.shared_pool(1):
         assert effect_tests._shared is None
+
+
+def test_a_speculative_fit_runs_once_ahead_of_the_queue_and_changes_no_fit():
+    """run_fits(speculation=...): a proposed model is fitted once however often it is proposed, before
+    the fits still queued, with the plain options; the regular fits are those of a run without it."""
+    ds = simulated(duration=3.0, seed=2, features=40).dataset
+    model = model_for(ds)
+    models = [model] + [model.with_effect(n) for n in ("time_offset", "principal_point", "focal_length")]
+    plain = effect_tests.run_fits(ds, models, workers=2, base_first=True)
+    calls, order, base_seen = [], [], []
+
+    def propose(results):
+        calls.append([r is not None for r in results])
+        if results[0] is None:
+            return {}
+        if not base_seen:
+            base_seen.append(len(order))  # submissions before the base fit ended
+        return {"walk": model.with_walk("time_offset", 1e-4)}
+
+    spec = effect_tests.Speculation(propose)
+    real_job = effect_tests._job
+    with effect_tests.shared_pool(2):
+        pool = effect_tests._shared[1]
+        submit = pool.submit
+        pool.submit = lambda fn, args: order.append(args[1]) or submit(fn, args)
+        try:
+            got = effect_tests.run_fits(ds, models, workers=2, base_first=True, speculation=spec)
+        finally:
+            pool.submit = submit
+    assert len(calls) == len(models)  # asked after every regular fit
+    assert list(spec.results) == ["walk"] and isinstance(spec.results["walk"], effect_tests.FitRecord)
+    walk_model = model.with_walk("time_offset", 1e-4)
+    assert sum(m == walk_model for m in order) == 1  # proposed after each fit, fitted once
+    # ahead of the queue: the first fit submitted once the base fit had ended
+    assert order.index(walk_model) == base_seen[0] < len(models), [m.effects for m in order]
+    alone = real_job((ds, walk_model, 15, "rest", {}))
+    assert spec.results["walk"].chi2_ungated == alone.chi2_ungated
+    for a, b in zip(plain, got):
+        assert type(a) is type(b)
+        if isinstance(a, effect_tests.FitRecord):
+            assert a.chi2_ungated == b.chi2_ungated
+
+
+def test_the_drift_test_takes_the_speculated_walks_and_they_equal_fresh_ones(monkeypatch):
+    """drift.walk_speculation during the effect tests: the refit that brings the misfit base inside
+    the consistency band (a hidden 10 ms time offset) gets its walks fitted early, drift_tests
+    then fits nothing, and its gains equal those of walks fitted afresh."""
+    from rvio2_gtsam.diagnosis.drift import MAX_SPECULATED, drift_tests, walk_speculation
+
+    ds = simulated(duration=4.0, seed=1, features=40, effects={"time_offset": [0.01]}).dataset
+    model = model_for(ds)
+    walks = walk_speculation(model)
+    with effect_tests.shared_pool(2):
+        cand = effect_tests.run_effect_tests(ds, model, workers=2, speculation=walks)
+        refit = cand.refits["time_offset"]
+        assert refit.chi2_per_dof_ungated <= cand.band[1] < cand.base.chi2_per_dof_ungated
+        # on 4 s the rolling-shutter refit gets inside the band too: both are guessed (MAX_SPECULATED)
+        speculated = {k[0] for k in walks.results}
+        assert "time_offset" in speculated and len(speculated) <= MAX_SPECULATED, walks.results
+        assert all(k[1] == "added" for k in walks.results) and len(walks.results) == 2 * len(speculated)
+        item = [("time_offset", "added", model.with_effect("time_offset"), refit)]
+        fresh = drift_tests(ds, item, 15, "rest", workers=2, band=cand.band)
+        real = effect_tests.run_fits
+        monkeypatch.setattr(effect_tests, "run_fits", lambda *a, **k: pytest.fail("fitted again") if a[1] else real(*a, **k))
+        reused = drift_tests(ds, item, 15, "rest", workers=2, band=cand.band, precomputed=walks.results)
+    assert reused[0].gains == fresh[0].gains and reused[0].densities == fresh[0].densities

@@ -29,7 +29,7 @@ from scipy.stats import chi2
 
 from ..estimator.model import Model
 from . import effect_tests
-from .effect_tests import ALPHA, predictive_gains
+from .effect_tests import ALPHA, Speculation, consistency_band, diverged, predictive_gains
 from .recording import FitRecord
 
 DENSITY_FACTORS = (10.0, 100.0)  # the walk's spread over the run, in units of the constant fit's σ
@@ -90,18 +90,58 @@ def _series(fit: FitRecord, name: str, t0_ns: int) -> dict:
             "sigma": np.asarray(res.effect_sigmas[name]).tolist()}
 
 
+MAX_SPECULATED = 2  # effects whose walks walk_speculation starts before the verdict is known
+
+
+def walk_speculation(model: Model) -> Speculation:
+    """The walk refits of :func:`drift_tests`, started while the effect tests still run
+    (effect_tests.Speculation), keyed ``(effect, "held"|"added", density)`` as drift_tests looks
+    them up: once the base fit is done, those of every constant effect the model holds (certain:
+    they need only the base fit); once a refit is done that brings a base fit above the
+    consistency band inside it (not diverged), those of its effect: the likely verdict, since a
+    refit inside the band ranks first among the recommended ones (effect_tests._fit_order). At
+    most ``MAX_SPECULATED`` such effects, the best χ²/dof first; a wrong guess costs their fits'
+    time, never a result (drift_tests fits what it does not find)."""
+    added: list[str] = []
+
+    def propose(base, refits: dict) -> dict:
+        if not isinstance(base, FitRecord):
+            return {}
+        out = {(n, "held", q): model.with_walk(n, q)
+               for n in model.effects if n not in model.walks for q in test_densities(base, n)}
+        high = consistency_band(base.chi2_ungated[1])[1]
+        if base.chi2_per_dof_ungated > high:
+            inside = sorted((f.chi2_per_dof_ungated, n) for n, f in refits.items()
+                            if isinstance(f, FitRecord) and f.chi2_per_dof_ungated <= high and not diverged(base, f))
+            for _, n in inside:
+                if n not in added and len(added) < MAX_SPECULATED:
+                    added.append(n)
+            for n in added:
+                out.update({(n, "added", q): model.with_effect(n).with_walk(n, q) for q in test_densities(refits[n], n)})
+        return out
+
+    return Speculation(propose)
+
+
 def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window: int, init: str,
                 workers: int | None = None, options: dict | None = None, progress: bool = False,
-                band: tuple[float, float] | None = None) -> list[DriftTest]:
+                band: tuple[float, float] | None = None, precomputed: dict | None = None) -> list[DriftTest]:
     """``items``: ``(effect, "held"|"added", the constant fit's model, the constant fit)``; all walk
     refits of all items run together on ``workers`` processes. ``band``: the consistency band of the
-    ungated χ²/dof (effect_tests.consistency_band; default from each constant fit's dof)."""
-    from .effect_tests import consistency_band
-
+    ungated χ²/dof (effect_tests.consistency_band; default from each constant fit's dof).
+    ``precomputed``: walk refits already done, ``{(effect, held, density): fit}``
+    (:func:`walk_speculation`): those are not fitted again."""
     plans = [(name, held, model, fit_c, test_densities(fit_c, name)) for name, held, model, fit_c in items]
+    keys = [(name, held, q) for name, held, _, _, qs in plans for q in qs]
     models = [model.with_walk(name, q) for name, _, model, _, qs in plans for q in qs]
+    pre = precomputed or {}
+    todo = [i for i, k in enumerate(keys) if k not in pre]
     # looked up at call time (not bound at import): tests replace effect_tests.run_fits with fakes
-    fits = effect_tests.run_fits(dataset, models, window, init, workers, options, progress=progress) if models else []
+    fitted = effect_tests.run_fits(dataset, [models[i] for i in todo], window, init, workers, options,
+                                   progress=progress) if todo else []
+    fits = [pre.get(k) for k in keys]
+    for i, f in zip(todo, fitted):
+        fits[i] = f
     out, i = [], 0
     t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
     for name, held, model, fit_c, qs in plans:

@@ -118,6 +118,7 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
@@ -319,14 +320,30 @@ def shared_pool(workers: int | None = None):
     pool.shutdown(wait=True)
 
 
+@dataclass
+class Speculation:
+    """Fits the caller will probably want once ``run_fits`` is done (the diagnosis: the drift test's
+    random-walk refits of the verdict's effect), started early so that they fill the cores the
+    last refits leave idle. ``propose(results)`` is called whenever a fit ends, with every result
+    so far (``None`` where not done yet), and returns ``{key: Model}``; a key is fitted once, with the
+    plain ``options`` (no early-stop reference), ahead of the queued fits, and lands in ``results``.
+    Speculation changes when a fit runs, never what it gives."""
+
+    propose: Callable[[list], dict]
+    results: dict = field(default_factory=dict)  # key -> the fit (FitRecord, or what _job returned)
+
+
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
-             options: dict | None = None, progress: bool = False, base_first: bool = False, say=None) -> list:
+             options: dict | None = None, progress: bool = False, base_first: bool = False, say=None,
+             speculation: Speculation | None = None) -> list:
     """Fit every model (recording filter), on ``workers`` local processes (default: every core).
 
     ``base_first``: ``models[0]`` is the base fit. It starts first, the other workers start refits
     beside it; once it is done, ``say`` (a callable taking a line) is told how long the rest will
     take, and every refit started after it runs with the base's running χ² as its early-stop
-    reference (recording.RefitDiverged, returned in its place)."""
+    reference (recording.RefitDiverged, returned in its place). ``speculation``: see
+    :class:`Speculation` (used with more than one worker; alone, nothing is gained by it)."""
+    from collections import deque
     from concurrent.futures import FIRST_COMPLETED, wait
 
     from tqdm import tqdm
@@ -359,20 +376,45 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
         return results
     shared = _shared is not None and workers <= _shared[0]
     with nullcontext(_shared[1]) if shared else _pool(workers) as pool:
-        first = workers - 1 if base_first else len(models) - 1
-        futures = {pool.submit(_job, (dataset, m, window, init, opts)): i for i, m in enumerate(models[:first + 1])}
-        if base_first:
-            base_future = next(f for f, i in futures.items() if i == 0)
-            wait([base_future])
-            refit_opts = after_base(base_future.result(), min(first, len(models) - 1))
-            for i, m in enumerate(models[first + 1:], start=first + 1):
-                futures[pool.submit(_job, (dataset, m, window, init, refit_opts))] = i
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+        # submitted a worker's worth at a time, so that a speculative fit can go ahead of the queue
+        queue = deque(range(len(models)))
+        running: dict = {}  # future -> ("fit", i) | ("speculative", key)
+        refit_opts = opts
+        base_pending = base_first
+
+        def submit_next() -> None:
+            if speculation is not None and spec_queue:
+                key = spec_queue.popleft()
+                running[pool.submit(_job, (dataset, spec_models.pop(key), window, init, opts))] = ("speculative", key)
+            elif queue:
+                i = queue.popleft()
+                running[pool.submit(_job, (dataset, models[i], window, init, opts if i == 0 else refit_opts))] = ("fit", i)
+
+        spec_queue: deque = deque()
+        spec_models: dict = {}
+        proposed: set = set()
+        for _ in range(workers):
+            submit_next()
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
             for f in done:
-                results[futures[f]] = f.result()
+                kind, which = running.pop(f)
+                if kind == "speculative":
+                    speculation.results[which] = f.result()
+                    continue
+                results[which] = f.result()
                 bar.update()
+                if base_pending and which == 0:
+                    base_pending = False
+                    refit_opts = after_base(results[0], len(models) - len(queue) - 1)
+                if speculation is not None:
+                    for key, m in speculation.propose(list(results)).items():
+                        if key not in proposed:
+                            proposed.add(key)
+                            spec_queue.append(key)
+                            spec_models[key] = m
+            while len(running) < workers and (queue or spec_queue):
+                submit_next()
     bar.close()
     return results
 
@@ -640,18 +682,26 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
 
 def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
                  options: dict | None = None, alpha: float = ALPHA, progress: bool = False,
-                 base: FitRecord | None = None) -> Candidates:
-    """The base fit and one refit per candidate effect (in parallel), tested and ranked."""
+                 base: FitRecord | None = None, speculation: Speculation | None = None) -> Candidates:
+    """The base fit and one refit per candidate effect (in parallel), tested and ranked.
+    ``speculation``: fits to start early (:class:`Speculation`), its ``propose`` called with
+    ``(base or None, {effect: refit or None})``."""
     t0 = time.perf_counter()
     names, skipped = candidate_effects(model)
     models = [model.with_effect(n) for n in names]
     if base is None:
+        spec = None if speculation is None else Speculation(
+            lambda res: speculation.propose(res[0], dict(zip(names, res[1:]))), speculation.results)
         fits = run_fits(dataset, [model] + models, window, init, workers, options, progress, base_first=True,
-                        say=_say if progress else None)
+                        say=_say if progress else None, **({} if spec is None else {"speculation": spec}))
         base, fits = fits[0], fits[1:]
     else:
+        given = base
+        spec = None if speculation is None else Speculation(
+            lambda res: speculation.propose(given, dict(zip(names, res))), speculation.results)
         ref = base.chi2_by_step()
-        fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress)
+        fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress,
+                        **({} if spec is None else {"speculation": spec}))
     if isinstance(base, str):
         raise ValueError(f"{dataset.root}: the base fit failed: {base}")
     refits, tests = {}, []

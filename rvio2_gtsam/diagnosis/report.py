@@ -161,8 +161,10 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
 
 def _diagnose(dataset, model, window, init, workers, options, truth, progress, drift) -> Diagnosis:
     from ..estimator.run import ate_against_groundtruth
+    from .drift import drift_tests, walk_speculation
 
-    cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress)
+    walks = walk_speculation(model) if drift else None  # the drift test's fits, started early
+    cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress, speculation=walks)
     if truth is None:
         truth = read_truth(dataset.root)
     first = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
@@ -172,12 +174,11 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     run = {"estimator": "filter", "window": int(window), "init": init, "workers": workers, "options": dict(options or {})}
     drifts = []
     if drift:
-        from .drift import drift_tests
-
         items = [(n, "held", model, cand.base) for n in model.effects if n not in model.walks]
         if after is not None:
             items.append((after, "added", model.with_effect(after), cand.refits[after]))
-        drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress, band=cand.band)
+        drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress, band=cand.band,
+                             precomputed=walks.results)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
                      None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts)
 
