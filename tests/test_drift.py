@@ -111,6 +111,24 @@ def test_drift_test_tells_a_drifting_bias_from_a_constant_one(walking_bias):
     assert not c.drifting and max(c.gains) < c.threshold and "constant" in c.words, c.words
 
 
+def test_an_inconclusive_drift_test_fits_no_walk(monkeypatch):
+    """A constant fit above the consistency band: the answer is "inconclusive" whatever a walk would
+    gain, so drift_tests fits none (no run_fits call), and says so in words, JSON-safe gains."""
+    from rvio2_gtsam.diagnosis import effect_tests
+    from rvio2_gtsam.diagnosis.drift import drift_tests
+    from rvio2_gtsam.diagnosis.recording import fit
+
+    ds = simulated(duration=3.0, seed=2, features=30, effects={"time_offset": [0.01]}).dataset
+    model = model_for(ds, ["time_offset"])
+    fit_c = fit(ds, model)
+    monkeypatch.setattr(effect_tests, "run_fits", lambda *a, **k: pytest.fail("a walk was fitted"))
+    band = (0.5, 0.9 * fit_c.chi2_per_dof_ungated)  # the constant fit just above it
+    (t,) = drift_tests(ds, [("time_offset", "added", model, fit_c)], window=15, init="rest", workers=2, band=band)
+    assert not t.conclusive and not t.drifting and t.walk == {}
+    assert len(t.gains) == len(t.densities) == 2 and all(np.isnan(g) for g in t.gains)
+    assert "inconclusive" in t.words and "none was fitted" in t.words, t.words
+
+
 @pytest.mark.slow
 def test_diagnosis_tells_a_200_ppm_clock_drift_from_a_constant_offset(tmp_path):
     """rvio2 diagnose with time_offset held: a camera clock drifting 200 ppm is reported drifting,

@@ -343,3 +343,22 @@ def test_held_effects_are_reported_with_their_estimates():
           "chi2_per_dof_gated": 1.0, "gated_fraction": 0.0, "consistent": True, "effects": []}
     line = [x for x in summary_lines(js) if x.strip().startswith("held time_offset")]
     assert len(line) == 1 and "truth 0.01" in line[0] and "±" in line[0]
+
+
+def test_the_residual_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path, monkeypatch):
+    """write_diagnosis inside effect_tests.shared_pool renders the residual figures in parts
+    (report.RESIDUAL_PARTS) on the worker processes: the same files, byte for byte, listed in the
+    same order as when one process draws them all; an unknown figure name is an error."""
+    from rvio2_gtsam.diagnosis.residuals import RESIDUAL_FIGURES, figures
+
+    d = _diagnose(tmp_path, monkeypatch)
+    cmd = ["rvio2", "diagnose", "ds", "--out", "out"]
+    one = write_diagnosis(tmp_path / "one", d, _camera(), command=cmd)
+    with et.shared_pool(2):
+        two = write_diagnosis(tmp_path / "two", d, _camera(), command=cmd)
+    assert list(one["figures"].items()) == list(two["figures"].items())
+    assert set(RESIDUAL_FIGURES) <= set(one["figures"])
+    for name in one["figures"].values():
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+    with pytest.raises(ValueError, match="unknown residual figure"):
+        figures({"before": d.base}, _camera(), tmp_path, only=["residual_feild"])

@@ -23,10 +23,11 @@ def run(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
-    with shared_pool(args.workers):  # the workers start while the data are read and the noise measured
+    # the workers start while the data are read and the noise measured, and render figures of the report
+    with shared_pool(args.workers):
         ds, model = load(args)
         d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)
-    js = write_diagnosis(args.out, d, model.nominal.camera)
+        js = write_diagnosis(args.out, d, model.nominal.camera)
     print("\n".join(summary_lines(js)))
     print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")
     drifting = {t.name: t.density for t in d.drift if t.drifting}

@@ -14,7 +14,8 @@ when the best density's gain exceeds ``c = χ²₁ quantile at 1 − 2α/n`` (``
 The test needs a model that otherwise fits: a random walk absorbs misfit of any kind that varies
 in time, so when the constant fit's ungated χ²/dof is above the consistency band the answer is
 "inconclusive" (on the real V1_01, χ²/dof 22, the recorded time offset would otherwise "drift" with a
-gain of 946: docs/results/real_plugins.md).
+gain of 946: docs/results/real_plugins.md), and the walks are not fitted at all: their gain could
+not be read (on real data, where no refit reaches the band, this saves the diagnosis two fits).
 
 The densities are scaled to what the data can tell: ``q = f σ_C / √T`` with ``σ_C`` the constant
 fit's posterior σ (mean over the components), ``T`` the fit's duration and ``f`` in
@@ -56,14 +57,14 @@ class DriftTest:
 
     @property
     def words(self) -> str:
+        if not self.conclusive:
+            return (f"{self.name}: inconclusive: the model holding it constant does not fit the data (χ²/dof "
+                    f"{self.constant_chi2_per_dof:.3g} above the band's {self.band_high:.3g}), and a random walk would "
+                    "absorb misfit of any kind, so none was fitted; find the misfit first")
         best = int(np.nanargmax(self.gains)) if np.any(np.isfinite(self.gains)) else None
         if best is None:
             return f"{self.name}: the random-walk refits failed; constant assumed"
         g, q = self.gains[best], self.densities[best]
-        if not self.conclusive:
-            return (f"{self.name}: inconclusive: the model holding it constant does not fit the data (χ²/dof "
-                    f"{self.constant_chi2_per_dof:.3g} above the band's {self.band_high:.3g}), and a random walk absorbs "
-                    f"misfit of any kind (best gain {g:.1f}); find the misfit first")
         if self.drifting:
             return (f"{self.name} drifts: a random walk of {q:.2g} per √s predicts the data better than a constant "
                     f"(−2 log-likelihood lower by {g:.1f} > {self.threshold:.1f}); hold it with --walk {self.name}={q:.2g}")
@@ -96,9 +97,9 @@ MAX_SPECULATED = 2  # effects whose walks walk_speculation starts before the ver
 def walk_speculation(model: Model) -> Speculation:
     """The walk refits of :func:`drift_tests`, started while the effect tests still run
     (effect_tests.Speculation), keyed ``(effect, "held"|"added", density)`` as drift_tests looks
-    them up: once the base fit is done, those of every constant effect the model holds (certain:
-    they need only the base fit); once a refit is done that brings a base fit above the
-    consistency band inside it (not diverged), those of its effect: the likely verdict, since a
+    them up: once the base fit is done and inside the consistency band, those of every constant
+    effect the model holds (certain: they need only the base fit); once a refit is done that brings
+    a base fit above the band inside it (not diverged), those of its effect: the likely verdict, since a
     refit inside the band ranks first among the recommended ones (effect_tests._fit_order). At
     most ``MAX_SPECULATED`` such effects, the best χ²/dof first; a wrong guess costs their fits'
     time, never a result (drift_tests fits what it does not find)."""
@@ -107,18 +108,16 @@ def walk_speculation(model: Model) -> Speculation:
     def propose(base, refits: dict) -> dict:
         if not isinstance(base, FitRecord):
             return {}
-        out = {(n, "held", q): model.with_walk(n, q)
-               for n in model.effects if n not in model.walks for q in test_densities(base, n)}
         high = consistency_band(base.chi2_ungated[1])[1]
-        if base.chi2_per_dof_ungated > high:
-            inside = sorted((f.chi2_per_dof_ungated, n) for n, f in refits.items()
-                            if isinstance(f, FitRecord) and f.chi2_per_dof_ungated <= high and not diverged(base, f))
-            for _, n in inside:
-                if n not in added and len(added) < MAX_SPECULATED:
-                    added.append(n)
-            for n in added:
-                out.update({(n, "added", q): model.with_effect(n).with_walk(n, q) for q in test_densities(refits[n], n)})
-        return out
+        if base.chi2_per_dof_ungated <= high:  # held effects: conclusive (drift_tests fits walks) only then
+            return {(n, "held", q): model.with_walk(n, q)
+                    for n in model.effects if n not in model.walks for q in test_densities(base, n)}
+        inside = sorted((f.chi2_per_dof_ungated, n) for n, f in refits.items()
+                        if isinstance(f, FitRecord) and f.chi2_per_dof_ungated <= high and not diverged(base, f))
+        for _, n in inside:
+            if n not in added and len(added) < MAX_SPECULATED:
+                added.append(n)
+        return {(n, "added", q): model.with_effect(n).with_walk(n, q) for n in added for q in test_densities(refits[n], n)}
 
     return Speculation(propose)
 
@@ -131,9 +130,14 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
     ungated χ²/dof (effect_tests.consistency_band; default from each constant fit's dof).
     ``precomputed``: walk refits already done, ``{(effect, held, density): fit}``
     (:func:`walk_speculation`): those are not fitted again."""
-    plans = [(name, held, model, fit_c, test_densities(fit_c, name)) for name, held, model, fit_c in items]
-    keys = [(name, held, q) for name, held, _, _, qs in plans for q in qs]
-    models = [model.with_walk(name, q) for name, _, model, _, qs in plans for q in qs]
+    plans = []
+    for name, held, model, fit_c in items:
+        hi = (band or consistency_band(max(int(fit_c.chi2_ungated[1]), 1)))[1]
+        # a constant fit outside the band: inconclusive whatever a walk gains, so no walk is fitted
+        conclusive = bool(fit_c.chi2_per_dof_ungated <= hi)
+        plans.append((name, held, model, fit_c, test_densities(fit_c, name), hi, conclusive))
+    keys = [(name, held, q) for name, held, _, _, qs, _, ok in plans if ok for q in qs]
+    models = [model.with_walk(name, q) for name, _, model, _, qs, _, ok in plans if ok for q in qs]
     pre = precomputed or {}
     todo = [i for i, k in enumerate(keys) if k not in pre]
     # looked up at call time (not bound at import): tests replace effect_tests.run_fits with fakes
@@ -144,9 +148,9 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
         fits[i] = f
     out, i = [], 0
     t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
-    for name, held, model, fit_c, qs in plans:
-        walks = fits[i:i + len(qs)]
-        i += len(qs)
+    for name, held, model, fit_c, qs, hi, conclusive in plans:
+        walks = fits[i:i + len(qs)] if conclusive else [None] * len(qs)
+        i += len(qs) if conclusive else 0
         gains = []
         for w in walks:
             if isinstance(w, FitRecord):
@@ -157,8 +161,6 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
         c = drift_threshold(len(qs))
         finite = [g for g in gains if np.isfinite(g)]
         best = int(np.nanargmax(gains)) if finite else None
-        hi = (band or consistency_band(max(int(fit_c.chi2_ungated[1]), 1)))[1]
-        conclusive = bool(fit_c.chi2_per_dof_ungated <= hi)
         drifting = bool(conclusive and best is not None and gains[best] > c)
         t = DriftTest(name, held, qs, gains, c, drifting, qs[best] if drifting else None,
                       constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated,
@@ -205,9 +207,12 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
             ax.set_ylim(min(lo) - pad, max(hi) + pad)
         ax.set_xlabel("time since the first IMU sample [s]")
         ax.set_ylabel(f"{t.name} [{unit}]" if unit else t.name)
-        verdict = "drifts" if t.drifting else "constant" if t.conclusive else "inconclusive (the model does not fit)"
-        best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
-        ax.set_title(f"{t.name}: {verdict} (gain {best:.1f}, threshold {t.threshold:.1f})", fontsize=9)
+        if t.conclusive:
+            best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
+            verdict = "drifts" if t.drifting else "constant"
+            ax.set_title(f"{t.name}: {verdict} (gain {best:.1f}, threshold {t.threshold:.1f})", fontsize=9)
+        else:
+            ax.set_title(f"{t.name}: inconclusive (the model holding it constant does not fit): no walk fitted", fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     fig.suptitle("Constant or drifting? Estimate ±1σ over time, held constant and as a random walk", fontsize=10)

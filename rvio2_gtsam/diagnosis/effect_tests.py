@@ -333,6 +333,12 @@ class Speculation:
     results: dict = field(default_factory=dict)  # key -> the fit (FitRecord, or what _job returned)
 
 
+def shared_executor():
+    """The pool of ``shared_pool`` while inside its block (more than one worker), else None: for
+    other work of the diagnosis that parallelizes (the report's figures)."""
+    return None if _shared is None else _shared[1]
+
+
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
              options: dict | None = None, progress: bool = False, base_first: bool = False, say=None,
              speculation: Speculation | None = None) -> list:

@@ -43,10 +43,11 @@ from factors.effects import get_effect
 
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
-from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests, shared_pool
+from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests, shared_executor, shared_pool
 from .explanations import explanation
 from .figures import pyplot, save_figure
 from .recording import FitRecord
+from .residuals import RESIDUAL_FIGURES
 from .residuals import figures as residual_figures
 from .residuals import signature
 
@@ -949,6 +950,17 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
         if d.after is not None:
             fits[f"after (+{d.after_name})"] = d.after
         figs = {}
+        parts = []  # residual figures rendered on the diagnosis's worker processes meanwhile
+        pool = shared_executor()
+        if camera is not None:  # camera-less: IMU + position
+            row = dict(fits)
+            for n in ("time_offset", "rolling_shutter"):
+                if n in d.candidates.refits and n != d.after_name:
+                    row[f"+{n} (refit)"] = d.candidates.refits[n]
+            if pool is not None:
+                parts = [pool.submit(residual_figures, fits, camera, tmp, row_fits=row, only=g) for g in RESIDUAL_PARTS]
+            else:
+                parts = [_done(residual_figures(fits, camera, tmp, row_fits=row))]
         if d.candidates.tests:
             effect_figure(d, tmp / "effect_tests.png")
             refit_figure(d, tmp / "refits.png")
@@ -960,12 +972,10 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
             from .drift import drift_figure
 
             figs["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), tmp / "drift.png")
-        if camera is not None:  # camera-less: IMU + position
-            row = dict(fits)
-            for n in ("time_offset", "rolling_shutter"):
-                if n in d.candidates.refits and n != d.after_name:
-                    row[f"+{n} (refit)"] = d.candidates.refits[n]
-            figs.update(residual_figures(fits, camera, tmp, row_fits=row))
+        residual = {}
+        for f in parts:
+            residual.update(f.result())
+        figs.update((n, residual[n]) for n in RESIDUAL_FIGURES if n in residual)  # the order of one process
         for sensor in AIDING_SENSORS:  # each plugin sensor's figures
             figs.update(sensor.figures(fits, tmp))
         if camera is None:
@@ -976,6 +986,20 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
         (tmp / "diagnosis.json").write_text(json.dumps(js, indent=1))
         (tmp / "report.html").write_text(_html(d, js, figs))
     return js
+
+
+# the residual figures in two parts of about equal cost, for two worker processes
+RESIDUAL_PARTS = (("residual_field", "residual_vs_row", "residual_vs_radius"),
+                  ("residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
+
+
+def _done(value):
+    """``value`` as a finished future (the residual figures rendered in this process)."""
+    from concurrent.futures import Future
+
+    f = Future()
+    f.set_result(value)
+    return f
 
 
 def summary_lines(js: dict) -> list[str]:

@@ -270,11 +270,20 @@ def residual_vs_row_figure(fits: dict, camera, path) -> str:
     return Path(path).name
 
 
+RESIDUAL_FIGURES = ("residual_field", "residual_vs_row", "residual_vs_radius", "residual_vs_speed",
+                    "imu_residuals", "innovations", "chi2_per_term")  # what figures() writes, in order
+
+
 def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "",
-            row_fits: dict[str, FitRecord] | None = None) -> dict[str, str]:
+            row_fits: dict[str, FitRecord] | None = None, only=None) -> dict[str, str]:
     """Write the residual figures of each fit (``{label: fit}``, drawn side by side or in one colour
-    each) under ``out_dir``; ``row_fits`` (default ``fits``): the fits of ``residual_vs_row.png``.
-    Returns ``{figure name: file name}``."""
+    each) under ``out_dir``; ``row_fits`` (default ``fits``): the fits of ``residual_vs_row.png``;
+    ``only``: the names (of ``RESIDUAL_FIGURES``) to write, default all (the report renders them
+    in parts on several processes). Returns ``{figure name: file name}``."""
+    unknown = set(only or ()) - set(RESIDUAL_FIGURES)
+    if unknown:
+        raise ValueError(f"unknown residual figure(s) {sorted(unknown)} (known: {', '.join(RESIDUAL_FIGURES)})")
+    want = set(RESIDUAL_FIGURES if only is None else only)
     plt = pyplot()
     out_dir = Path(out_dir)
     labels = list(fits)
@@ -282,85 +291,92 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "",
     files = {}
 
     # 1. residual field over the image
-    files["residual_field"] = residual_field_figure(fits, labels, camera, out_dir / f"{prefix}residual_field.png")
+    if "residual_field" in want:
+        files["residual_field"] = residual_field_figure(fits, labels, camera, out_dir / f"{prefix}residual_field.png")
 
     # 2. apparent time offset vs image row
-    files["residual_vs_row"] = residual_vs_row_figure(row_fits or fits, camera, out_dir / f"{prefix}residual_vs_row.png")
+    if "residual_vs_row" in want:
+        files["residual_vs_row"] = residual_vs_row_figure(row_fits or fits, camera, out_dir / f"{prefix}residual_vs_row.png")
 
     # 3. radial residual vs radius
-    rmax = float(np.hypot(max(camera.cu, W - camera.cu), max(camera.cv, H - camera.cv)))
+    if "residual_vs_radius" in want:
+        rmax = float(np.hypot(max(camera.cu, W - camera.cu), max(camera.cv, H - camera.cv)))
 
-    def by_radius(uv, r, v):
-        d = uv - np.array([camera.cu, camera.cv])
-        return np.linalg.norm(d, axis=1), d, np.linspace(0, rmax, 13)
+        def by_radius(uv, r, v):
+            d = uv - np.array([camera.cu, camera.cv])
+            return np.linalg.norm(d, axis=1), d, np.linspace(0, rmax, 13)
 
-    files["residual_vs_radius"] = _components_figure(
-        fits, labels, by_radius, ("radial", "tangential"), "distance from the principal point [px]",
-        "Focal length or distortion? Radial and tangential residual against the distance from the principal point",
-        out_dir / f"{prefix}residual_vs_radius.png")
+        files["residual_vs_radius"] = _components_figure(
+            fits, labels, by_radius, ("radial", "tangential"), "distance from the principal point [px]",
+            "Focal length or distortion? Radial and tangential residual against the distance from the principal point",
+            out_dir / f"{prefix}residual_vs_radius.png")
 
     # 4. along-flow residual vs image speed
-    def by_speed(uv, r, v):
-        s = np.linalg.norm(v, axis=1)
-        return s, v, np.quantile(s, np.linspace(0, 1, 13)) if len(s) else None
+    if "residual_vs_speed" in want:
+        def by_speed(uv, r, v):
+            s = np.linalg.norm(v, axis=1)
+            return s, v, np.quantile(s, np.linspace(0, 1, 13)) if len(s) else None
 
-    files["residual_vs_speed"] = _components_figure(
-        fits, labels, by_speed, ("along the motion", "across"), "image speed of the feature [px/s] (bin median)",
-        "Does the residual follow the image motion? Component along / across it against the image speed",
-        out_dir / f"{prefix}residual_vs_speed.png", quantile_bins=True)
+        files["residual_vs_speed"] = _components_figure(
+            fits, labels, by_speed, ("along the motion", "across"), "image speed of the feature [px/s] (bin median)",
+            "Does the residual follow the image motion? Component along / across it against the image speed",
+            out_dir / f"{prefix}residual_vs_speed.png", quantile_bins=True)
 
     # 5. IMU residuals vs angular rate and specific force, per axis
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.0), sharey="row")
-    for c, lab in enumerate(labels):
-        imu = fits[lab].imu
-        if len(imu.step) < 10:
-            continue
-        col = COLORS[c % len(COLORS)]
-        for i in range(3):
-            for row, (x, y) in enumerate(((imu.gyro[:, i], imu.residual[:, i]), (imu.accel[:, i], imu.residual[:, 6 + i]))):
-                edges = np.quantile(x, np.linspace(0, 1, 11))
-                xs, m, se, _ = binned_mean(x, y, edges, min_count=5)
-                _errorbar(axes[row, i], xs, m, se, col, lab)
-    for i, a in enumerate("xyz"):
-        axes[0, i].set_xlabel(f"angular rate ω_{a} [rad/s] (bin median)")
-        axes[1, i].set_xlabel(f"specific force a_{a} [m/s²] (bin median)")
-        for row in range(2):
-            axes[row, i].axhline(0, color="k", lw=0.5)
-            axes[row, i].legend(fontsize=7)
-            axes[row, i].grid(alpha=0.3)
-    axes[0, 0].set_ylabel("whitened IMU rotation residual [σ]\n(mean ±1 s.e., 10 equal-count bins)")
-    axes[1, 0].set_ylabel("whitened IMU velocity residual [σ]\n(mean ±1 s.e., 10 equal-count bins)")
-    fig.suptitle("Does the IMU residual grow with the angular rate or the specific force? (per IMU axis)", fontsize=10)
-    files["imu_residuals"] = save_figure(fig, out_dir / f"{prefix}imu_residuals.png")
+    if "imu_residuals" in want:
+        fig, axes = plt.subplots(2, 3, figsize=(12, 6.0), sharey="row")
+        for c, lab in enumerate(labels):
+            imu = fits[lab].imu
+            if len(imu.step) < 10:
+                continue
+            col = COLORS[c % len(COLORS)]
+            for i in range(3):
+                for row, (x, y) in enumerate(((imu.gyro[:, i], imu.residual[:, i]), (imu.accel[:, i], imu.residual[:, 6 + i]))):
+                    edges = np.quantile(x, np.linspace(0, 1, 11))
+                    xs, m, se, _ = binned_mean(x, y, edges, min_count=5)
+                    _errorbar(axes[row, i], xs, m, se, col, lab)
+        for i, a in enumerate("xyz"):
+            axes[0, i].set_xlabel(f"angular rate ω_{a} [rad/s] (bin median)")
+            axes[1, i].set_xlabel(f"specific force a_{a} [m/s²] (bin median)")
+            for row in range(2):
+                axes[row, i].axhline(0, color="k", lw=0.5)
+                axes[row, i].legend(fontsize=7)
+                axes[row, i].grid(alpha=0.3)
+        axes[0, 0].set_ylabel("whitened IMU rotation residual [σ]\n(mean ±1 s.e., 10 equal-count bins)")
+        axes[1, 0].set_ylabel("whitened IMU velocity residual [σ]\n(mean ±1 s.e., 10 equal-count bins)")
+        fig.suptitle("Does the IMU residual grow with the angular rate or the specific force? (per IMU axis)", fontsize=10)
+        files["imu_residuals"] = save_figure(fig, out_dir / f"{prefix}imu_residuals.png")
 
     # 6. innovations over time: χ²/dof of the landmarks processed per step, and the gated fraction
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.0))
-    for c, lab in enumerate(labels):
-        L = fits[lab].landmarks
-        res = fits[lab].result
-        if len(L.step) == 0:
-            continue
-        col = COLORS[c % len(COLORS)]
-        steps = np.unique(L.step)
-        ratio = np.array([L.d2[L.step == k].sum() / max(L.dof[L.step == k].sum(), 1) for k in steps])
-        gated = np.array([np.mean(~L.accepted[L.step == k]) for k in steps])
-        ts = _step_seconds(steps, res.t_ns)
-        ax[0].semilogy(ts, ratio, ".", ms=3, color=col, label=lab)
-        ax[1].plot(ts, _moving_mean(gated, 10), color=col, label=lab)
-    ax[0].axhline(1.0, color="k", lw=0.6)
-    ax[0].set_xlabel("time since the first update [s]")
-    ax[0].set_ylabel("χ²/dof of each step's landmarks\n(ungated; 1 = the noise model)")
-    ax[1].set_xlabel("time since the first update [s]")
-    ax[1].set_ylabel("fraction of landmarks the 95 % gate\nrejects (10-step moving mean)")
-    ax[1].axhline(0.05, color="k", lw=0.6, ls="--", label="5 %: expected under the model")
-    for a in ax:
-        a.legend(fontsize=7)
-        a.grid(alpha=0.3)
-    fig.suptitle("When does the model fail? Each step's landmark innovations over time", fontsize=10)
-    files["innovations"] = save_figure(fig, out_dir / f"{prefix}innovations.png")
+    if "innovations" in want:
+        fig, ax = plt.subplots(1, 2, figsize=(11, 4.0))
+        for c, lab in enumerate(labels):
+            L = fits[lab].landmarks
+            res = fits[lab].result
+            if len(L.step) == 0:
+                continue
+            col = COLORS[c % len(COLORS)]
+            steps = np.unique(L.step)
+            ratio = np.array([L.d2[L.step == k].sum() / max(L.dof[L.step == k].sum(), 1) for k in steps])
+            gated = np.array([np.mean(~L.accepted[L.step == k]) for k in steps])
+            ts = _step_seconds(steps, res.t_ns)
+            ax[0].semilogy(ts, ratio, ".", ms=3, color=col, label=lab)
+            ax[1].plot(ts, _moving_mean(gated, 10), color=col, label=lab)
+        ax[0].axhline(1.0, color="k", lw=0.6)
+        ax[0].set_xlabel("time since the first update [s]")
+        ax[0].set_ylabel("χ²/dof of each step's landmarks\n(ungated; 1 = the noise model)")
+        ax[1].set_xlabel("time since the first update [s]")
+        ax[1].set_ylabel("fraction of landmarks the 95 % gate\nrejects (10-step moving mean)")
+        ax[1].axhline(0.05, color="k", lw=0.6, ls="--", label="5 %: expected under the model")
+        for a in ax:
+            a.legend(fontsize=7)
+            a.grid(alpha=0.3)
+        fig.suptitle("When does the model fail? Each step's landmark innovations over time", fontsize=10)
+        files["innovations"] = save_figure(fig, out_dir / f"{prefix}innovations.png")
 
     # 7. χ²/dof per second of each measurement term against its two-sided 95 % bounds
-    files["chi2_per_term"] = _chi2_over_time(fits, labels, out_dir / f"{prefix}chi2_per_term.png")
+    if "chi2_per_term" in want:
+        files["chi2_per_term"] = _chi2_over_time(fits, labels, out_dir / f"{prefix}chi2_per_term.png")
     return files
 
 

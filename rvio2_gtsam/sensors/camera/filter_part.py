@@ -24,8 +24,10 @@ GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-
 
 
 @lru_cache(maxsize=None)
+@lru_cache(maxsize=256)
 def _gate(dof: int) -> float:
-    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile)."""
+    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile; scipy's ppf
+    costs about 40 µs a call: once per dof, not per landmark)."""
     return float(chi2.ppf(GATE_PROBABILITY, dof))
 
 
