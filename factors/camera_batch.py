@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from . import camera_model, so3
+from . import camera_model, row_motion, so3
 from .calibration import Calibration
 from .camera_term import MIN_PARALLAX_DEG, bearing, bearing_jacobian
 from .effects import get_effect
@@ -164,12 +164,9 @@ def _prepare_rows(chain: WindowChain, uv_list, frames_list, calib: Calibration, 
     C = np.broadcast_to(np.eye(3), (L, M, 3, 3)).copy()
     c_dot = np.zeros((L, M, 3))
     rr = chain.row_rotations
-    if rr is not None:
-        for k in np.unique(m[~newest]):
-            if rr[k] is None:
-                continue
-            sel = (m == k) & ~newest
-            C[sel], c_dot[sel] = rr[k].correction(s[sel])
+    if rr is not None:  # the gyro's shape of each interval's rotation (the newest frame's rows: none)
+        old = ~newest
+        C[old], c_dot[old] = row_motion.corrections(rr, m[old], s[old])
         Rs = Rs @ C
     pbar = chain.p_rel[m]
     if newest.any():

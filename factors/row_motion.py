@@ -25,7 +25,7 @@ from . import so3
 from .calibration import Calibration
 from .imu_term import _corrected, _midpoint_steps
 
-__all__ = ["RowRotation", "chain_row_rotations", "row_rotation"]
+__all__ = ["RowRotation", "chain_row_rotations", "corrections", "row_rotation"]
 
 
 class RowRotation:
@@ -53,6 +53,43 @@ class RowRotation:
         C = so3.exp(-s[:, None] * self.phi_m) @ R_tau
         c_dot = self.dt * w - np.einsum("oji,j->oi", C, self.phi_m)
         return C, c_dot
+
+
+def corrections(rotations: list, m: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`RowRotation.correction` of many rows of several intervals in one pass: row ``i`` takes
+    ``rotations[m[i]]`` at fraction ``s[i]`` (``None``: ``C = I``, ``ċ = 0``). The same arithmetic, row
+    by row, as the method (each interval's sub-steps padded to the longest: knots at +∞), so the
+    camera term's rows of a step cost two batched ``Exp`` instead of two per window interval."""
+    m = np.asarray(m, dtype=int).reshape(-1)
+    s = np.asarray(s, dtype=float).reshape(-1)
+    C = np.broadcast_to(np.eye(3), (len(s), 3, 3)).copy()
+    c_dot = np.zeros((len(s), 3))
+    have = [k for k, r in enumerate(rotations) if r is not None]
+    if not have or not len(s):
+        return C, c_dot
+    K = len(rotations)
+    N = max(len(rotations[k].h) for k in have)
+    knots = np.full((K, N + 1), np.inf)
+    omega = np.zeros((K, N, 3))
+    R_knots = np.broadcast_to(np.eye(3), (K, N + 1, 3, 3)).copy()
+    phi_m, dt, n_sub = np.zeros((K, 3)), np.zeros(K), np.zeros(K, dtype=int)
+    for k in have:
+        r = rotations[k]
+        n = len(r.h)
+        knots[k, :n + 1], omega[k, :n], R_knots[k, :n + 1] = r.knots, r.omega, r.R_knots
+        phi_m[k], dt[k], n_sub[k] = r.phi_m, r.dt, n
+    sel = np.flatnonzero(n_sub[m] > 0)
+    if not sel.size:
+        return C, c_dot
+    mm, ss = m[sel], s[sel]
+    tau = ss * dt[mm]
+    n = np.clip(np.sum(knots[mm] <= tau[:, None], axis=1) - 1, 0, n_sub[mm] - 1)  # searchsorted(right) − 1
+    w = omega[mm, n]
+    R_tau = R_knots[mm, n] @ so3.exp(w * (tau - knots[mm, n])[:, None])
+    Cs = so3.exp(-ss[:, None] * phi_m[mm]) @ R_tau
+    C[sel] = Cs
+    c_dot[sel] = dt[mm][:, None] * w - np.einsum("oji,oj->oi", Cs, phi_m[mm])
+    return C, c_dot
 
 
 def row_rotation(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calibration, b_g, b_a) -> RowRotation:

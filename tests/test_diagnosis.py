@@ -196,12 +196,29 @@ def test_recording_filter_is_the_square_root_filter(clean):
     sim, _ = clean  # the first 60 steps of both filters, with an effect held (the estimate must not change)
     model = model_for(sim.dataset, ["time_offset"])
     plain = SquareRootFilter(sim.dataset, model).run(max_steps=60)
-    rec = RecordingFilter(sim.dataset, model)
+    from rvio2_gtsam.filter import terms
+
+    class Checked(RecordingFilter):  # imu_rows's residual where the record is taken
+        full: list = []
+
+        def update(self, linearize):
+            super().update(linearize)
+            self.full.append(terms.imu_rows(self.state, self.model, self.pre, self.k_new)[0])
+
+    rec = Checked(sim.dataset, model)
     mine = rec.run(max_steps=60)
     assert mine.chi2 == pytest.approx(plain.chi2, rel=1e-12) and mine.dof == plain.dof and mine.dof > 0
     np.testing.assert_allclose(mine.p_G_I, plain.p_G_I, atol=1e-12)
     np.testing.assert_allclose(mine.effects["time_offset"], plain.effects["time_offset"], atol=1e-15)
     assert mine.skipped == plain.skipped and len(rec._lm) >= mine.skipped["chi2_gate"]
+    # the IMU record (residual without Jacobians, samples by sorted search) is imu_rows's residual at the
+    # updated state and the interval's mean measurements
+    assert len(rec._imu) == len(rec.full) > 50
+    np.testing.assert_allclose(np.array([x[1] for x in rec._imu]), np.array(rec.full), rtol=1e-12, atol=1e-12)
+    imu, t = sim.dataset.imu, sim.dataset.images.t_ns
+    for k, _, gyro, accel in rec._imu:
+        sel = (imu.t_ns >= t[k - 1]) & (imu.t_ns <= t[k])
+        np.testing.assert_allclose(np.r_[gyro, accel], np.r_[imu.gyro[sel].mean(0), imu.accel[sel].mean(0)], rtol=1e-14)
 
 
 def test_planar_motion_reproduces_the_degenerate_motions_of_tables_2_and_3():

@@ -88,3 +88,30 @@ def test_gyro_shaped_rows_leave_no_gyro_scale_error():
     base, refit = run_fits(sim.dataset, [model, model.with_effect("gyro_intrinsics")], workers=2)
     t = wald_test("gyro_intrinsics", model, refit, base=base)
     assert t.p_value > 1e-3, (t.statistic, t.estimate)
+
+
+def test_batched_row_corrections_are_each_intervals_own():
+    """row_motion.corrections (every row of a step in one pass, sub-steps padded) against
+    RowRotation.correction interval by interval: intervals of different sub-step counts, one without
+    gyro shape (None: identity), fractions at knots, 0 and 1 and beyond."""
+    from factors.row_motion import corrections
+
+    rng = np.random.default_rng(5)
+    rotations = [RowRotation(np.full(n, 0.05 / n), rng.normal(0.0, 2.0, (n, 3))) for n in (10, 11, 9)]
+    rotations.insert(2, None)
+    m = rng.integers(0, len(rotations), 60)
+    s = rng.uniform(-0.1, 1.1, 60)
+    s[:4] = [0.0, 1.0, 0.1, 0.5]  # 0.1 and 0.5: on knots of the 10-step interval
+    m[:4] = 0
+    C, c_dot = corrections(rotations, m, s)
+    for k, r in enumerate(rotations):
+        sel = m == k
+        if r is None:
+            np.testing.assert_array_equal(C[sel], np.broadcast_to(np.eye(3), (sel.sum(), 3, 3)))
+            np.testing.assert_array_equal(c_dot[sel], 0.0)
+            continue
+        Ck, ck = r.correction(s[sel])
+        np.testing.assert_allclose(C[sel], Ck, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(c_dot[sel], ck, rtol=0, atol=1e-14)
+    C0, c0 = corrections([None, None], np.array([0, 1]), np.array([0.2, 0.4]))
+    np.testing.assert_array_equal(C0, np.broadcast_to(np.eye(3), (2, 3, 3)))

@@ -251,15 +251,14 @@ class RecordingFilter(SquareRootFilter):
     def update(self, linearize) -> None:
         super().update(linearize)
         try:
-            r_I, _ = terms.imu_rows(self.state, self.model, self.pre, self.k_new)
+            r_I = terms.imu_residual_whitened(self.state, self.model, self.pre, self.k_new)
         except ValueError:
             return
         k = self.k_new
         imu = self.ds.imu
         t0, t1 = self.ds.images.t_ns[k - 1], self.ds.images.t_ns[k]
-        sel = (imu.t_ns >= t0) & (imu.t_ns <= t1)
-        if not sel.any():
-            sel = np.argmin(np.abs(imu.t_ns - t1))
+        lo, hi = np.searchsorted(imu.t_ns, t0, side="left"), np.searchsorted(imu.t_ns, t1, side="right")
+        sel = slice(lo, hi) if hi > lo else np.argmin(np.abs(imu.t_ns - t1))  # the samples in [t0, t1]
         self._imu.append((k, np.asarray(r_I, dtype=float), np.atleast_2d(imu.gyro[sel]).mean(0),
                           np.atleast_2d(imu.accel[sel]).mean(0)))
 

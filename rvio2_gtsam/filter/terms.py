@@ -59,6 +59,17 @@ def imu_rows(state: FilterState, model: Model, pre, k: int):
     return rw, state.scatter(15, blocks)
 
 
+def imu_residual_whitened(state: FilterState, model: Model, pre, k: int) -> np.ndarray:
+    """The whitened IMU residual of :func:`imu_rows` alone (no Jacobians: the diagnosis's record)."""
+    x = state.values
+    names = model.effects_of(IMU_EFFECTS)
+    r, _ = imu_residual(pre, x[("g",)], x[("v", k - 1)], x[("b_g", k - 1)], x[("b_a", k - 1)], x[("R_rel", k)],
+                        x[("p_rel", k)], x[("v", k)], x[("b_g", k)], x[("b_a", k)],
+                        effect_values={n: x[("effect", n)] for n in names}, jacobians=False)
+    rw, _ = whiten(r, {}, pre.cov)
+    return rw
+
+
 def row_rotation_step(state: FilterState, model: Model, dataset, k: int):
     """The gyroscope's rotation inside image interval k−1 → k (``factors.row_motion``) at the
     current estimates, for the rolling-shutter row poses; None when the model has no rolling shutter."""
