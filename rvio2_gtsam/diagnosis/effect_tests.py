@@ -117,8 +117,8 @@ import math
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
@@ -296,7 +296,7 @@ _shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside
 @contextmanager
 def shared_pool(workers: int | None = None):
     """One pool of worker processes for every ``run_fits`` inside the block (the diagnosis: the effect
-    tests, then the drift test), started at once and warmed up (``_warm_up``) while the caller does
+    tests, then the drift test; and the report's residual figures, ``shared_executor``), started at once and warmed up (``_warm_up``) while the caller does
     other work (reading the data, measuring the noise): the workers' start, about 2.5 s, is paid once
     and off the critical path. Without it each ``run_fits`` starts its own pool."""
     global _shared
@@ -384,24 +384,20 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
     with nullcontext(_shared[1]) if shared else _pool(workers) as pool:
         # submitted a worker's worth at a time, so that a speculative fit can go ahead of the queue
         queue = deque(range(len(models)))
+        ahead: deque = deque()  # (key, model) of the speculative fits not started yet
+        proposed: set = set()
         running: dict = {}  # future -> ("fit", i) | ("speculative", key)
         refit_opts = opts
         base_pending = base_first
-
-        def submit_next() -> None:
-            if speculation is not None and spec_queue:
-                key = spec_queue.popleft()
-                running[pool.submit(_job, (dataset, spec_models.pop(key), window, init, opts))] = ("speculative", key)
-            elif queue:
-                i = queue.popleft()
-                running[pool.submit(_job, (dataset, models[i], window, init, opts if i == 0 else refit_opts))] = ("fit", i)
-
-        spec_queue: deque = deque()
-        spec_models: dict = {}
-        proposed: set = set()
-        for _ in range(workers):
-            submit_next()
-        while running:
+        while queue or ahead or running:
+            while len(running) < workers and (queue or ahead):
+                if ahead:
+                    key, m = ahead.popleft()
+                    running[pool.submit(_job, (dataset, m, window, init, opts))] = ("speculative", key)
+                else:
+                    i = queue.popleft()
+                    running[pool.submit(_job, (dataset, models[i], window, init,
+                                               opts if i == 0 else refit_opts))] = ("fit", i)
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for f in done:
                 kind, which = running.pop(f)
@@ -413,14 +409,10 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
                 if base_pending and which == 0:
                     base_pending = False
                     refit_opts = after_base(results[0], len(models) - len(queue) - 1)
-                if speculation is not None:
-                    for key, m in speculation.propose(list(results)).items():
-                        if key not in proposed:
-                            proposed.add(key)
-                            spec_queue.append(key)
-                            spec_models[key] = m
-            while len(running) < workers and (queue or spec_queue):
-                submit_next()
+                for key, m in (speculation.propose(list(results)) if speculation is not None else {}).items():
+                    if key not in proposed:
+                        proposed.add(key)
+                        ahead.append((key, m))
     bar.close()
     return results
 
@@ -695,19 +687,22 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     t0 = time.perf_counter()
     names, skipped = candidate_effects(model)
     models = [model.with_effect(n) for n in names]
+    given = base
+    spec = {}  # run_fits's speculation, its results list read as (base, {effect: refit})
+    if speculation is not None:
+        def propose(res):
+            b, rest = (res[0], res[1:]) if given is None else (given, res)
+            return speculation.propose(b, dict(zip(names, rest)))
+
+        spec = {"speculation": Speculation(propose, speculation.results)}
     if base is None:
-        spec = None if speculation is None else Speculation(
-            lambda res: speculation.propose(res[0], dict(zip(names, res[1:]))), speculation.results)
         fits = run_fits(dataset, [model] + models, window, init, workers, options, progress, base_first=True,
-                        say=_say if progress else None, **({} if spec is None else {"speculation": spec}))
+                        say=_say if progress else None, **spec)
         base, fits = fits[0], fits[1:]
     else:
-        given = base
-        spec = None if speculation is None else Speculation(
-            lambda res: speculation.propose(given, dict(zip(names, res))), speculation.results)
         ref = base.chi2_by_step()
         fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress,
-                        **({} if spec is None else {"speculation": spec}))
+                        **spec)
     if isinstance(base, str):
         raise ValueError(f"{dataset.root}: the base fit failed: {base}")
     refits, tests = {}, []

@@ -950,7 +950,7 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
         if d.after is not None:
             fits[f"after (+{d.after_name})"] = d.after
         figs = {}
-        parts = []  # residual figures rendered on the diagnosis's worker processes meanwhile
+        residual, parts = {}, []  # parts: the residual figures rendered on the diagnosis's workers meanwhile
         pool = shared_executor()
         if camera is not None:  # camera-less: IMU + position
             row = dict(fits)
@@ -960,7 +960,7 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
             if pool is not None:
                 parts = [pool.submit(residual_figures, fits, camera, tmp, row_fits=row, only=g) for g in RESIDUAL_PARTS]
             else:
-                parts = [_done(residual_figures(fits, camera, tmp, row_fits=row))]
+                residual = residual_figures(fits, camera, tmp, row_fits=row)
         if d.candidates.tests:
             effect_figure(d, tmp / "effect_tests.png")
             refit_figure(d, tmp / "refits.png")
@@ -972,7 +972,6 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
             from .drift import drift_figure
 
             figs["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), tmp / "drift.png")
-        residual = {}
         for f in parts:
             residual.update(f.result())
         figs.update((n, residual[n]) for n in RESIDUAL_FIGURES if n in residual)  # the order of one process
@@ -991,15 +990,6 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
 # the residual figures in two parts of about equal cost, for two worker processes
 RESIDUAL_PARTS = (("residual_field", "residual_vs_row", "residual_vs_radius"),
                   ("residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
-
-
-def _done(value):
-    """``value`` as a finished future (the residual figures rendered in this process)."""
-    from concurrent.futures import Future
-
-    f = Future()
-    f.set_result(value)
-    return f
 
 
 def summary_lines(js: dict) -> list[str]:
