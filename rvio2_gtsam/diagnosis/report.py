@@ -695,7 +695,8 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
                   "as the best random walk (orange)" + (", truth dashed" if read_variations(d.dataset_root) else "")
                   + "; the title gives the walk's predictive gain (constant minus walk −2 log-likelihood of the "
                   "innovations) against its threshold. A constant effect's walk wanders inside the constant's band; "
-                  "a drifting one leaves it (docs/effects.md)."),
+                  "a drifting one leaves it (docs/effects.md). An inconclusive test (the constant fit outside the "
+                  "consistency band) has no walk: its gain could not be read."),
         "residual_field": (f"Where in the image is the camera residual systematic? The mean residual ẑ − z per image "
                            f"cell (16 × 10; cells with fewer than 5 observations left out) for {fits}; arrows on one "
                            "scale, colour = the mean vector's length [px] (colour bar). A rotation-like field: "
