@@ -19,7 +19,7 @@ def test_one_pool_serves_every_run_fits_in_the_block_and_gives_the_same_fits(mon
     alone = effect_tests.run_fits(ds, models, workers=2)  # a pool of its own
     started = []
     real = effect_tests._pool
-    monkeypatch.setattr(effect_tests, "_pool", lambda workers: started.append(workers) or real(workers))
+    monkeypatch.setattr(effect_tests, "_pool", lambda workers, **kw: started.append(workers) or real(workers, **kw))
     with effect_tests.shared_pool(2):
         assert started == [2] and effect_tests._shared is not None
         pool = effect_tests._shared[1]
@@ -48,7 +48,7 @@ def test_an_error_in_the_block_ends_the_workers():
 
 
 def test_one_worker_needs_no_pool(monkeypatch):
-    monkeypatch.setattr(effect_tests, "_pool", lambda workers: pytest.fail("a pool for one worker"))
+    monkeypatch.setattr(effect_tests, "_pool", lambda workers, **kw: pytest.fail("a pool for one worker"))
     with effect_tests.shared_pool(1):
         assert effect_tests._shared is None
 

@@ -282,12 +282,21 @@ def _warm_up() -> None:
     triangulation_kernel.load()
 
 
-def _pool(workers: int):
+def _warm_up_with_figures() -> None:
+    """:func:`_warm_up` and matplotlib's import (about 1 s), for a pool that also renders the
+    report's figures (``shared_pool``)."""
+    from .figures import pyplot
+
+    _warm_up()
+    pyplot()
+
+
+def _pool(workers: int, figures: bool = False):
     # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
     # factors/_threads.py) is inherited.
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_warm_up)
+                               initializer=_warm_up_with_figures if figures else _warm_up)
 
 
 _shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside shared_pool()
@@ -304,7 +313,7 @@ def shared_pool(workers: int | None = None):
     if workers == 1 or _shared is not None:
         yield
         return
-    pool = _pool(workers)
+    pool = _pool(workers, figures=True)
     for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
         pool.submit(time.sleep, 0.05)
     _shared = (workers, pool)
