@@ -94,6 +94,13 @@ def _series(fit: FitRecord, name: str, t0_ns: int) -> dict:
 MAX_SPECULATED = 2  # effects whose walks walk_speculation starts before the verdict is known
 
 
+def conclusive(fit_c: FitRecord, band: tuple[float, float] | None = None) -> tuple[bool, float]:
+    """Whether a drift test on the constant fit ``fit_c`` can conclude (its ungated χ²/dof not above
+    the band: ``band``, default effect_tests.consistency_band of its dof), and the band's upper bound."""
+    hi = (band or consistency_band(max(int(fit_c.chi2_ungated[1]), 1)))[1]
+    return bool(fit_c.chi2_per_dof_ungated <= hi), float(hi)
+
+
 def walk_speculation(model: Model) -> Speculation:
     """The walk refits of :func:`drift_tests`, started while the effect tests still run
     (effect_tests.Speculation), keyed ``(effect, "held"|"added", density)`` as drift_tests looks
@@ -108,12 +115,12 @@ def walk_speculation(model: Model) -> Speculation:
     def propose(base, refits: dict) -> dict:
         if not isinstance(base, FitRecord):
             return {}
-        high = consistency_band(base.chi2_ungated[1])[1]
-        if base.chi2_per_dof_ungated <= high:  # held effects: conclusive (drift_tests fits walks) only then
+        band = consistency_band(base.chi2_ungated[1])  # the diagnosis's band (Candidates.band)
+        if conclusive(base, band)[0]:  # held effects: drift_tests fits their walks only then
             return {(n, "held", q): model.with_walk(n, q)
                     for n in model.effects if n not in model.walks for q in test_densities(base, n)}
         inside = sorted((f.chi2_per_dof_ungated, n) for n, f in refits.items()
-                        if isinstance(f, FitRecord) and f.chi2_per_dof_ungated <= high and not diverged(base, f))
+                        if isinstance(f, FitRecord) and conclusive(f, band)[0] and not diverged(base, f))
         for _, n in inside:
             if n not in added and len(added) < MAX_SPECULATED:
                 added.append(n)
@@ -130,27 +137,20 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
     ungated χ²/dof (effect_tests.consistency_band; default from each constant fit's dof).
     ``precomputed``: walk refits already done, ``{(effect, held, density): fit}``
     (:func:`walk_speculation`): those are not fitted again."""
-    plans = []
-    for name, held, model, fit_c in items:
-        hi = (band or consistency_band(max(int(fit_c.chi2_ungated[1]), 1)))[1]
-        # a constant fit outside the band: inconclusive whatever a walk gains, so no walk is fitted
-        conclusive = bool(fit_c.chi2_per_dof_ungated <= hi)
-        plans.append((name, held, model, fit_c, test_densities(fit_c, name), hi, conclusive))
-    keys = [(name, held, q) for name, held, _, _, qs, _, ok in plans if ok for q in qs]
-    models = [model.with_walk(name, q) for name, _, model, _, qs, _, ok in plans if ok for q in qs]
-    pre = precomputed or {}
-    todo = [i for i, k in enumerate(keys) if k not in pre]
+    # a constant fit outside the band: inconclusive whatever a walk gains, so no walk is fitted
+    plans = [(name, held, model, fit_c, test_densities(fit_c, name), *conclusive(fit_c, band))
+             for name, held, model, fit_c in items]
+    fits = dict(precomputed or {})  # (effect, held, density) -> walk fit
+    todo = {(name, held, q): model.with_walk(name, q)
+            for name, held, model, _, qs, ok, _ in plans if ok for q in qs if (name, held, q) not in fits}
     # looked up at call time (not bound at import): tests replace effect_tests.run_fits with fakes
-    fitted = effect_tests.run_fits(dataset, [models[i] for i in todo], window, init, workers, options,
-                                   progress=progress) if todo else []
-    fits = [pre.get(k) for k in keys]
-    for i, f in zip(todo, fitted):
-        fits[i] = f
-    out, i = [], 0
+    if todo:
+        fits.update(zip(todo, effect_tests.run_fits(dataset, list(todo.values()), window, init, workers, options,
+                                                    progress=progress)))
+    out = []
     t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
-    for name, held, model, fit_c, qs, hi, conclusive in plans:
-        walks = fits[i:i + len(qs)] if conclusive else [None] * len(qs)
-        i += len(qs) if conclusive else 0
+    for name, held, model, fit_c, qs, is_conclusive, hi in plans:
+        walks = [fits.get((name, held, q)) if is_conclusive else None for q in qs]
         gains = []
         for w in walks:
             if isinstance(w, FitRecord):
@@ -161,10 +161,10 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
         c = drift_threshold(len(qs))
         finite = [g for g in gains if np.isfinite(g)]
         best = int(np.nanargmax(gains)) if finite else None
-        drifting = bool(conclusive and best is not None and gains[best] > c)
+        drifting = bool(is_conclusive and best is not None and gains[best] > c)
         t = DriftTest(name, held, qs, gains, c, drifting, qs[best] if drifting else None,
                       constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated,
-                      conclusive=conclusive, band_high=float(hi))
+                      conclusive=is_conclusive, band_high=hi)
         if best is not None:
             t.walk = _series(walks[best], name, t0)
             t.walk_chi2_per_dof = walks[best].chi2_per_dof_ungated

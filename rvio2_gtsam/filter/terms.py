@@ -44,13 +44,19 @@ def append_prediction(state: FilterState, pre, k: int) -> None:
     state.add(("b_a", k), state.values[("b_a", k - 1)])
 
 
-def imu_rows(state: FilterState, model: Model, pre, k: int):
-    """Whitened IMU term (R-VIO2 eq. 20–21): ``(r, J)`` over the state's columns."""
+def _imu_term(state: FilterState, model: Model, pre, k: int, jacobians: bool = True):
+    """``factors.imu_term.imu_residual`` of interval k−1 → k at the state's values, and the IMU effects."""
     x = state.values
     names = model.effects_of(IMU_EFFECTS)
     r, J = imu_residual(pre, x[("g",)], x[("v", k - 1)], x[("b_g", k - 1)], x[("b_a", k - 1)], x[("R_rel", k)],
                         x[("p_rel", k)], x[("v", k)], x[("b_g", k)], x[("b_a", k)],
-                        effect_values={n: x[("effect", n)] for n in names})
+                        effect_values={n: x[("effect", n)] for n in names}, jacobians=jacobians)
+    return r, J, names
+
+
+def imu_rows(state: FilterState, model: Model, pre, k: int):
+    """Whitened IMU term (R-VIO2 eq. 20–21): ``(r, J)`` over the state's columns."""
+    r, J, names = _imu_term(state, model, pre, k)
     rw, Jw = whiten(r, J, pre.cov)
     blocks = {("g",): Jw["g"], ("v", k - 1): Jw["v0"], ("b_g", k - 1): Jw["b_g0"], ("b_a", k - 1): Jw["b_a0"],
               ("R_rel", k): Jw["R_rel"], ("p_rel", k): Jw["p_rel"], ("v", k): Jw["v1"], ("b_g", k): Jw["b_g1"],
@@ -61,13 +67,8 @@ def imu_rows(state: FilterState, model: Model, pre, k: int):
 
 def imu_residual_whitened(state: FilterState, model: Model, pre, k: int) -> np.ndarray:
     """The whitened IMU residual of :func:`imu_rows` alone (no Jacobians: the diagnosis's record)."""
-    x = state.values
-    names = model.effects_of(IMU_EFFECTS)
-    r, _ = imu_residual(pre, x[("g",)], x[("v", k - 1)], x[("b_g", k - 1)], x[("b_a", k - 1)], x[("R_rel", k)],
-                        x[("p_rel", k)], x[("v", k)], x[("b_g", k)], x[("b_a", k)],
-                        effect_values={n: x[("effect", n)] for n in names}, jacobians=False)
-    rw, _ = whiten(r, {}, pre.cov)
-    return rw
+    r, _, _ = _imu_term(state, model, pre, k, jacobians=False)
+    return whiten(r, {}, pre.cov)[0]
 
 
 def row_rotation_step(state: FilterState, model: Model, dataset, k: int):
