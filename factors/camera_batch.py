@@ -27,7 +27,14 @@ from . import camera_model, row_motion, so3
 from .calibration import Calibration
 from .camera_term import MIN_PARALLAX_DEG, bearing, bearing_jacobian
 from .effects import get_effect
-from . import triangulation_kernel
+from . import nullspace_kernel, triangulation_kernel
+
+def load_kernels() -> None:
+    """Load the compiled kernels of the camera step (numba's on-disk cache) before the first step
+    that needs them: triangulation_kernel (λ) and nullspace_kernel (its elimination)."""
+    triangulation_kernel.load()
+    nullspace_kernel.load()
+
 
 RETRY = "retry"  # triangulate(trim=...): a trimmed track the kernel left for its caller to triangulate again
 
@@ -292,10 +299,15 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     return out
 
 
-def project_out(J_lam: np.ndarray, Z: np.ndarray) -> np.ndarray:
+def project_out(J_lam: np.ndarray, Z: np.ndarray, kernel: bool | None = None) -> np.ndarray:
     """``Q2ᵀ Z`` per landmark with ``J_lam = [Q1 Q2] [R_λ; 0]`` (eq. 34–37): three Householder
     reflections (LAPACK ``dlarfg``'s convention, as ``np.linalg.qr``) applied to ``Z`` (L,R,c);
-    returns (L, R−3, c). Rows that are zero in ``J_lam`` and ``Z`` (padding) stay zero."""
+    returns (L, R−3, c). Rows that are zero in ``J_lam`` and ``Z`` (padding) stay zero. ``kernel``:
+    the compiled loop (factors/nullspace_kernel.py; default: when numba is there), else numpy."""
+    if kernel is None:
+        kernel = nullspace_kernel.available()
+    if kernel:
+        return nullspace_kernel.project_out(J_lam, Z)
     A = np.array(J_lam, dtype=float)
     Z = np.array(Z, dtype=float)
     for j in range(A.shape[2]):

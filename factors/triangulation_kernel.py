@@ -15,19 +15,12 @@ observation, ``LandmarkBatchGeometry``), projected and whitened: ``r = (π(h_o) 
 """
 from __future__ import annotations
 
-import os
 import types
 
 import numpy as np
 
 from . import camera_model
-
-try:  # numba is optional: pip install "rvio2-gtsam[fast]"
-    if os.environ.get("RVIO2_NO_KERNEL"):
-        raise ImportError("RVIO2_NO_KERNEL is set")
-    import numba
-except ImportError:  # pragma: no cover - the fallback is tested by setting RVIO2_NO_KERNEL
-    numba = None
+from ._numba import available, jit as _jit, numba  # noqa: F401  (available: this module's API)
 
 # codes of gauss_newton (the reasons camera_batch.triangulate writes for them)
 OK, REJECTED_AT_START, NOT_CONVERGED, NON_POSITIVE_DEPTH, REJECTED_AFTER = 0, 1, 2, 3, 4
@@ -35,16 +28,6 @@ OK, REJECTED_AT_START, NOT_CONVERGED, NON_POSITIVE_DEPTH, REJECTED_AFTER = 0, 1,
 # triangulates its kept observations again outside the kernel (from the returned λ; NaN: the midpoint),
 # where the reasons are worded
 RETRY = 5
-
-
-def available() -> bool:
-    """Whether the compiled kernel can be used (numba importable)."""
-    return numba is not None
-
-
-def _jit(f):
-    """Compiled (numba, cached on disk next to the source) when numba is there, else ``f`` itself."""
-    return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
 
 
 _radtan = _jit(camera_model._radtan)

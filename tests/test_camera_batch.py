@@ -112,22 +112,32 @@ def test_compiled_refinement_equals_the_numpy_loop(case):
     assert seen["worst"] < TOL, seen
 
 
-def test_project_out_is_lapacks_householder():
-    """The batched nullspace projection (three reflections, zero-padded rows) against np.linalg.qr's Q₂."""
+@pytest.mark.parametrize("kernel", [False, True], ids=["numpy", "compiled"])
+def test_project_out_is_lapacks_householder(kernel):
+    """The batched nullspace projection (three reflections, zero-padded rows) against np.linalg.qr's Q₂,
+    in numpy and compiled (factors/nullspace_kernel.py); one landmark's first λ column is already
+    reduced (the reflection is the identity, τ = 0)."""
+    from factors import nullspace_kernel
+
+    if kernel and not nullspace_kernel.available():
+        pytest.skip("numba is not installed: only the numpy loop runs")
     rng = np.random.default_rng(0)
-    lengths = [2, 5, 9, 15]
+    lengths = [2, 5, 9, 15, 6]
     R = 2 * max(lengths)
     J_lam = np.zeros((len(lengths), R, 3))
     Z = np.zeros((len(lengths), R, 7))
     for l, m in enumerate(lengths):
         J_lam[l, :2 * m] = rng.normal(size=(2 * m, 3))
         Z[l, :2 * m] = rng.normal(size=(2 * m, 7))
-    out = camera_batch.project_out(J_lam, Z)
+    J_lam[4, 1:, 0] = 0.0
+    out = camera_batch.project_out(J_lam, Z, kernel=kernel)
     for l, m in enumerate(lengths):
         r2, J2 = project_out_landmark(Z[l, :2 * m, 0], J_lam[l, :2 * m], Z[l, :2 * m, 1:])
         assert np.max(np.abs(out[l, :2 * m - 3, 0] - r2)) < 1e-12
         assert np.max(np.abs(out[l, :2 * m - 3, 1:] - J2)) < 1e-12
         assert np.all(out[l, 2 * m - 3:] == 0)  # padding stays zero
+    if kernel:  # the same arithmetic as numpy's, to round-off
+        assert np.max(np.abs(out - camera_batch.project_out(J_lam, Z, kernel=False))) < 1e-13
 
 
 def _per_landmark_linearizer(self, tracks):
@@ -241,8 +251,8 @@ def test_batch_refuses_a_track_outside_the_window():
 
 
 def test_the_kernel_is_loaded_when_the_filter_is_built_not_in_its_first_step(monkeypatch):
-    """ms_per_step is a step's cost: the compiled refinement (0.5 s from numba's cache, ~30 s to
-    compile on a new machine) is loaded by the camera part's constructor."""
+    """ms_per_step is a step's cost: the compiled kernels (0.5 s from numba's cache, ~30 s to
+    compile on a new machine) are loaded by the camera part's constructor."""
     from factors import triangulation_kernel
 
     if not triangulation_kernel.available():
@@ -251,6 +261,10 @@ def test_the_kernel_is_loaded_when_the_filter_is_built_not_in_its_first_step(mon
     monkeypatch.setattr(triangulation_kernel, "_loaded", False)
     original = triangulation_kernel._gauss_newton
     monkeypatch.setattr(triangulation_kernel, "_gauss_newton", lambda *a: calls.append(a[0].shape) or original(*a))
+    from factors import nullspace_kernel
+
+    projected = nullspace_kernel._project_out
+    monkeypatch.setattr(nullspace_kernel, "_project_out", lambda *a: calls.append(a[0].shape) or projected(*a))
     ds = simulated(duration=3.0, seed=1, features=60).dataset
     SquareRootFilter(ds, model_for(ds), init="groundtruth")
-    assert triangulation_kernel._loaded and calls == [(0, 0, 3, 3)]  # one empty call, before any step
+    assert triangulation_kernel._loaded and calls == [(0, 0, 3, 3), (0, 3, 3)]  # empty calls, before any step

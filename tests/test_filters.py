@@ -233,3 +233,34 @@ def test_the_adaptive_iterations_stop_once_a_step_is_small_and_the_estimate_stay
     assert 0 < z.max() < 0.05, z.max()
     fixed = cls(ds, model, init="groundtruth", iterations=2, relinearize_above=None).run()
     assert fixed.extra["converged_early"] == 0
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_folding_rows_into_the_triangular_factor_equals_the_qr_of_the_stack(dtype):
+    """srf.fold_in (LAPACK tpqrt: upper-triangular R on top of new rows) against srf.triangularize
+    (geqrf of the whole stack) on the shapes the filter meets: R square (the update), R with fewer
+    rows than columns (eq. 38's new blocks, the IMU fold-in), more new rows than columns, no new
+    rows. The factors agree up to the signs of their rows, and so do δx = R⁻¹c and (RᵀR)⁻¹."""
+    from rvio2_gtsam.filter.srf import fold_in, triangularize
+
+    rng = np.random.default_rng(3)
+    tol = 1e-10 if dtype == np.float64 else 2e-3
+    for r, n, m in [(30, 30, 12), (25, 30, 15), (30, 30, 70), (30, 30, 0), (20, 30, 4)]:
+        R = np.triu(rng.normal(size=(r, n))).astype(dtype) + np.eye(r, n, dtype=dtype) * 3
+        c, J, e = (rng.normal(size=s).astype(dtype) for s in [(r,), (m, n), (m,)])
+        R1, c1 = fold_in(R, c, J, e)
+        assert R1.shape == (n, n) and c1.shape == (n,) and R1.dtype == dtype
+        assert np.all(np.tril(R1, -1) == 0)
+        A = np.vstack([np.hstack([R]), J])
+        R2, c2 = triangularize(A, np.concatenate([c, e]))
+        s1 = np.where(np.diag(R1) < 0, -1.0, 1.0)
+        s2 = np.where(np.diag(R2) < 0, -1.0, 1.0)
+        scale = np.abs(R2).max()
+        assert np.abs(s1[:, None] * R1 - s2[:, None] * R2).max() < tol * scale, (r, n, m)
+        assert np.abs(s1 * c1 - s2 * c2).max() < tol * max(1.0, np.abs(c2).max()), (r, n, m)
+        if m + r >= n:  # full rank: the solution and the covariance
+            d1 = np.linalg.solve(R1.astype(float), c1.astype(float))
+            d2 = np.linalg.solve(R2.astype(float), c2.astype(float))
+            assert np.abs(d1 - d2).max() < tol * 10 * max(1.0, np.abs(d2).max())
+    with pytest.raises(ValueError):
+        fold_in(np.eye(3), np.zeros(3), np.ones((2, 4)), np.zeros(2))  # columns do not match

@@ -273,13 +273,13 @@ def _job(args):
 
 
 def _warm_up() -> None:
-    """A worker's start: import the filter and load the compiled kernel (about 2.5 s a process),
+    """A worker's start: import the filter and load the compiled kernels (about 2.5 s a process),
     so that its first fit does not pay them."""
-    from factors import triangulation_kernel
+    from factors import camera_batch
 
     from ..filter.srf import SquareRootFilter  # noqa: F401  (the import is the point)
 
-    triangulation_kernel.load()
+    camera_batch.load_kernels()
 
 
 def _warm_up_with_figures() -> None:

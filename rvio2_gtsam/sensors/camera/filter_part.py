@@ -76,10 +76,10 @@ class CameraFilterPart:
         self.schedule, self.rays = _schedule_and_rays(ds, filt.window, rolling_shutter_delay(filt.model),
                                                       None if held_intrinsics else filt.model.nominal.camera)
         self.keeps_window = len(ds.tracks) > 0  # its terms reach the window's older relative poses
-        if self.keeps_window:  # the compiled λ refinement, loaded before the first step (not timed in it)
-            from factors import triangulation_kernel
+        if self.keeps_window:  # the compiled kernels, loaded before the first step (not timed in it)
+            from factors import camera_batch
 
-            triangulation_kernel.load()
+            camera_batch.load_kernels()
         self.max_features = filt.max_features
         self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.skipped = {k: 0 for k in SKIP_REASONS}

@@ -1,0 +1,23 @@
+"""numba, when it is there and not switched off (``RVIO2_NO_KERNEL=1``): the compiled kernels of the
+camera step (factors/triangulation_kernel.py, factors/nullspace_kernel.py) and their numpy fallbacks
+(issue 15, item 4: a compiled kernel only where numpy cannot get there, with the fallback tested)."""
+from __future__ import annotations
+
+import os
+
+try:  # numba is optional: pip install "rvio2-gtsam[fast]"
+    if os.environ.get("RVIO2_NO_KERNEL"):
+        raise ImportError("RVIO2_NO_KERNEL is set")
+    import numba
+except ImportError:  # pragma: no cover - the fallback is tested by setting RVIO2_NO_KERNEL
+    numba = None
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba importable)."""
+    return numba is not None
+
+
+def jit(f):
+    """Compiled (numba, cached on disk next to the source) when numba is there, else ``f`` itself."""
+    return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
