@@ -19,5 +19,7 @@ def available() -> bool:
 
 
 def jit(f):
-    """Compiled (numba, cached on disk next to the source) when numba is there, else ``f`` itself."""
-    return numba.njit(cache=True, nogil=True)(f) if numba is not None else f
+    """Compiled (numba, cached on disk next to the source) when numba is there, else ``f`` itself.
+    Division by zero gives inf/nan as in numpy (``error_model="numpy"``), not Python's exception:
+    the kernels test for finite values where numpy's code does."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(f) if numba is not None else f

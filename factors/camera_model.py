@@ -217,10 +217,12 @@ def project(cam: CameraIntrinsics, p_C) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- inverse
-def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100) -> np.ndarray:
+def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100, kernel: bool | None = None) -> np.ndarray:
     """Normalized ``x_n`` (N,2) of raw pixels (N,2), Gauss-Newton on distort (CONVENTIONS §3)."""
     # Iterates until |distort(x_n) − x_d| ≤ tol (normalized units), then one polishing step.
     # NaN where it does not converge, i.e. where the pixel has no preimage (past the fold).
+    # ``kernel``: the same iteration point by point, compiled (factors/triangulation_kernel.py;
+    # default: when numba is there; a filter holding intrinsic effects undistorts every step).
     q, shape = _as_points(uv, 2)
     model = canonical_distortion_model(cam.distortion_model)
     xd = (q - np.array([cam.cu, cam.cv])) / np.array([cam.fu, cam.fv])
@@ -230,6 +232,14 @@ def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(rd > 1e-8, np.tan(np.minimum(rd, 1.4)) / rd, 1.0)
         x = xd * scale[:, None]
+    if kernel is None or kernel:
+        from . import triangulation_kernel
+
+        if kernel is None:
+            kernel = triangulation_kernel.available()
+        if kernel:
+            out = triangulation_kernel.undistort_points(xd, x, cam.dist, model == EQUIDISTANT, tol, max_iter)
+            return out.reshape(shape + (2,))
 
     def residual(xx, target):
         with np.errstate(over="ignore", invalid="ignore"):  # rejected trial steps may overflow

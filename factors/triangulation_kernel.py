@@ -300,3 +300,87 @@ def gauss_newton(C_o, b_o, uv, n_obs, lam0, todo, camera, sigma: float, max_iter
                          np.ascontiguousarray(lam0, dtype=float), np.asarray(todo, dtype=np.bool_), intr,
                          np.asarray(camera.dist, dtype=float).reshape(4), bool(equi), float(sigma), int(max_iterations),
                          d, p_CaCo, R_CaCo, float(trim_gate), int(min_obs), float(min_parallax_deg))
+
+
+# --------------------------------------------------------------------------- the first rays
+@_jit
+def _distort_points(dist, equi, x):
+    """x_d (n,2) and ∂x_d/∂x_n (n,2,2) of normalized points (camera_model's distortion, compiled)."""
+    if equi:
+        xd, Jx, _ = _equidistant(dist, x, True)
+    else:
+        xd, Jx, _ = _radtan(dist, x, True)
+    return xd, Jx
+
+
+@_jit
+def _newton_steps(dist, equi, x, e):
+    """camera_model.undistort's Newton steps (its fixed-point step where the Jacobian is singular)."""
+    _, J = _distort_points(dist, equi, x)
+    n = x.shape[0]
+    step = np.empty((n, 2))
+    for i in range(n):
+        det = J[i, 0, 0] * J[i, 1, 1] - J[i, 0, 1] * J[i, 1, 0]
+        s0 = (J[i, 1, 1] * e[i, 0] - J[i, 0, 1] * e[i, 1]) / det
+        s1 = (-J[i, 1, 0] * e[i, 0] + J[i, 0, 0] * e[i, 1]) / det
+        if np.isfinite(s0) and np.isfinite(s1):
+            step[i, 0], step[i, 1] = s0, s1
+        else:
+            step[i, 0], step[i, 1] = e[i, 0], e[i, 1]
+    return step
+
+
+@_jit
+def _residuals(dist, equi, x, target):
+    xd, _ = _distort_points(dist, equi, x)
+    e = target - xd
+    return e, np.hypot(e[:, 0], e[:, 1])
+
+
+@_jit
+def _undistort(xd, x, dist, equi, tol, max_iter):
+    """camera_model.undistort's Gauss–Newton with backtracking, compiled: the same steps and tests,
+    all points in lockstep (one distortion call per trial over the points still iterating)."""
+    x = x.copy()
+    e, err = _residuals(dist, equi, x, xd)
+    active = np.isfinite(err) & (err > tol)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        xa, ea, erra, ta = x[idx], e[idx], err[idx], xd[idx]
+        step = _newton_steps(dist, equi, xa, ea)
+        t = np.ones(idx.size)
+        worse = np.ones(idx.size, dtype=np.bool_)
+        x_new, en, errn = xa.copy(), ea.copy(), erra.copy()
+        for _ in range(40):  # halve the step where the residual would grow
+            x_new = xa + t.reshape(-1, 1) * step
+            en, errn = _residuals(dist, equi, x_new, ta)
+            worse = ~(errn <= erra)
+            if not worse.any():
+                break
+            t[worse] *= 0.5
+        for j in range(idx.size):
+            i = idx[j]
+            if worse[j]:
+                active[i] = False  # stalled: no decrease possible
+            else:
+                x[i], e[i], err[i] = x_new[j], en[j], errn[j]
+                active[i] = err[i] > tol
+    idx = np.flatnonzero(err <= tol)  # one polishing Newton step on the converged points
+    if idx.size:
+        x_new = x[idx] + _newton_steps(dist, equi, x[idx], e[idx])
+        _, errn = _residuals(dist, equi, x_new, xd[idx])
+        for j in range(idx.size):
+            if errn[j] < err[idx[j]]:
+                x[idx[j]], err[idx[j]] = x_new[j], errn[j]
+    for i in range(x.shape[0]):
+        if not (err[i] <= tol):
+            x[i, 0], x[i, 1] = np.nan, np.nan
+    return x
+
+
+def undistort_points(xd: np.ndarray, x0: np.ndarray, dist, equidistant: bool, tol: float, max_iter: int) -> np.ndarray:
+    """camera_model.undistort's iteration from ``x0`` on the distorted normalized points ``xd`` (N,2), compiled."""
+    return _undistort(np.ascontiguousarray(xd, dtype=float), np.ascontiguousarray(x0, dtype=float),
+                      np.asarray(dist, dtype=float).reshape(4), bool(equidistant), float(tol), int(max_iter))

@@ -142,6 +142,26 @@ def test_undistort_inverts_distort(name):
     assert np.max(np.abs(uv_back - uv)) <= 1e-9
 
 
+@pytest.mark.parametrize("name", list(CAMS))
+def test_the_compiled_undistortion_is_the_numpy_one(name):
+    """camera_model.undistort compiled (factors/triangulation_kernel.py, the default with numba)
+    against its numpy iteration (the fallback): the same rays to round-off and the same pixels
+    without a preimage (NaN), on pixels inside and far outside the image."""
+    from factors import triangulation_kernel
+
+    if not triangulation_kernel.available():
+        pytest.skip("numba is not installed: only the numpy iteration runs")
+    cam = CAMS[name]
+    rng = np.random.default_rng(9)
+    uv = np.r_[cm.project(cam, points_for(cam, rng, 3000)),
+               rng.uniform([-cam.width, -cam.height], [2 * cam.width, 2 * cam.height], (3000, 2))]
+    ref, ours = cm.undistort(cam, uv, kernel=False), cm.undistort(cam, uv, kernel=True)
+    assert np.array_equal(np.isnan(ref), np.isnan(ours))
+    good = ~np.isnan(ref)
+    assert np.max(np.abs(ours[good] - ref[good])) <= 1e-13 * max(1.0, np.abs(ref[good]).max())
+    assert cm.undistort(cam, uv[:0]).shape == (0, 2)
+
+
 def test_undistort_agrees_with_opencv_radtan():
     rng = np.random.default_rng(7)
     uv = cm.project(EUROC, radtan_points(rng, 5000))

@@ -264,3 +264,22 @@ def test_folding_rows_into_the_triangular_factor_equals_the_qr_of_the_stack(dtyp
             assert np.abs(d1 - d2).max() < tol * 10 * max(1.0, np.abs(d2).max())
     with pytest.raises(ValueError):
         fold_in(np.eye(3), np.zeros(3), np.ones((2, 4)), np.zeros(2))  # columns do not match
+
+
+def test_stacked_innovation_covariances_skip_padding_and_equal_the_single_ones():
+    """SquareRootFilter.innovation_covariances of a zero-padded stack, with and without the rows'
+    counts (the padding then is not solved for), against innovation_covariance landmark by landmark."""
+    ds = simulated(duration=2.0, seed=1, features=40).dataset
+    f = SquareRootFilter(ds, model_for(ds), init="groundtruth")
+    f.run(max_steps=8)
+    rng = np.random.default_rng(1)
+    n_rows = np.array([5, 1, 9, 3])
+    J = np.zeros((4, 9, f.state.dim))
+    for l, m in enumerate(n_rows):
+        J[l, :m] = rng.normal(size=(m, f.state.dim))
+    full, packed = f.innovation_covariances(J), f.innovation_covariances(J, n_rows)
+    assert np.max(np.abs(full - packed)) < 1e-9 * np.max(np.abs(full))
+    for l, m in enumerate(n_rows):
+        single = f.innovation_covariance(J[l, :m])
+        assert np.max(np.abs(packed[l, :m, :m] - single)) < 1e-9 * np.max(np.abs(single))
+        assert np.array_equal(packed[l, m:, m:], np.eye(9 - m)) and not packed[l, :m, m:].any()

@@ -132,8 +132,9 @@ class RobocentricFilter:
         """``J P Jᵀ + I`` for whitened rows ``J``."""
         raise NotImplementedError
 
-    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
-        """``J_l P J_lᵀ + I`` of a stack ``J`` (L, R, n) of whitened rows (zero rows give identity blocks)."""
+    def innovation_covariances(self, J: np.ndarray, n_rows: np.ndarray | None = None) -> np.ndarray:
+        """``J_l P J_lᵀ + I`` of a stack ``J`` (L, R, n) of whitened rows (zero rows give identity blocks;
+        ``n_rows``: landmark l's rows past ``n_rows[l]`` are such padding, when the caller knows it)."""
         return np.array([self.innovation_covariance(Jl) for Jl in J]).reshape(J.shape[0], J.shape[1], J.shape[1])
 
     # ------------------------------------------------------------------ loop

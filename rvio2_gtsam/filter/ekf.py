@@ -223,7 +223,7 @@ class RobocentricEKF(RobocentricFilter):
         Jn = J[:, nz]
         return (_sym(Jn @ self.P[np.ix_(nz, nz)] @ Jn.T) + np.eye(J.shape[0], dtype=self.dtype)).astype(float)
 
-    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
+    def innovation_covariances(self, J: np.ndarray, n_rows: np.ndarray | None = None) -> np.ndarray:
         """``J_l P J_lᵀ + I`` of a stack (L, R, n), on the columns any landmark touches."""
         J = np.asarray(J).astype(self.dtype)
         nz = np.flatnonzero(np.any(J != 0, axis=(0, 1)))

@@ -180,10 +180,17 @@ class SquareRootFilter(RobocentricFilter):
         Y = sla.solve_triangular(self.R.astype(float), J.T, trans="T")
         return Y.T @ Y + np.eye(J.shape[0])
 
-    def innovation_covariances(self, J: np.ndarray) -> np.ndarray:
-        """``J_l R⁻¹ R⁻ᵀ J_lᵀ + I`` of a stack (L, R, n): one triangular solve for all landmarks."""
+    def innovation_covariances(self, J: np.ndarray, n_rows: np.ndarray | None = None) -> np.ndarray:
+        """``J_l R⁻¹ R⁻ᵀ J_lᵀ + I`` of a stack (L, R, n): one triangular solve for all landmarks, on
+        their first ``n_rows[l]`` rows only when given (the rest are zero padding: identity blocks)."""
         L, m, n = J.shape
-        Y = sla.solve_triangular(self.R.astype(float), J.reshape(L * m, n).T, trans="T").T.reshape(L, m, n)
+        R = np.asarray(self.R, dtype=float)
+        if n_rows is None:
+            Y = sla.solve_triangular(R, J.reshape(L * m, n).T, trans="T", check_finite=False).T.reshape(L, m, n)
+        else:  # a third of the padded rows are padding on simulated data: not solved for
+            real = np.arange(m)[None, :] < np.asarray(n_rows)[:, None]
+            Y = np.zeros((L, m, n))
+            Y[real] = sla.solve_triangular(R, J[real].T, trans="T", check_finite=False).T
         return Y @ np.swapaxes(Y, 1, 2) + np.eye(m)
 
 

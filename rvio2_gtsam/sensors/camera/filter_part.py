@@ -160,7 +160,7 @@ class CameraFilterPart:
             self.skipped[skip_reason(LandmarkRejected(rows.reasons[l]))] += 1
         tested = []  # (track, rays, λ, r, r2, J2, d2, w, S, log det S)
         if sel.size:
-            S_all = filt.innovation_covariances(rows.J2[sel])
+            S_all = filt.innovation_covariances(rows.J2[sel], rows.n_rows[sel])
             L_all = np.linalg.cholesky(S_all)
             w_all = np.linalg.solve(L_all, rows.r2[sel][..., None])[..., 0]  # S^{-1/2} r₂
             # log det S (the padded rows' identity blocks add 0)
