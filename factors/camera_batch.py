@@ -332,8 +332,8 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
                 trim: tuple[float, int] | None = None):
     """camera_term.triangulate_landmark for every landmark: ``(λ (L,3), ok (L,), reasons, r (L,2M))``
     with ``r`` the residual at λ; ``x_n`` (L,M,2) the undistorted pixels (padded like ``geo``).
-    ``kernel``: refine with the compiled loop (factors/triangulation_kernel.py; default: when numba
-    is there) or the numpy loop below (False); both make the same decisions. ``lam0`` (L,3): Gauss–Newton starts there
+    ``kernel``: the linear triangulation and the refinement compiled (factors/triangulation_kernel.py;
+    default: when numba is there) or the numpy code below (False); both make the same decisions. ``lam0`` (L,3): Gauss–Newton starts there
     instead of at the midpoint (the λ of a nearby state, in an iterated update); every test of the
     linear triangulation is made all the same, and the minimum it converges to is the same.
     ``trim = (gate, min_obs)``: the compiled loop also drops end observations by
@@ -368,6 +368,20 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     p_CaCo = (np.einsum("lmij,j->lmi", R_ao, p_IC) + p_ao - p_IC) @ R_IC
     d = np.einsum("lmij,lmj->lmi", R_CaCo, np.concatenate([x_n, np.ones((L, M, 1))], axis=2))
     d /= np.linalg.norm(d, axis=2, keepdims=True)
+    if kernel is None:
+        kernel = triangulation_kernel.available()
+    if kernel:  # the linear triangulation and its tests compiled, then the compiled refinement
+        K = triangulation_kernel
+        code, lam, parallax = K.linear_all(d, p_CaCo, R_CaCo, geo.n_obs, ok, MIN_PARALLAX_DEG)
+        reject(code == K.LOW_PARALLAX,
+               lambda l: f"parallax {parallax[l]:.3g}° < {MIN_PARALLAX_DEG}° (landmark too far or no baseline)")
+        reject(code == K.DEGENERATE_RAYS, "degenerate ray geometry")
+        reject(code == K.BEHIND_A_CAMERA, "triangulated point behind a camera")
+        if lam0 is not None:
+            warm = np.all(np.isfinite(lam0), axis=1) & (lam0[:, 2] > 0)
+            lam[warm] = lam0[warm]
+        return _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations,
+                                None if trim is None else ((d, p_CaCo, R_CaCo), *trim))
     cos = np.einsum("lmi,lni->lmn", d, d)
     cos = np.where(valid[:, :, None] & valid[:, None, :], cos, 1.0)
     parallax = np.degrees(np.arccos(np.clip(cos.min(axis=(1, 2)), -1.0, 1.0)))
@@ -398,11 +412,6 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
         warm = np.all(np.isfinite(lam0), axis=1) & (lam0[:, 2] > 0)
         lam[warm] = lam0[warm]
 
-    if kernel is None:
-        kernel = triangulation_kernel.available()
-    if kernel:
-        return _refine_compiled(geo, chain, lam, ok, reasons, calib, sigma, max_iterations,
-                                None if trim is None else ((d, p_CaCo, R_CaCo), *trim))
 
     def ev(idx, l_, check_in_front=True):
         g = geo if len(idx) == L else geo.take(idx)

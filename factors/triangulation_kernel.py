@@ -148,18 +148,24 @@ def _refine_one(C_o, b_o, uv, n, lam0, intr, dist, equi, sigma, max_iterations, 
     return lam, OK
 
 
+# codes of the linear triangulation (camera_batch.triangulate words them)
+LINEAR_OK, LOW_PARALLAX, DEGENERATE_RAYS, BEHIND_A_CAMERA = 0, 1, 2, 3
+
+
 @_jit
-def _linear(d, p_CaCo, R_CaCo, n, min_parallax_deg):
+def _linear_code(d, p_CaCo, R_CaCo, n, min_parallax_deg):
     """camera_batch.triangulate's linear (midpoint) triangulation of the first ``n`` observations and
-    its tests (parallax, ray geometry, in front of every camera): ``(ok, λ at the midpoint)``."""
+    its tests, in its order (parallax, ray geometry, a finite point in front of every camera):
+    ``(code, λ at the midpoint, parallax [deg])``."""
     lam = np.full(3, np.nan)
     cmin = 1.0
     for a in range(n):
         for b in range(n):
             c = d[a, 0] * d[b, 0] + d[a, 1] * d[b, 1] + d[a, 2] * d[b, 2]
             cmin = min(cmin, c)
-    if np.degrees(np.arccos(min(max(cmin, -1.0), 1.0))) < min_parallax_deg:
-        return False, lam
+    parallax = np.degrees(np.arccos(min(max(cmin, -1.0), 1.0)))
+    if parallax < min_parallax_deg:
+        return LOW_PARALLAX, lam, parallax
     A = np.zeros((3, 3))
     bb = np.zeros(3)
     for o in range(n):
@@ -169,21 +175,53 @@ def _linear(d, p_CaCo, R_CaCo, n, min_parallax_deg):
                 A[i, j] += pn
                 bb[i] += pn * p_CaCo[o, j]
     if not abs(np.linalg.det(A)) > 0:
-        return False, lam
+        return DEGENERATE_RAYS, lam, parallax
     P = np.linalg.solve(A, bb)
     norm = np.sqrt(np.dot(P, P))
     if not (np.all(np.isfinite(P)) and norm > 0):
-        return False, lam
+        return BEHIND_A_CAMERA, lam, parallax
     for o in range(n):
         depth = 0.0
         for j in range(3):
             depth += R_CaCo[o, j, 2] * (P[j] - p_CaCo[o, j])
         if not depth > 0:
-            return False, lam
+            return BEHIND_A_CAMERA, lam, parallax
     lam[0] = np.arctan2(P[1], np.hypot(P[0], P[2]))
     lam[1] = np.arctan2(P[0], P[2])
     lam[2] = 1.0 / norm
-    return True, lam
+    return LINEAR_OK, lam, parallax
+
+
+@_jit
+def _linear(d, p_CaCo, R_CaCo, n, min_parallax_deg):
+    """:func:`_linear_code` as ``(ok, λ at the midpoint)``."""
+    code, lam, _ = _linear_code(d, p_CaCo, R_CaCo, n, min_parallax_deg)
+    return code == LINEAR_OK, lam
+
+
+@_jit
+def _linear_all(d, p_CaCo, R_CaCo, n_obs, todo, min_parallax_deg):
+    """:func:`_linear_code` of every landmark ``todo``: codes (L,), λ (L,3; (0, 0, 1) where not OK), parallax (L,)."""
+    L = d.shape[0]
+    code = np.full(L, LINEAR_OK, dtype=np.int64)
+    lam = np.zeros((L, 3))
+    parallax = np.zeros(L)
+    for l in range(L):
+        lam[l, 2] = 1.0
+        if not todo[l]:
+            continue
+        c, lam_l, parallax[l] = _linear_code(d[l], p_CaCo[l], R_CaCo[l], n_obs[l], min_parallax_deg)
+        code[l] = c
+        if c == LINEAR_OK:
+            lam[l] = lam_l
+    return code, lam, parallax
+
+
+def linear_all(d, p_CaCo, R_CaCo, n_obs, todo, min_parallax_deg: float):
+    """The compiled linear triangulation of a step's landmarks (camera_batch.triangulate)."""
+    return _linear_all(np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(p_CaCo, dtype=float),
+                       np.ascontiguousarray(R_CaCo, dtype=float), np.asarray(n_obs, dtype=np.int64),
+                       np.asarray(todo, dtype=np.bool_), float(min_parallax_deg))
 
 
 @_jit
@@ -279,6 +317,7 @@ def load() -> None:
     _gauss_newton(np.zeros((0, 0, 3, 3)), z3, z2, np.zeros(0, dtype=np.int64), np.zeros((0, 3)),
                   np.zeros(0, dtype=np.bool_), np.zeros(4), np.zeros(4), False, 1.0, 1, z3, z3,
                   np.zeros((0, 0, 3, 3)), 0.0, 3, 1.0)
+    _linear_all(z3, z3, np.zeros((0, 0, 3, 3)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.bool_), 1.0)
     _loaded = True
 
 

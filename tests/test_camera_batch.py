@@ -76,8 +76,9 @@ def test_batch_equals_per_landmark_reference_on_filter_steps(case):
 
 @pytest.mark.parametrize("case", list(_cases()))
 def test_compiled_refinement_equals_the_numpy_loop(case):
-    """factors/triangulation_kernel.py (numba) against the numpy Gauss-Newton loop it replaces (the
-    fallback without numba): same λ, same verdicts, same residual at λ, on the landmarks of filter steps."""
+    """factors/triangulation_kernel.py (numba: the linear triangulation and the Gauss-Newton loop)
+    against the numpy code it replaces (the fallback without numba): same λ, same verdicts and
+    rejection reasons, same residual at λ, on the landmarks of filter steps."""
     from factors import triangulation_kernel
 
     if not triangulation_kernel.available():
