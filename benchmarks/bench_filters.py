@@ -3,7 +3,7 @@
 1. ms per image step of the square-root filter, the EKF and the oracle smoother (200 features);
    the filter against window size and features per image (50–400), each beside the code of
    ``--before`` (a git revision, run from a temporary worktree in the same run) and beside its
-   dense-QR floor (every matrix the filter triangularizes, timed alone);
+   dense-QR floor (every matrix the filter triangularizes, timed alone as geqrf; and with its own routines);
 2. a cProfile table of the filter's largest entries, before and after;
 3. the C++ peers: GTSAM's world-centric VIO (ImuFactor + smart factors, ISAM2) on the same simulated
    data, and GTSAM's EqVIO on the real EuRoC V1_01 (the gtsam wheel's eqvio_processed_30s.csv);
@@ -58,31 +58,42 @@ def median_ms(est, ds, repeats: int, **kw) -> tuple[float, object]:
 
 
 def qr_floor(ds) -> dict:
-    """Every matrix the filter triangularizes in one run (IMU fold-in, update, marginalization:
-    ``filter/srf.triangularize``), re-triangularized alone: the dense-QR floor in ms/step."""
+    """Every matrix the filter triangularizes in one run (IMU fold-in, update, marginalization), timed
+    alone: as one dense QR of the stacked system each (``filter/srf.triangularize``, LAPACK geqrf: the
+    dense-QR floor, ms/step) and with the filter's own routines (the fold-ins by ``srf.fold_in``, tpqrt)."""
     import rvio2_gtsam.filter.srf as srf
 
-    recorded = []
-    original = srf.triangularize
+    recorded, folded = [], []
+    original, original_fold = srf.triangularize, srf.fold_in
 
     def recording(A, b=None):
         recorded.append((np.array(A, copy=True), None if b is None else np.array(b, copy=True)))
         return original(A, b)
 
-    srf.triangularize = recording
+    def recording_fold(R, c, J, e):
+        folded.append(tuple(np.array(a, copy=True) for a in (R, c, J, e)))
+        return original_fold(R, c, J, e)
+
+    srf.triangularize, srf.fold_in = recording, recording_fold
     try:
         res, _ = timed("filter", ds)
     finally:
-        srf.triangularize = original
-    best = np.inf
+        srf.triangularize, srf.fold_in = original, original_fold
+    stacked = recorded + [(np.vstack([R, J]), np.concatenate([c, e])) for R, c, J, e in folded]
+    dense = own = np.inf
     for _ in range(3):
         t0 = time.perf_counter()
+        for A, b in stacked:
+            original(A, b)
+        t1 = time.perf_counter()
         for A, b in recorded:
             original(A, b)
-        best = min(best, time.perf_counter() - t0)
+        for R, c, J, e in folded:
+            original_fold(R, c, J, e)
+        dense, own = min(dense, t1 - t0), min(own, time.perf_counter() - t1)
     steps = len(res.t_ns) - 1
-    return {"qr_ms": 1e3 * best / steps, "qrs_per_step": len(recorded) / steps,
-            "rows_max": max(A.shape[0] for A, _ in recorded), "cols_max": max(A.shape[1] for A, _ in recorded)}
+    return {"qr_ms": 1e3 * dense / steps, "own_qr_ms": 1e3 * own / steps, "qrs_per_step": len(stacked) / steps,
+            "rows_max": max(A.shape[0] for A, _ in stacked), "cols_max": max(A.shape[1] for A, _ in stacked)}
 
 
 def profile_rows(ds, top: int = 14) -> tuple[list[str], float]:
@@ -269,7 +280,7 @@ def main() -> None:
         win.append(f"| {w} | {ms:.1f} |")
         print(win[-1], flush=True)
     feat = ["| features per image | before ms/step | now ms/step | speed-up | dense-QR floor ms/step | now / floor | "
-            "QRs per step | largest QR |", "|---:|---:|---:|---:|---:|---:|---:|---|"]
+            "the filter's own QRs ms/step | QRs per step | largest QR |", "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     same_p = None
     for nf in FEATURES:
         d = ds if nf == 200 else simulate(SimConfig(duration=args.duration, seed=0, features=nf)).dataset
@@ -277,7 +288,8 @@ def main() -> None:
         q = qr_floor(d)
         b = before["features"].get(str(nf)) if before else None
         feat.append(f"| {nf} | {'–' if b is None else f'{b:.1f}'} | {ms:.1f} | {'–' if b is None else f'{b / ms:.1f}×'} | "
-                    f"{q['qr_ms']:.2f} | {ms / q['qr_ms']:.1f} | {q['qrs_per_step']:.1f} | {q['rows_max']} × {q['cols_max']} |")
+                    f"{q['qr_ms']:.2f} | {ms / q['qr_ms']:.1f} | {q['own_qr_ms']:.2f} | {q['qrs_per_step']:.1f} | "
+                    f"{q['rows_max']} × {q['cols_max']} |")
         print(feat[-1], flush=True)
         if nf == 200 and before:
             same_p = float(np.max(np.abs(np.array(before["p"]) - res.p_G_I)))
@@ -298,9 +310,11 @@ def main() -> None:
              f"from a git worktree in the same call ({(time.perf_counter() - t_start) / 60:.0f} min in all).", "",
              "## The three estimators, 200 features per image, window 15", "", *rows, "",
              "## Square-root filter against features per image (window 15), before and now, and its dense-QR floor", "",
-             "The floor: every matrix the filter triangularized in one run (IMU fold-in, update, marginalization; "
-             "`filter/srf.triangularize`), re-triangularized alone (best of 3). 'now / floor' is how far the "
-             "filter is from the algebra the paper's filter cannot avoid.", "", *feat, "",
+             "The floor: every matrix the filter triangularized in one run (IMU fold-in, update, marginalization), "
+             "re-triangularized alone as one dense QR of the stacked system each (`filter/srf.triangularize`, LAPACK "
+             "geqrf; best of 3). 'now / floor' is how far the filter is from the algebra the paper's filter cannot avoid. "
+             "'The filter's own QRs': the same factorizations with the routines the filter uses (the fold-ins of new "
+             "rows into R by `srf.fold_in`, LAPACK tpqrt, which skips the zeros below R's diagonal).", "", *feat, "",
              *([f"Same results: largest difference of the 200-feature trajectory between before and now "
                 f"{same_p:.1e} m.", ""] if same_p is not None else []),
              "## Square-root filter against window size (200 features)", "", *win, "",

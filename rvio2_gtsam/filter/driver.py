@@ -207,12 +207,16 @@ class RobocentricFilter:
     def _record(self, k: int) -> dict:
         st = self.state
         R_G, p_G = st.values[("theta_G",)], st.values[("p_G",)]
-        cov = self.covariance(st.columns([("theta_G",), ("p_G",)]))
-        cov_GI = pose_covariance_in_G(R_G, p_G, cov)
+        names = self.model.effects
+        cols = [st.columns([("theta_G",), ("p_G",)])] + [st.columns([("effect", n)]) for n in names]
+        cov_all = self.covariance(np.concatenate(cols))  # one solve for the pose and every effect
+        cov_GI = pose_covariance_in_G(R_G, p_G, cov_all[:6, :6])
+        var = np.diag(cov_all)
+        ends = np.cumsum([len(c) for c in cols])
         eff, sig = {}, {}
-        for n in self.model.effects:
+        for i, n in enumerate(names):
             eff[n] = st.values[("effect", n)].copy()
-            sig[n] = np.sqrt(np.diag(self.covariance(st.columns([("effect", n)]))))
+            sig[n] = np.sqrt(var[ends[i]:ends[i + 1]])
         t_d = self.model.calibration(eff).t_d
         return dict(t_ns=int(self.ds.images.t_ns[k] + round(t_d * 1e9)), R=R_G.copy(), p=-R_G @ p_G,
                     cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig,

@@ -165,8 +165,9 @@ class SquareRootFilter(RobocentricFilter):
     def marginalize(self, columns: np.ndarray) -> None:
         """Lemma 2: reorder to ``[x_m, x_r]``, re-triangularize, keep ``R_rr``."""
         m = np.asarray(columns)
-        keep = np.setdiff1d(np.arange(self.R.shape[1]), m)
-        R, _ = triangularize(self.R[:, np.r_[m, keep]])
+        drop = np.zeros(self.R.shape[1], dtype=bool)
+        drop[m] = True
+        R, _ = triangularize(self.R[:, np.r_[m, np.flatnonzero(~drop)]])
         self.R = R[len(m):, len(m):]
 
     def covariance(self, columns: np.ndarray) -> np.ndarray:
