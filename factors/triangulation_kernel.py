@@ -309,7 +309,7 @@ _loaded = False
 
 def load() -> None:
     """Load the compiled kernel now (numba's on-disk cache: about 0.5 s a process; a first compile
-    on a new machine about 30 s) instead of inside the first filter step that needs it: an empty call."""
+    on a new machine about 40 s with the elimination kernel) instead of inside the first filter step that needs it: an empty call."""
     global _loaded
     if _loaded or not available():
         return

@@ -252,7 +252,7 @@ def test_batch_refuses_a_track_outside_the_window():
 
 
 def test_the_kernel_is_loaded_when_the_filter_is_built_not_in_its_first_step(monkeypatch):
-    """ms_per_step is a step's cost: the compiled kernels (0.5 s from numba's cache, ~30 s to
+    """ms_per_step is a step's cost: the compiled kernels (0.5 s from numba's cache, ~40 s to
     compile on a new machine) are loaded by the camera part's constructor."""
     from factors import triangulation_kernel
 
