@@ -251,7 +251,7 @@ def test_folding_rows_into_the_triangular_factor_equals_the_qr_of_the_stack(dtyp
         R1, c1 = fold_in(R, c, J, e)
         assert R1.shape == (n, n) and c1.shape == (n,) and R1.dtype == dtype
         assert np.all(np.tril(R1, -1) == 0)
-        A = np.vstack([np.hstack([R]), J])
+        A = np.vstack([R, J])
         R2, c2 = triangularize(A, np.concatenate([c, e]))
         s1 = np.where(np.diag(R1) < 0, -1.0, 1.0)
         s2 = np.where(np.diag(R2) < 0, -1.0, 1.0)

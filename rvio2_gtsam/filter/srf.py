@@ -7,8 +7,8 @@ columns and re-triangularizes, keeping ``R_rr`` (Lemma 2).
 What is written by hand and why: the QRs are LAPACK's: ``geqrf`` (``scipy.linalg.qr``) for a general
 stack, and ``tpqrt`` (the QR of an upper-triangular block on top of a dense one) where new rows are
 folded into the prior's ``R`` (the IMU term, the update): it skips the zeros below ``R``'s diagonal
-that ``geqrf`` would reduce again (2.7–3.5× faster at the filter's sizes). The hand-written parts are the ones the structure of the problem makes cheaper than a generic
-solver: composition as two column-block products instead of a product with the full ``V⁻¹``,
+that ``geqrf`` would reduce again (2.7–3.5× faster at the filter's sizes). The hand-written
+parts are the ones the structure of the problem makes cheaper than a generic solver: composition as two column-block products instead of a product with the full ``V⁻¹``,
 marginal covariances from one triangular solve on the needed columns, and the IMU term folded
 into ``R`` once per step (so landmark gating sees the predicted information)."""
 from __future__ import annotations
