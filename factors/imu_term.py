@@ -1,4 +1,5 @@
-"""The robocentric IMU term (R-VIO eq. 5–15, R-VIO2 §III-B eq. 11–21), pure numpy.
+"""The robocentric IMU term (R-VIO eq. 5–15, R-VIO2 §III-B eq. 11–21), numpy (the recursion over
+sub-steps also compiled: factors/imu_kernel.py).
 
 Conventions (docs/conventions.md): right perturbations ``R = R̂ Exp(δθ)``, additive otherwise.
 
@@ -52,7 +53,7 @@ from typing import Mapping
 
 import numpy as np
 
-from . import so3
+from . import imu_kernel, so3
 from .calibration import Calibration
 from .effects import get_effect, upper_triangular_from_vector
 
@@ -219,10 +220,11 @@ def preintegrate(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
 
 
 def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibration, nominal: Calibration,
-               b_g, b_a, noise: ImuNoise, effects: tuple[str, ...]) -> ImuPreintegration:
+               b_g, b_a, noise: ImuNoise, effects: tuple[str, ...], kernel: bool | None = None) -> ImuPreintegration:
     """The recursion over sub-steps (a_eff = Exp(ω h/2) a, Euler step) with raw mean signals
     ``gyro``, ``accel`` (N, 3), lengths ``hs`` and the ``t_d`` derivatives ``dhs``, ``dgyro``,
-    ``daccel`` of both (the scheme's core)."""
+    ``daccel`` of both (the scheme's core). ``kernel``: the recursion compiled
+    (factors/imu_kernel.py; default: when numba is there), else numpy."""
     b_g = np.asarray(b_g, dtype=float).reshape(3)
     b_a = np.asarray(b_a, dtype=float).reshape(3)
     hs = np.asarray(hs, dtype=float).reshape(-1)
@@ -233,6 +235,15 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     i_td = offsets[2 + effects.index("time_offset")] if "time_offset" in effects else None
 
     N, P = hs.size, offsets[-1]
+    q_noise = np.array([noise.gyro_noise_density ** 2] * 3 + [noise.accel_noise_density ** 2] * 3)
+    q_bias = np.array([noise.gyro_random_walk ** 2] * 3 + [noise.accel_random_walk ** 2] * 3)
+    if kernel is None:
+        kernel = imu_kernel.available()
+    if kernel:
+        R, p, v, J, cov = imu_kernel.recursion(W, A, hs, np.asarray(dhs, dtype=float).reshape(-1),
+                                               np.ascontiguousarray(U), U_bias, q_noise, q_bias,
+                                               -1 if i_td is None else int(i_td))
+        return _preintegration(dt, R, p, v, b_g, b_a, J, cov, hs, offsets, effects, calib, nominal)
     h1, h2 = hs[:, None, None], 0.5 * hs[:, None, None] ** 2
     phis = W * hs[:, None]
     G = so3.exp(0.5 * phis)  # Exp(ω h/2): the rotation from the sub-step's start to its middle
@@ -278,10 +289,8 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     # covariance (R-VIO2 eq. 18): white noise σ²/h per sub-step through the corrected signal,
     # [δω; δa] = U_bias [n_g; n_a]; bias errors drive the state through B U_bias; random walk σ_w² h
     F[:, 0:9, 9:15] = B @ U_bias
-    Qc = np.diag([noise.gyro_noise_density ** 2] * 3 + [noise.accel_noise_density ** 2] * 3)
     Q = np.zeros((N, 15, 15))
-    Q[:, :9, :9] = B @ (U_bias @ Qc @ U_bias.T) @ np.swapaxes(B, 1, 2) / h1
-    q_bias = np.array([noise.gyro_random_walk ** 2] * 3 + [noise.accel_random_walk ** 2] * 3)
+    Q[:, :9, :9] = B @ (U_bias @ np.diag(q_noise) @ U_bias.T) @ np.swapaxes(B, 1, 2) / h1
     Q[:, range(9, 15), range(9, 15)] = q_bias * hs[:, None]
 
     J = np.zeros((9, P))
@@ -289,7 +298,11 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     for n in range(N):
         J = F[n, :9, :9] @ J + Cin[n]
         cov = F[n] @ cov @ F[n].T + Q[n]
-    R, v = Rs[-1], vs[-1]
+    return _preintegration(dt, Rs[-1], p, vs[-1], b_g, b_a, J, cov, hs, offsets, effects, calib, nominal)
+
+
+def _preintegration(dt, R, p, v, b_g, b_a, J, cov, hs, offsets, effects, calib, nominal) -> ImuPreintegration:
+    """The recursion's result as an ImuPreintegration (Jacobian blocks split by parameter block)."""
     jac = {name: J[:, offsets[i]:offsets[i + 1]].copy() for i, name in enumerate(BIAS_BLOCKS + effects)}
     values = {name: get_effect(name).value(calib, nominal) for name in effects}
     return ImuPreintegration(dt=dt, dR=R, dp=p, dv=v,

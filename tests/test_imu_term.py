@@ -383,6 +383,38 @@ def test_preintegration_jacobians_numerical():
     assert max(worst.values()) <= 1e-6, worst
 
 
+@pytest.mark.parametrize("effects", [(), ("time_offset",), IMU_EFFECTS], ids=["biases", "time_offset", "all"])
+def test_compiled_recursion_equals_numpy(effects):
+    """factors/imu_kernel.py (the recursion over sub-steps, numba) against imu_term's numpy version:
+    the deltas, every Jacobian block and the covariance to 1e-12 (relative), on random intervals, on
+    one that a single sub-step spans (t_d moves both ends of it), and at rest (the series branch of
+    Exp and J_r below 1e-4 rad)."""
+    from factors import imu_kernel
+
+    if not imu_kernel.available():
+        pytest.skip("numba is not installed (pip install 'rvio2-gtsam[fast]'): only the numpy recursion exists")
+    cases = [random_case(2000 + seed, effects)[0] for seed in range(8)]
+    one = dict(cases[0])
+    t = one["t_ns"]
+    one["t0_cam_ns"], one["t1_cam_ns"] = int(t[10]) + 1_000_000, int(t[10]) + 3_000_000  # inside one sample period
+    rest = dict(cases[1], gyro=np.zeros_like(cases[1]["gyro"]), b_g=np.zeros(3))
+    rest["calib"] = cases[1]["calib"].copy()
+    rest["calib"].T_g = np.zeros((3, 3))
+    for args in cases + [one, rest]:
+        steps = _midpoint_steps(np.asarray(args["t_ns"], dtype=np.int64), args["t0_cam_ns"], args["t1_cam_ns"],
+                                args["calib"].t_d)
+        g, a = np.asarray(args["gyro"], float), np.asarray(args["accel"], float)
+        common = (steps.mean(g), steps.mean(a), steps.h, steps.dh, steps.mean_rate(g), steps.mean_rate(a),
+                  (args["t1_cam_ns"] - args["t0_cam_ns"]) * 1e-9, args["calib"], args["nominal"], args["b_g"],
+                  args["b_a"], args["noise"], tuple(effects))
+        k, n = _integrate(*common, kernel=True), _integrate(*common, kernel=False)
+        for x_k, x_n in [(k.dR, n.dR), (k.dp, n.dp), (k.dv, n.dv), (k.cov, n.cov)] + \
+                [(k.jacobians[b], n.jacobians[b]) for b in n.jacobians]:
+            assert rel_err(x_k, x_n, floor=1e-300) <= 1e-12
+        assert set(k.jacobians) == set(n.jacobians) == {"b_g", "b_a", *effects}
+        assert k.h is not None and np.array_equal(k.h, n.h)
+
+
 def test_time_offset_jacobian_single_subinterval_and_shift():
     # one sub-interval spanning the whole (short) interval: its length does not change with t_d,
     # but both interpolated ends do, so its mean signal moves with the segment's slope
