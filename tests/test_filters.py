@@ -283,3 +283,19 @@ def test_stacked_innovation_covariances_skip_padding_and_equal_the_single_ones()
         single = f.innovation_covariance(J[l, :m])
         assert np.max(np.abs(packed[l, :m, :m] - single)) < 1e-9 * np.max(np.abs(single))
         assert np.array_equal(packed[l, m:, m:], np.eye(9 - m)) and not packed[l, :m, m:].any()
+
+
+def test_gate_quantiles_are_scipy_stats():
+    """rvio2_gtsam.chi2.ppf (scipy.special, so that a worker process need not import scipy.stats)
+    against scipy.stats.chi2.ppf at the gates' quantiles and dof, scalar and vectorized."""
+    from scipy.stats import chi2 as reference
+
+    from rvio2_gtsam import chi2
+
+    dof = np.arange(1, 200)
+    for q in (0.025, 0.5, 0.95, 0.975, 0.99, 0.999):
+        assert np.allclose(chi2.ppf(q, dof), reference.ppf(q, dof), rtol=1e-14, atol=0)
+        assert float(chi2.ppf(q, 2)) == pytest.approx(float(reference.ppf(q, 2)), rel=1e-14)
+    for bad in (0.0, 1.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="must be in"):
+            chi2.ppf(bad, 3)

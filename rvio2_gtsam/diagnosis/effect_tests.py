@@ -130,7 +130,8 @@ from factors.calibration import RADTAN
 from factors.effects import EFFECT_NAMES, get_effect
 
 from ..estimator.model import Model
-from .recording import FitRecord, RefitDiverged, fit
+from .recording import FitRecord, RefitDiverged, fit  # noqa: F401  (fit: this module's API)
+from .worker import _job, _warm_up, _warm_up_with_figures
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
@@ -262,35 +263,6 @@ def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
     return out, skipped
 
 
-def _job(args):
-    dataset, model, window, init, options = args
-    try:
-        return fit(dataset, model, window=window, init=init, **options)
-    except RefitDiverged as stop:  # stopped early: reported as diverged
-        return stop
-    except Exception as err:  # a refit that fails is reported, not fatal
-        return f"{type(err).__name__}: {err}"
-
-
-def _warm_up() -> None:
-    """A worker's start: import the filter and load the compiled kernels (about 2.5 s a process),
-    so that its first fit does not pay them."""
-    from factors import camera_batch
-
-    from ..filter.srf import SquareRootFilter  # noqa: F401  (the import is the point)
-
-    camera_batch.load_kernels()
-
-
-def _warm_up_with_figures() -> None:
-    """:func:`_warm_up` and matplotlib's import (about 1 s), for a pool that also renders the
-    report's figures (``shared_pool``)."""
-    from .figures import pyplot
-
-    _warm_up()
-    pyplot()
-
-
 def _pool(workers: int, figures: bool = False):
     # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
@@ -319,14 +291,12 @@ def shared_pool(workers: int | None = None):
     _shared = (workers, pool)
     try:
         yield
-    except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
+    finally:  # the block's work is done (or failed: bad input, Ctrl-C): the workers are not waited for.
+        # Their interpreters' orderly exit (numba, matplotlib) took 0.7 s at the end of every diagnosis.
         _shared = None
         for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
             proc.terminate()
         pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    _shared = None
-    pool.shutdown(wait=True)
 
 
 @dataclass

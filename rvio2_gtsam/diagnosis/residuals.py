@@ -399,7 +399,7 @@ def _chi2_over_time(fits, labels, path) -> str:
     and each aiding sensor the data set has (position, altimeter, …); the gray band is the two-sided 95 % range of
     χ²(dof)/dof for that second's dof. No IMU panel: in a filter the IMU term's residual at the updated
     state is ≈ 0 by construction (the new state absorbs it), which tests nothing."""
-    from scipy.stats import chi2
+    from .. import chi2
 
     plt = pyplot()
     aiding = sorted({name for f in fits.values() for name, _ in f.aiding_nll})  # the aiding sensors' terms
@@ -468,7 +468,7 @@ def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
     factor scored at the last estimate in which all its variables were still in the window,
     smoother/oracle.py), with the two-sided 95% bounds of the bin's dimension. ``terms``: the
     smoother result's ``extra["chi2_terms"]`` (t_s, term, chi2, dim per factor)."""
-    from scipy.stats import chi2
+    from .. import chi2
 
     plt = pyplot()
     t, kind, c, d = (np.asarray(terms[k]) for k in ("t_s", "term", "chi2", "dim"))

@@ -82,8 +82,8 @@ def rest_steps(images: ImageStamps, init, t_d: float) -> set[int]:
 
 @lru_cache(maxsize=8)
 def _chi2_2_quantile(q: float) -> float:
-    """The χ²(2) quantile ``q`` (scipy's ppf costs ~0.1 ms: once per value, not per landmark)."""
-    from scipy.stats import chi2
+    """The χ²(2) quantile ``q`` (rvio2_gtsam.chi2: once per value, not per landmark)."""
+    from .. import chi2
 
     return float(chi2.ppf(q, 2))
 

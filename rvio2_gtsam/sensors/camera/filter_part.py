@@ -7,12 +7,12 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy.stats import chi2
 
 from factors.camera_model import undistort
 from factors.camera_batch import RETRY
 from factors.camera_term import LandmarkRejected
 
+from ... import chi2
 from ...estimator.schedule import (end_to_drop, landmark_schedule, observation_range, rolling_shutter_delay,
                                    without_end)
 from ...filter import terms
@@ -26,8 +26,8 @@ GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-
 @lru_cache(maxsize=None)
 @lru_cache(maxsize=256)
 def _gate(dof: int) -> float:
-    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile; scipy's ppf
-    costs about 40 µs a call: once per dof, not per landmark)."""
+    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile, rvio2_gtsam.chi2:
+    once per dof, not per landmark)."""
     return float(chi2.ppf(GATE_PROBABILITY, dof))
 
 

@@ -1,0 +1,38 @@
+"""What a worker process of the diagnosis's pool runs (effect_tests.run_fits, shared_pool): one fit,
+and the warm-up at its start. Kept apart from effect_tests so that a worker imports only the
+filter and what a fit needs (not scipy.stats and the diagnosis's statistics: about 1.2 s a
+process, paid before its first fit)."""
+from __future__ import annotations
+
+from .recording import RefitDiverged, fit
+
+
+def _job(args):
+    """One fit (recording.fit); a refit stopped early returns its RefitDiverged, a failure its message."""
+    dataset, model, window, init, options = args
+    try:
+        return fit(dataset, model, window=window, init=init, **options)
+    except RefitDiverged as stop:  # stopped early: reported as diverged
+        return stop
+    except Exception as err:  # a refit that fails is reported, not fatal
+        return f"{type(err).__name__}: {err}"
+
+
+def _warm_up() -> None:
+    """A worker's start: import the filter and load the compiled kernels (about 1.5 s a process),
+    so that its first fit does not pay them."""
+    from factors import camera_batch, imu_kernel
+
+    from ..filter.srf import SquareRootFilter  # noqa: F401  (the import is the point)
+
+    camera_batch.load_kernels()
+    imu_kernel.load()
+
+
+def _warm_up_with_figures() -> None:
+    """:func:`_warm_up` and matplotlib's import (about 1 s), for a pool that also renders the
+    report's figures (``shared_pool``)."""
+    from .figures import pyplot
+
+    _warm_up()
+    pyplot()
