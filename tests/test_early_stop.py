@@ -8,7 +8,8 @@ import pytest
 from conftest import simulated
 
 from rvio2_gtsam.diagnosis import effect_tests
-from rvio2_gtsam.diagnosis.recording import (EARLY_STOP_MIN_SHARE, RefitDiverged, fit, worse_than_reference)
+from rvio2_gtsam.diagnosis.recording import (EARLY_STOP_MIN_SHARE, EARLY_STOP_RATIO, RefitDiverged, fit,
+                                               worse_than_reference)
 from rvio2_gtsam.diagnosis.report import status_words
 from rvio2_gtsam.estimator.model import model_for
 
@@ -46,11 +47,26 @@ def test_a_refit_far_worse_than_the_reference_stops_early_and_is_diverged(base):
 
 
 def test_the_early_rule_is_looser_than_the_final_verdict():
-    """A refit stopped early would also be called diverged at the end (effect_tests.diverged: 1.02)."""
+    """A refit is stopped early only when it runs EARLY_STOP_RATIO worse than the base plus 4σ; the final
+    verdict (effect_tests.diverged) calls 1.02 worse diverged. Below the ratio nothing is stopped."""
+    assert 1.02 < EARLY_STOP_RATIO
     for d in (100, 1000, 100000):
         for c0 in (0.9, 1.0, 3.0):
-            assert not worse_than_reference(1.2 * c0 * d, d, c0 * d, d)  # 20 % worse: not stopped
-            assert worse_than_reference(2.0 * c0 * d, d, c0 * d, d) == (2.0 * c0 > 1.25 * c0 + 4 * np.sqrt(2 / d))
+            assert not worse_than_reference(1.1 * c0 * d, d, c0 * d, d)  # 10 % worse: not stopped
+            assert worse_than_reference(2.0 * c0 * d, d, c0 * d, d) == (2.0 * c0 > EARLY_STOP_RATIO * c0 + 4 * np.sqrt(2 / d))
+
+
+def test_the_share_is_the_base_fits_so_a_refit_that_loses_landmarks_is_still_stopped(base):
+    """The minimum share counts the base fit's landmark dof by the same image, not the refit's own: a
+    refit that rejects most landmarks (it has left its linearization) is compared as soon as the base had
+    used EARLY_STOP_MIN_SHARE of its dof (measured on 30 s with gyro_g_sensitivity: stopped at 73 % of the
+    data when the refit's own dof counted, 30 % now)."""
+    ds, model, rec = base
+    steps, c, d = rec.chi2_by_step()
+    # a reference with 10× the dof at the same χ²/dof: the refit's own dof never reach the share
+    with pytest.raises(RefitDiverged) as stop:
+        fit(ds, model.with_effect("time_offset"), stop_reference=(steps, c / 30.0 * 10, d * 10))
+    assert EARLY_STOP_MIN_SHARE <= stop.value.fraction < EARLY_STOP_MIN_SHARE + 0.1
 
 
 def test_a_stopped_refit_is_a_diverged_test_never_a_finding(base, monkeypatch):

@@ -294,9 +294,12 @@ def shared_pool(workers: int | None = None):
     finally:  # the block's work is done (or failed: bad input, Ctrl-C): the workers are not waited for.
         # Their interpreters' orderly exit (numba, matplotlib) took 0.7 s at the end of every diagnosis.
         _shared = None
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # Python 3.14: pool.terminate_workers()
+        for proc in procs:
             proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.join()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 @dataclass

@@ -46,12 +46,15 @@ from ..filter import terms
 from ..filter.srf import SquareRootFilter
 
 
-# Early stop of a diverging refit: once it has used EARLY_STOP_MIN_SHARE of the base fit's landmark
-# dof, a refit whose ungated χ²/dof so far exceeds the base's at the same image by EARLY_STOP_RATIO
-# (plus 4 sampling σ) is stopped. The final verdict (effect_tests.diverged) uses 1.02: the early
-# rule is looser, so that it stops only refits that the final rule would call diverged as well.
-EARLY_STOP_MIN_SHARE = 0.2
-EARLY_STOP_RATIO = 1.25
+# Early stop of a diverging refit: once the base fit had used EARLY_STOP_MIN_SHARE of its landmark dof
+# by the same image, a refit whose ungated χ²/dof so far exceeds the base's on the same images by
+# EARLY_STOP_RATIO (plus 4 sampling σ) is stopped. The final verdict (effect_tests.diverged) uses 1.02.
+# Measured (benchmarks/early_stop.py, docs/results/early_stop.md: the 418 refits of 38 data sets, simulated
+# and real, each run to its end): after 30 % of the data no refit that ends not diverged ran above 1.082×
+# the base; before 30 % one ran at 1.126×. This rule stopped 19 refits, none of them a false stop; the
+# one before it (1.25 after 20 %) stopped 13.
+EARLY_STOP_MIN_SHARE = 0.3
+EARLY_STOP_RATIO = 1.15
 
 
 class RefitDiverged(Exception):
@@ -107,8 +110,8 @@ class ImuRecord:
 
 
 def _chi2_quantiles(q: float, dof: np.ndarray) -> np.ndarray:
-    """The χ²(dof) quantile ``q`` of every entry of ``dof``, one scipy call per distinct dof."""
-    from scipy.stats import chi2
+    """The χ²(dof) quantile ``q`` of every entry of ``dof``, one call per distinct dof."""
+    from .. import chi2
 
     dof = np.asarray(dof, dtype=int)
     if dof.size == 0:
@@ -239,7 +242,7 @@ class RecordingFilter(SquareRootFilter):
         if self.stop_reference is not None:
             steps, c0, d0 = self.stop_reference
             i = int(np.searchsorted(steps, k, side="right")) - 1
-            if i >= 0 and self._d >= EARLY_STOP_MIN_SHARE * d0[-1] and worse_than_reference(self._c, self._d, c0[i], d0[i]):
+            if i >= 0 and d0[i] >= EARLY_STOP_MIN_SHARE * d0[-1] and worse_than_reference(self._c, self._d, c0[i], d0[i]):
                 import time
 
                 at_stop = {n: (self.state.values[("effect", n)].tolist(),

@@ -34,6 +34,7 @@ import math
 import re
 import shlex
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -165,6 +166,9 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     from .drift import drift_tests, walk_speculation
 
     walks = walk_speculation(model) if drift else None  # the drift test's fits, started early
+    # matplotlib for the report's figures, imported while this process waits for the fits (1–1.5 s that
+    # were on the critical path at the end); an import in a thread is safe: a later one waits for it
+    threading.Thread(target=pyplot, name="import matplotlib", daemon=True).start()
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress, speculation=walks)
     if truth is None:
         truth = read_truth(dataset.root)
