@@ -291,15 +291,14 @@ def shared_pool(workers: int | None = None):
     _shared = (workers, pool)
     try:
         yield
-    finally:  # the block's work is done (or failed: bad input, Ctrl-C): the workers are not waited for.
-        # Their interpreters' orderly exit (numba, matplotlib) took 0.7 s at the end of every diagnosis.
+    except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
         _shared = None
-        procs = list((getattr(pool, "_processes", None) or {}).values())  # Python 3.14: pool.terminate_workers()
-        for proc in procs:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
             proc.terminate()
-        for proc in procs:
-            proc.join()
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    _shared = None
+    pool.shutdown(wait=True)
 
 
 @dataclass

@@ -4,6 +4,10 @@ filter and what a fit needs (not scipy.stats and the diagnosis's statistics: abo
 process, paid before its first fit)."""
 from __future__ import annotations
 
+import atexit
+import os
+import sys
+
 from .recording import RefitDiverged, fit
 
 
@@ -27,6 +31,15 @@ def _warm_up() -> None:
 
     camera_batch.load_kernels()
     imu_kernel.load()
+    atexit.register(_exit_now)
+
+
+def _exit_now() -> None:
+    """A worker's exit once the pool has shut it down: its results are delivered, so the interpreter's
+    orderly teardown (numba, matplotlib, gtsam: about 0.5 s that the diagnosis waited for) is skipped."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _warm_up_with_figures() -> None:
