@@ -13,14 +13,28 @@ import sys
 import traceback
 from pathlib import Path
 
+import importlib
+
 from ..errors import DataError
 from .help import HelpFormatter
-from . import check_cmd, crosscheck_cmd, run_cmd, simulate_cmd
-from . import demo_cmd, diagnose_cmd, export_cmd, hide_cmd, import_cmd, track_cmd
 
-COMMANDS = {"simulate": simulate_cmd, "check": check_cmd, "run": run_cmd, "crosscheck": crosscheck_cmd,
-            "diagnose": diagnose_cmd, "demo": demo_cmd,
-            "import": import_cmd, "export": export_cmd, "hide": hide_cmd, "track": track_cmd}
+
+class _Commands(dict):
+    """Command name -> its module (rvio2_gtsam/cli/NAME_cmd.py), imported on first use. Importing this
+    module stays light (about 0.1 s instead of 1.7 s): the diagnosis's worker processes ("spawn") import
+    the program's main module again, and none of them needs the commands."""
+
+    def __getitem__(self, name):
+        module = super().__getitem__(name)
+        if isinstance(module, str):
+            module = importlib.import_module(f"{__package__}.{module}")
+            self[name] = module
+        return module
+
+
+COMMANDS = _Commands(simulate="simulate_cmd", check="check_cmd", run="run_cmd", crosscheck="crosscheck_cmd",
+                     diagnose="diagnose_cmd", demo="demo_cmd", **{"import": "import_cmd"}, export="export_cmd",
+                     hide="hide_cmd", track="track_cmd")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,8 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Start with: rvio2 demo. Every command: rvio2 COMMAND --help. Data format: docs/data_format.md;\n"
                "frames and time: docs/conventions.md; effects: docs/effects.md; output files: docs/outputs.md.\nBad input: one line FILE[:LINE]: problem, exit code 2.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, module in COMMANDS.items():
-        module.add_parser(sub)
+    for name in list(COMMANDS):
+        COMMANDS[name].add_parser(sub)
     return parser
 
 
