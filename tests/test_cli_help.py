@@ -58,3 +58,14 @@ def test_a_bug_is_one_line_with_exit_code_3_and_the_traceback_on_request(monkeyp
     monkeypatch.setenv("RVIO2_TRACEBACK", "1")
     with pytest.raises(RuntimeError, match="a planted bug"):
         rvio2("check", "anything")
+
+
+@pytest.mark.parametrize("argv", [["diagnose", "data", "--out", "d", "--with", "time_offset", "--workers", "2"],
+                                  ["run", "data", "--estimator", "filter", "--out", "r"],
+                                  ["simulate", "--out", "s", "--duration", "9"]])
+def test_the_parser_of_one_command_reads_what_the_full_parser_reads(argv):
+    """main() declares only the named command's options (cli/main.build_parser(command)): the same namespace."""
+    from rvio2_gtsam.cli.main import _command_of
+
+    assert _command_of(argv) == argv[0]
+    assert vars(build_parser(argv[0]).parse_args(argv)) == vars(build_parser().parse_args(argv))

@@ -1,4 +1,4 @@
-"""The diagnosis's pool of worker processes (diagnosis/effect_tests.shared_pool, issue 15): inside the
+"""The diagnosis's pool of worker processes (diagnosis/pool.shared_pool, issue 15): inside the
 block every ``run_fits`` uses one pool, started at once; the fits it returns are those of a pool of its
 own; an error inside the block ends the workers instead of waiting for them."""
 from __future__ import annotations
@@ -9,6 +9,7 @@ import pytest
 from conftest import simulated
 
 from rvio2_gtsam.diagnosis import effect_tests
+from rvio2_gtsam.diagnosis import pool as fit_pool
 from rvio2_gtsam.estimator.model import model_for
 
 
@@ -18,16 +19,16 @@ def test_one_pool_serves_every_run_fits_in_the_block_and_gives_the_same_fits(mon
     models = [model, model.with_effect("time_offset")]
     alone = effect_tests.run_fits(ds, models, workers=2)  # a pool of its own
     started = []
-    real = effect_tests._pool
-    monkeypatch.setattr(effect_tests, "_pool", lambda workers, **kw: started.append(workers) or real(workers, **kw))
+    real = fit_pool._pool
+    monkeypatch.setattr(fit_pool, "_pool", lambda workers, **kw: started.append(workers) or real(workers, **kw))
     with effect_tests.shared_pool(2):
-        assert started == [2] and effect_tests._shared is not None
-        pool = effect_tests._shared[1]
+        assert started == [2] and fit_pool._shared is not None
+        pool = fit_pool._shared[1]
         assert len(pool._processes) == 2  # both workers started with the block, not at the first fit
         first = effect_tests.run_fits(ds, models, workers=2)
         again = effect_tests.run_fits(ds, models[1:], workers=2)
         assert started == [2]  # no second pool
-    assert effect_tests._shared is None
+    assert fit_pool._shared is None
     for a, b in zip(alone, first):
         assert a.chi2_ungated == b.chi2_ungated
     assert again[0].chi2_ungated == alone[1].chi2_ungated
@@ -36,7 +37,7 @@ def test_one_pool_serves_every_run_fits_in_the_block_and_gives_the_same_fits(mon
 def test_an_error_in_the_block_ends_the_workers():
     with pytest.raises(ValueError, match="bad input"):
         with effect_tests.shared_pool(2):
-            procs = list(effect_tests._shared[1]._processes.values())
+            procs = list(fit_pool._shared[1]._processes.values())
             raise ValueError("bad input")
     # join(timeout) can return early here while the process is still going (seen after a terminate
     # during the worker's start): poll instead
@@ -44,13 +45,13 @@ def test_an_error_in_the_block_ends_the_workers():
     while any(p.is_alive() for p in procs) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(p.is_alive() for p in procs)
-    assert effect_tests._shared is None
+    assert fit_pool._shared is None
 
 
 def test_one_worker_needs_no_pool(monkeypatch):
-    monkeypatch.setattr(effect_tests, "_pool", lambda workers, **kw: pytest.fail("a pool for one worker"))
+    monkeypatch.setattr(fit_pool, "_pool", lambda workers, **kw: pytest.fail("a pool for one worker"))
     with effect_tests.shared_pool(1):
-        assert effect_tests._shared is None
+        assert fit_pool._shared is None
 
 
 def test_a_speculative_fit_runs_once_ahead_of_the_queue_and_changes_no_fit():
@@ -73,7 +74,7 @@ def test_a_speculative_fit_runs_once_ahead_of_the_queue_and_changes_no_fit():
     spec = effect_tests.Speculation(propose)
     real_job = effect_tests._job
     with effect_tests.shared_pool(2):
-        pool = effect_tests._shared[1]
+        pool = fit_pool._shared[1]
         submit = pool.submit
         pool.submit = lambda fn, args: order.append(args[1]) or submit(fn, args)
         try:
@@ -117,3 +118,17 @@ def test_the_drift_test_takes_the_speculated_walks_and_they_equal_fresh_ones(mon
         monkeypatch.setattr(effect_tests, "run_fits", lambda *a, **k: pytest.fail("fitted again") if a[1] else real(*a, **k))
         reused = drift_tests(ds, item, 15, "rest", workers=2, band=cand.band, precomputed=walks.results)
     assert reused[0].gains == fresh[0].gains and reused[0].densities == fresh[0].densities
+
+
+def test_a_worker_and_the_program_start_light():
+    """What a spawned worker imports before its first fit (the program's main module again, then
+    worker._warm_up): not scipy.stats nor the CLI's commands (1.2 s and 1.7 s a process, measured)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import rvio2_gtsam.cli.main as m; heavy = lambda: sorted(n for n in ('scipy.stats', "
+            "'rvio2_gtsam.estimator.run', 'rvio2_gtsam.cli.run_cmd', 'matplotlib') if n in sys.modules); "
+            "a = heavy(); m.build_parser('diagnose'); b = heavy(); "
+            "from rvio2_gtsam.diagnosis import worker; worker._warm_up(); c = heavy(); print(a, b, c)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[] ['rvio2_gtsam.cli.run_cmd'] ['rvio2_gtsam.cli.run_cmd']", out

@@ -32,7 +32,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from factors.effects import get_effect
 
-    from ..diagnosis.effect_tests import shared_pool
+    from ..diagnosis.pool import shared_pool
     from ..diagnosis.report import diagnose, fmt_pm, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..io import read_dataset
@@ -90,7 +90,7 @@ def run(args) -> int:
 
 def _run_real(args, name, value) -> int:
     """The loop on the real V1_01 recording with ``name = value`` hidden in its measurements."""
-    from ..diagnosis.effect_tests import shared_pool
+    from ..diagnosis.pool import shared_pool
     from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..estimator.noise import noise_model

@@ -18,13 +18,15 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..diagnosis.effect_tests import shared_pool
-    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from ..diagnosis.pool import shared_pool
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be at least 1")
-    # the workers start while the data are read and the noise measured, and render figures of the report
+    # the workers start first, and warm up while this process imports the diagnosis, reads the data
+    # and measures the noise; they also render figures of the report
     with shared_pool(args.workers):
+        from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+
         ds, model = load(args)
         d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)
         js = write_diagnosis(args.out, d, model.nominal.camera)

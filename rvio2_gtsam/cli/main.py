@@ -37,7 +37,10 @@ COMMANDS = _Commands(simulate="simulate_cmd", check="check_cmd", run="run_cmd", 
                      hide="hide_cmd", track="track_cmd")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``rvio2`` parser. ``command``: the command of this run; only its module is imported and
+    only its options are declared (the other commands by name), so that a run imports what it uses.
+    None: every command, in full (``rvio2 --help``)."""
     parser = argparse.ArgumentParser(
         prog="rvio2", formatter_class=HelpFormatter,
         description="rvio2-gtsam: square-root robocentric visual-inertial odometry (R-VIO2) on GTSAM, with a\n"
@@ -46,12 +49,22 @@ def build_parser() -> argparse.ArgumentParser:
                "frames and time: docs/conventions.md; effects: docs/effects.md; output files: docs/outputs.md.\nBad input: one line FILE[:LINE]: problem, exit code 2.")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in list(COMMANDS):
-        COMMANDS[name].add_parser(sub)
+        if command is None or name == command:
+            COMMANDS[name].add_parser(sub)
+        else:  # not this run's command: its name only
+            sub.add_parser(name, add_help=False)
     return parser
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The command named on the command line (its first word that is not an option), if it is one."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in COMMANDS else None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     try:
         return int(COMMANDS[args.command].run(args) or 0)
@@ -74,5 +87,15 @@ def main(argv: list[str] | None = None) -> int:
         return 3
 
 
+def entry() -> None:
+    """The ``rvio2`` program: :func:`main`, then exit without the interpreter's orderly teardown of
+    numba, gtsam and matplotlib (about 0.5 s after every command): every output is written and
+    closed by then."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -10,10 +10,10 @@ from pathlib import Path
 
 from factors.effects import get_effect
 
-from ..estimator.model import model_for
-from ..estimator.run import ESTIMATORS, run_estimator, write_run
-from ..io import read_dataset, read_kalibr
 from .help import HelpFormatter, effects_help, plain
+
+# the estimators, the readers and the model are imported where used: this module (its arguments and
+# `load`) is also `rvio2 diagnose`'s, which starts its worker processes before those imports
 
 
 def add_dataset_arguments(p) -> None:
@@ -56,6 +56,8 @@ def add_dataset_arguments(p) -> None:
 def load(args):
     """The data set (with a Kalibr calibration if given) and its model holding ``--with`` effects, with the
     noise levels of ``--pixel-noise``/``--imu-noise`` (measured where asked; ``args.noise_report`` says what)."""
+    from ..estimator.model import model_for
+    from ..io import read_dataset, read_kalibr
     from .simulate_cmd import parse_walk
 
     for name in args.effects:
@@ -166,6 +168,8 @@ def noise_lines(report: dict) -> list[str]:
 
 
 def add_parser(sub) -> None:
+    from ..estimator.run import ESTIMATORS
+
     p = sub.add_parser("run", help="run an estimator on a data set", description=plain(__doc__), epilog=effects_help(),
                        formatter_class=HelpFormatter)
     p.add_argument("--estimator", choices=ESTIMATORS, default="smoother",
@@ -199,6 +203,8 @@ def run(args) -> int:
     elif args.iterations or args.float32 or args.no_adaptive or args.relinearize_relative is not None:
         raise ValueError("--iterations, --no-adaptive, --relinearize-relative and --float32 apply to "
                          "--estimator filter|ekf only")
+    from ..estimator.run import run_estimator, write_run
+
     ds, model = load(args)
     result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
     for note in result.extra.get("init_notes", []):

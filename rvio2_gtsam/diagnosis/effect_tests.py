@@ -114,12 +114,10 @@ refit's ungated χ²/dof (the effect that explains the data better first).
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -131,7 +129,9 @@ from factors.effects import EFFECT_NAMES, get_effect
 
 from ..estimator.model import Model
 from .recording import FitRecord, RefitDiverged, fit  # noqa: F401  (fit: this module's API)
-from .worker import _job, _warm_up, _warm_up_with_figures
+from . import pool as fit_pool
+from .pool import shared_executor, shared_pool  # noqa: F401  (this module's API too)
+from .worker import _job
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
@@ -263,44 +263,6 @@ def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
     return out, skipped
 
 
-def _pool(workers: int, figures: bool = False):
-    # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
-    # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
-    # factors/_threads.py) is inherited.
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_warm_up_with_figures if figures else _warm_up)
-
-
-_shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside shared_pool()
-
-
-@contextmanager
-def shared_pool(workers: int | None = None):
-    """One pool of worker processes for every ``run_fits`` inside the block (the diagnosis: the effect
-    tests, then the drift test; and the report's residual figures, ``shared_executor``), started at once and warmed up (``_warm_up``) while the caller does
-    other work (reading the data, measuring the noise): the workers' start, about 2.5 s, is paid once
-    and off the critical path. Without it each ``run_fits`` starts its own pool."""
-    global _shared
-    workers = max(1, workers or os.cpu_count() or 1)
-    if workers == 1 or _shared is not None:
-        yield
-        return
-    pool = _pool(workers, figures=True)
-    for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
-        pool.submit(time.sleep, 0.05)
-    _shared = (workers, pool)
-    try:
-        yield
-    except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
-        _shared = None
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
-            proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    _shared = None
-    pool.shutdown(wait=True)
-
-
 @dataclass
 class Speculation:
     """Fits the caller will probably want once ``run_fits`` is done (the diagnosis: the drift test's
@@ -312,12 +274,6 @@ class Speculation:
 
     propose: Callable[[list], dict]
     results: dict = field(default_factory=dict)  # key -> the fit (FitRecord, or what _job returned)
-
-
-def shared_executor():
-    """The pool of ``shared_pool`` while inside its block (more than one worker), else None: for
-    other work of the diagnosis that parallelizes (the report's figures)."""
-    return None if _shared is None else _shared[1]
 
 
 def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
@@ -361,8 +317,9 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
                 refit_opts = after_base(results[0], 0)
         bar.close()
         return results
-    shared = _shared is not None and workers <= _shared[0]
-    with nullcontext(_shared[1]) if shared else _pool(workers) as pool:
+    current = fit_pool._shared
+    shared = current is not None and workers <= current[0]
+    with nullcontext(current[1]) if shared else fit_pool._pool(workers) as pool:
         # submitted a worker's worth at a time, so that a speculative fit can go ahead of the queue
         queue = deque(range(len(models)))
         ahead: deque = deque()  # (key, model) of the speculative fits not started yet

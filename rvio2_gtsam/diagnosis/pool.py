@@ -1,0 +1,58 @@
+"""The diagnosis's pool of worker processes (effect_tests.run_fits; the report's figures): one pool
+for a whole diagnosis, started at once and warmed up (diagnosis/worker.py) while the caller does other
+work. Light on purpose: ``rvio2 diagnose`` starts it before its own heavy imports (the statistics, the
+report), so that the workers' warm-up runs beside them."""
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+
+from .worker import _warm_up, _warm_up_with_figures
+
+
+def _pool(workers: int, figures: bool = False):
+    # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
+    # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
+    # factors/_threads.py) is inherited.
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_warm_up_with_figures if figures else _warm_up)
+
+
+_shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside shared_pool()
+
+
+@contextmanager
+def shared_pool(workers: int | None = None):
+    """One pool of worker processes for every ``run_fits`` inside the block (the diagnosis: the effect
+    tests, then the drift test; and the report's residual figures, ``shared_executor``), started at
+    once and warmed up (worker._warm_up) while the caller does other work (its imports, reading the
+    data, measuring the noise): the workers' start, about 1.5 s, is paid once and off the critical
+    path. Without it each ``run_fits`` starts its own pool."""
+    global _shared
+    workers = max(1, workers or os.cpu_count() or 1)
+    if workers == 1 or _shared is not None:
+        yield
+        return
+    pool = _pool(workers, figures=True)
+    for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
+        pool.submit(time.sleep, 0.05)
+    _shared = (workers, pool)
+    try:
+        yield
+    except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
+        _shared = None
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    _shared = None
+    pool.shutdown(wait=True)
+
+
+def shared_executor():
+    """The pool of ``shared_pool`` while inside its block (more than one worker), else None: for
+    other work of the diagnosis that parallelizes (the report's figures)."""
+    return None if _shared is None else _shared[1]
