@@ -98,3 +98,14 @@ def test_track_velocities_are_numpys_gradient_along_each_track():
     for i, n in enumerate(lens):
         ref = np.gradient(uv[ids == i], t[ids == i], axis=0) if n > 1 else np.zeros((1, 2))
         assert np.allclose(got[ids == i], ref, rtol=1e-13, atol=0)
+
+
+def test_the_estimates_table_shows_a_stopped_refit_where_it_stopped():
+    """report.html's table of every refit's estimate: a refit stopped early gives its estimate ± σ at the
+    stop (RefitDiverged.effects) and says so; only a refit that failed says "refit failed"."""
+    from rvio2_gtsam.diagnosis.report import _estimate_words, fmt_pm
+
+    assert _estimate_words({"error": None}, 0.0123, 0.0004) == fmt_pm(0.0123, 0.0004)
+    stopped = _estimate_words({"error": "stopped early at 42 % of the data", "stopped_at": 0.42}, 0.0123, 0.0004)
+    assert stopped == f"{fmt_pm(0.0123, 0.0004)} (where stopped, 42 %)"
+    assert _estimate_words({"error": "LinAlgError: boom", "stopped_at": None}, 0.0, 0.0) == "refit failed"

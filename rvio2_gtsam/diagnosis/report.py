@@ -784,6 +784,15 @@ def _effect_rows(js: dict) -> str:
     return "".join(rows)
 
 
+def _estimate_words(e: dict, v: float, s: float) -> str:
+    """An estimate ± σ for the table; a refit stopped early (diverged) gives the values where it stopped."""
+    if e.get("error") is None:
+        return fmt_pm(v, s)
+    if e.get("stopped_at") is not None:
+        return f"{fmt_pm(v, s)} (where stopped, {100 * e['stopped_at']:.0f} %)"
+    return "refit failed"
+
+
 def _estimate_rows(js: dict, has_truth: bool) -> str:
     esc = html.escape
     rows = []
@@ -798,7 +807,7 @@ def _estimate_rows(js: dict, has_truth: bool) -> str:
             cells = (f"<td rowspan='{n}'><b>{esc(e['name'])}</b></td>" if first else "")
             cells += (f"<td>{esc(e['params'][j] if 'params' in e else str(j + 1))}</td><td>{esc(unit)}</td>"
                       f"<td class='n'>{esc(fmt_num(nom, s) if nom is not None else '–')}</td>"
-                      f"<td class='n'>{esc(fmt_pm(v, s)) if e.get('error') is None else 'refit failed'}</td>")
+                      f"<td class='n'>{esc(_estimate_words(e, v, s))}</td>")
             if has_truth:
                 tv = e["truth"][j] if "truth" in e else None
                 dev = "–" if tv is None or not s else f"{(v - tv) / s:+.1f}"
