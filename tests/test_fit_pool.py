@@ -132,3 +132,45 @@ def test_a_worker_and_the_program_start_light():
             "from rvio2_gtsam.diagnosis import worker; worker._warm_up(); c = heavy(); print(a, b, c)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[] ['rvio2_gtsam.cli.run_cmd'] ['rvio2_gtsam.cli.run_cmd']", out
+
+
+def test_the_workers_exit_when_the_diagnosis_is_killed(tmp_path):
+    """A worker whose parent is killed (SIGKILL: no shutdown of the pool) exits within a second or two
+    instead of finishing its fit (worker._exit_with_parent)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    pids = tmp_path / "pids"
+    code = (f"import os, time\nfrom rvio2_gtsam.diagnosis import pool\n"
+            f"if __name__ == '__main__':\n"
+            f"    with pool.shared_pool(2):\n"
+            f"        p = pool.shared_executor()\n"
+            f"        [f.result() for f in [p.submit(os.getpid) for _ in range(4)]]\n"
+            f"        open({str(pids)!r}, 'w').write(' '.join(str(q) for q in p._processes))\n"
+            f"        p.submit(time.sleep, 60); p.submit(time.sleep, 60); time.sleep(60)\n")
+    script = tmp_path / "parent.py"
+    script.write_text(code)
+    proc = subprocess.Popen([sys.executable, str(script)])
+    deadline = time.monotonic() + 60
+    while not (pids.exists() and pids.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    workers = [int(q) for q in pids.read_text().split()]
+    assert len(workers) == 2
+    time.sleep(0.5)  # both are sleeping in their 60 s jobs
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:  # a zombie (exited, not yet reaped by init) counts as gone
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    deadline = time.monotonic() + 10
+    while any(alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(w) for w in workers)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import atexit
 import os
 import sys
+import threading
+import time
 
 from .recording import RefitDiverged, fit
 
@@ -32,6 +34,15 @@ def _warm_up() -> None:
     camera_batch.load_kernels()
     imu_kernel.load()
     atexit.register(_exit_now)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="parent watch", daemon=True).start()
+
+
+def _exit_with_parent(parent: int, period_s: float = 0.5) -> None:
+    """Exit once the diagnosis's process is gone (killed: no Ctrl-C, no shutdown of the pool): without
+    this a worker went on fitting for tens of seconds with no one to read its result."""
+    while os.getppid() == parent:
+        time.sleep(period_s)
+    os._exit(1)
 
 
 def _exit_now() -> None:
