@@ -69,3 +69,19 @@ def test_the_parser_of_one_command_reads_what_the_full_parser_reads(argv):
 
     assert _command_of(argv) == argv[0]
     assert vars(build_parser(argv[0]).parse_args(argv)) == vars(build_parser().parse_args(argv))
+
+
+def test_bad_input_to_diagnose_is_one_line_and_no_warning(tmp_path):
+    """``rvio2 diagnose`` with an unknown effect: its worker pool has started and is terminated; the
+    program (cli.main:entry, as the console script runs it) prints the one error line and exits 2, with
+    no warning of multiprocessing's resource tracker after it."""
+    import subprocess
+    import sys
+
+    code = "import sys; sys.argv[0] = 'rvio2'; from rvio2_gtsam.cli.main import entry; entry()"
+    proc = subprocess.run([sys.executable, "-c", code, "diagnose", str(tmp_path), "--with", "bogus", "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip().splitlines()[0]], proc.stderr
+    assert proc.stderr.startswith("rvio2 diagnose: error: unknown effect 'bogus'"), proc.stderr
+    assert not (tmp_path / "out").exists()

@@ -88,13 +88,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """The ``rvio2`` program: :func:`main`, then exit without the interpreter's orderly teardown of
-    numba, gtsam and matplotlib (about 0.5 s after every command): every output is written and
-    closed by then."""
+    """The ``rvio2`` program: :func:`main`; after a success it exits without the interpreter's orderly
+    teardown of numba, gtsam and matplotlib (about 0.5 s after every command): every output is
+    written and closed by then. After an error it exits normally: a diagnosis stopped by bad input
+    has just terminated its worker pool, whose semaphores only the normal exit releases (else
+    multiprocessing's resource tracker warns of "leaked semaphore objects")."""
     code = main()
+    if code != 0:
+        sys.exit(code)
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(code)
+    os._exit(0)
 
 
 if __name__ == "__main__":
