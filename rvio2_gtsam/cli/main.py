@@ -8,12 +8,11 @@ re-raises it with the traceback); Ctrl-C exits 130.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 import traceback
 from pathlib import Path
-
-import importlib
 
 from ..errors import DataError
 from .help import HelpFormatter
@@ -21,7 +20,7 @@ from .help import HelpFormatter
 
 class _Commands(dict):
     """Command name -> its module (rvio2_gtsam/cli/NAME_cmd.py), imported on first use. Importing this
-    module stays light (about 0.1 s instead of 1.7 s): the diagnosis's worker processes ("spawn") import
+    module stays light (about 0.2 s instead of 1.7 s): the diagnosis's worker processes ("spawn") import
     the program's main module again, and none of them needs the commands."""
 
     def __getitem__(self, name):
