@@ -21,7 +21,7 @@ def test_one_pool_serves_every_run_fits_in_the_block_and_gives_the_same_fits(mon
     started = []
     real = fit_pool._pool
     monkeypatch.setattr(fit_pool, "_pool", lambda workers, **kw: started.append(workers) or real(workers, **kw))
-    with effect_tests.shared_pool(2):
+    with fit_pool.shared_pool(2):
         assert started == [2] and fit_pool._shared is not None
         pool = fit_pool._shared[1]
         assert len(pool._processes) == 2  # both workers started with the block, not at the first fit
@@ -36,7 +36,7 @@ def test_one_pool_serves_every_run_fits_in_the_block_and_gives_the_same_fits(mon
 
 def test_an_error_in_the_block_ends_the_workers():
     with pytest.raises(ValueError, match="bad input"):
-        with effect_tests.shared_pool(2):
+        with fit_pool.shared_pool(2):
             procs = list(fit_pool._shared[1]._processes.values())
             raise ValueError("bad input")
     # join(timeout) can return early here while the process is still going (seen after a terminate
@@ -50,7 +50,7 @@ def test_an_error_in_the_block_ends_the_workers():
 
 def test_one_worker_needs_no_pool(monkeypatch):
     monkeypatch.setattr(fit_pool, "_pool", lambda workers, **kw: pytest.fail("a pool for one worker"))
-    with effect_tests.shared_pool(1):
+    with fit_pool.shared_pool(1):
         assert fit_pool._shared is None
 
 
@@ -73,7 +73,7 @@ def test_a_speculative_fit_runs_once_ahead_of_the_queue_and_changes_no_fit():
 
     spec = effect_tests.Speculation(propose)
     real_job = effect_tests._job
-    with effect_tests.shared_pool(2):
+    with fit_pool.shared_pool(2):
         pool = fit_pool._shared[1]
         submit = pool.submit
         pool.submit = lambda fn, args: order.append(args[1]) or submit(fn, args)
@@ -104,7 +104,7 @@ def test_the_drift_test_takes_the_speculated_walks_and_they_equal_fresh_ones(mon
     ds = simulated(duration=4.0, seed=1, features=40, effects={"time_offset": [0.01]}).dataset
     model = model_for(ds)
     walks = walk_speculation(model)
-    with effect_tests.shared_pool(2):
+    with fit_pool.shared_pool(2):
         cand = effect_tests.run_effect_tests(ds, model, workers=2, speculation=walks)
         refit = cand.refits["time_offset"]
         assert refit.chi2_per_dof_ungated <= cand.band[1] < cand.base.chi2_per_dof_ungated

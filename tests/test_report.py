@@ -14,6 +14,7 @@ import pytest
 from scipy.stats import chi2
 
 import rvio2_gtsam.diagnosis.effect_tests as et
+from rvio2_gtsam.diagnosis import pool as fit_pool
 from factors.calibration import Calibration, CameraIntrinsics
 from factors.effects import get_effect
 from factors.imu_term import ImuNoise
@@ -346,7 +347,7 @@ def test_held_effects_are_reported_with_their_estimates():
 
 
 def test_the_residual_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path, monkeypatch):
-    """write_diagnosis inside effect_tests.shared_pool renders the residual figures in parts
+    """write_diagnosis inside diagnosis/pool.shared_pool renders the residual figures in parts
     (report.RESIDUAL_PARTS) on the worker processes: the same files, byte for byte, listed in the
     same order as when one process draws them all; an unknown figure name is an error."""
     from rvio2_gtsam.diagnosis.residuals import RESIDUAL_FIGURES, figures
@@ -354,7 +355,7 @@ def test_the_residual_figures_render_on_the_diagnosis_workers_as_in_one_process(
     d = _diagnose(tmp_path, monkeypatch)
     cmd = ["rvio2", "diagnose", "ds", "--out", "out"]
     one = write_diagnosis(tmp_path / "one", d, _camera(), command=cmd)
-    with et.shared_pool(2):
+    with fit_pool.shared_pool(2):
         two = write_diagnosis(tmp_path / "two", d, _camera(), command=cmd)
     assert list(one["figures"].items()) == list(two["figures"].items())
     assert set(RESIDUAL_FIGURES) <= set(one["figures"])

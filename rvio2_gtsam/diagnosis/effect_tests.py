@@ -128,9 +128,8 @@ from factors.calibration import RADTAN
 from factors.effects import EFFECT_NAMES, get_effect
 
 from ..estimator.model import Model
-from .recording import FitRecord, RefitDiverged, fit  # noqa: F401  (fit: this module's API)
 from . import pool as fit_pool
-from .pool import shared_executor, shared_pool  # noqa: F401  (this module's API too)
+from .recording import FitRecord, RefitDiverged
 from .worker import _job
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis

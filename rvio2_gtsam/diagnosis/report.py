@@ -44,9 +44,10 @@ from factors.effects import get_effect
 
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
-from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests, shared_executor, shared_pool
+from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests
 from .explanations import explanation
 from .figures import pyplot, save_figure
+from .pool import shared_executor, shared_pool
 from .recording import FitRecord
 from .residuals import RESIDUAL_FIGURES
 from .residuals import figures as residual_figures
