@@ -53,9 +53,12 @@ class RobocentricFilter:
                  iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
                  relinearize_above: float | None = RELINEARIZE_ABOVE, relinearize_relative: float | None = None,
                  converged_decrement: float = CONVERGED_DECREMENT):
+        from factors import imu_kernel
+
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
 
+        imu_kernel.load()  # the compiled preintegration, loaded before the first step (not timed in it)
         dataset = with_steps(dataset)  # without a camera: one step per measurement of the first aiding sensor
         self.ds, self.model, self.window = dataset, model, window
         self.init_seed = init_seed

@@ -23,7 +23,6 @@ INTRINSIC_EFFECTS = ("focal_length", "principal_point", "radial_distortion", "ta
 GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
 
 
-@lru_cache(maxsize=None)
 @lru_cache(maxsize=256)
 def _gate(dof: int) -> float:
     """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile, rvio2_gtsam.chi2:
