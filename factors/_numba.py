@@ -1,11 +1,11 @@
-"""numba, when it is there and not switched off (``RVIO2_NO_KERNEL=1``): the compiled kernels of the
-camera step (factors/triangulation_kernel.py, factors/nullspace_kernel.py) and their numpy fallbacks
-(issue 15, item 4: a compiled kernel only where numpy cannot get there, with the fallback tested)."""
+"""numba, when it is there and not switched off (``RVIO2_NO_KERNEL=1``): the compiled kernels
+(factors/triangulation_kernel.py, factors/nullspace_kernel.py, factors/imu_kernel.py) and their numpy
+fallbacks (issue 15, item 4: a compiled kernel only where numpy cannot get there, with the fallback tested)."""
 from __future__ import annotations
 
 import os
 
-try:  # numba is optional: pip install "rvio2-gtsam[fast]"
+try:  # a dependency (pyproject.toml), but the numpy fallbacks run where it cannot be imported
     if os.environ.get("RVIO2_NO_KERNEL"):
         raise ImportError("RVIO2_NO_KERNEL is set")
     import numba

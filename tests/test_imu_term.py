@@ -392,7 +392,7 @@ def test_compiled_recursion_equals_numpy(effects):
     from factors import imu_kernel
 
     if not imu_kernel.available():
-        pytest.skip("numba is not installed (pip install 'rvio2-gtsam[fast]'): only the numpy recursion exists")
+        pytest.skip("numba cannot be imported here (or RVIO2_NO_KERNEL is set): only the numpy recursion exists")
     cases = [random_case(2000 + seed, effects)[0] for seed in range(8)]
     one = dict(cases[0])
     t = one["t_ns"]
