@@ -96,11 +96,13 @@ def running_ratio(base, ref):
 
 
 def first_stop(base, ref, ratio, share):
-    """Where the rule stops the refit (share of the data), or None."""
-    frac, r, d1, db, b = running_ratio(base, ref)
-    cond = (frac >= share) & (r * b > ratio * b + 4.0 * np.sqrt(2.0 / np.minimum(d1, db)))
-    j = np.flatnonzero(cond)
-    return None if j.size == 0 else float(frac[j[0]])
+    """Where the rule (recording.stops_early with this ratio and share) stops the refit (share of the data), or None."""
+    s0, c0, d0 = base
+    s1, c1, d1 = ref
+    i = np.searchsorted(s0, s1, side="right") - 1
+    ok = i >= 0
+    j = np.flatnonzero(recording.stops_early(c1[ok], d1[ok], c0[i[ok]], d0[i[ok]], d0[-1], ratio, share))
+    return None if j.size == 0 else float(d0[i[ok][j[0]]] / d0[-1])
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ in its estimate; it additionally keeps, for every landmark that reaches the upda
 
 A refit can be given the base fit's running χ² (``stop_reference``, :meth:`FitRecord.chi2_by_step`):
 it then stops as soon as it fits clearly worse than the base did on the same images
-(:func:`worse_than_reference`) and raises :class:`RefitDiverged`: a refit's model contains the
+(:func:`stops_early`) and raises :class:`RefitDiverged`: a refit's model contains the
 base model, so a refit that falls that far behind has left its linearization, and the rest of its
 run would be spent on a verdict ("diverged: not evidence") that is already known.
 
@@ -72,12 +72,21 @@ class RefitDiverged(Exception):
         return (RefitDiverged, (self.fraction, self.chi2_per_dof, self.base_chi2_per_dof, self.seconds, self.effects))
 
 
-def worse_than_reference(c: float, d: int, c0: float, d0: int) -> bool:
+def worse_than_reference(c, d, c0, d0, ratio: float = EARLY_STOP_RATIO):
     """Whether a refit with ungated χ² ``c`` over ``d`` dof has fallen clearly behind the base fit's
-    ``c0`` over ``d0`` on the same images (EARLY_STOP_RATIO plus 4 sampling σ)."""
-    if d <= 0 or d0 <= 0:
-        return False
-    return c / d > EARLY_STOP_RATIO * c0 / d0 + 4.0 * np.sqrt(2.0 / min(d, d0))
+    ``c0`` over ``d0`` on the same images (``ratio`` plus 4 sampling σ); elementwise on arrays
+    (benchmarks/early_stop.py replays it with other ratios)."""
+    c, d, c0, d0 = (np.asarray(x, dtype=float) for x in (c, d, c0, d0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (d > 0) & (d0 > 0) & (c / d > ratio * c0 / d0 + 4.0 * np.sqrt(2.0 / np.minimum(d, d0)))
+    return bool(out) if out.ndim == 0 else out
+
+
+def stops_early(c, d, c0, d0, d0_total, ratio: float = EARLY_STOP_RATIO, share: float = EARLY_STOP_MIN_SHARE):
+    """The early-stop rule: the base fit had used ``share`` of its ``d0_total`` landmark dof by this
+    image (``d0``) and the refit is :func:`worse_than_reference`; elementwise on arrays."""
+    out = (np.asarray(d0) >= share * d0_total) & worse_than_reference(c, d, c0, d0, ratio)
+    return bool(out) if np.ndim(out) == 0 else out
 
 
 @dataclass
@@ -242,7 +251,7 @@ class RecordingFilter(SquareRootFilter):
         if self.stop_reference is not None:
             steps, c0, d0 = self.stop_reference
             i = int(np.searchsorted(steps, k, side="right")) - 1
-            if i >= 0 and d0[i] >= EARLY_STOP_MIN_SHARE * d0[-1] and worse_than_reference(self._c, self._d, c0[i], d0[i]):
+            if i >= 0 and stops_early(self._c, self._d, c0[i], d0[i], d0[-1]):
                 import time
 
                 at_stop = {n: (self.state.values[("effect", n)].tolist(),
