@@ -134,6 +134,19 @@ def test_a_worker_and_the_program_start_light():
     assert out == "[] ['rvio2_gtsam.cli.run_cmd'] ['rvio2_gtsam.cli.run_cmd']", out
 
 
+def test_the_pool_starts_before_the_filter_is_imported():
+    """``rvio2 diagnose`` starts its pool first (diagnose_cmd.run): importing diagnosis.pool must not
+    import the filter and the results' module (recording → estimator.result → scipy.spatial: 1.1 s
+    measured, during which the workers were not started yet)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from rvio2_gtsam.diagnosis import pool; print(sorted(n for n in ('rvio2_gtsam.filter.srf', "
+            "'rvio2_gtsam.diagnosis.recording', 'rvio2_gtsam.estimator.result', 'scipy.spatial') if n in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", out
+
+
 def test_the_workers_exit_when_the_diagnosis_is_killed(tmp_path):
     """A worker whose parent is killed (SIGKILL: no shutdown of the pool) exits within a second or two
     instead of finishing its fit (worker._exit_with_parent)."""

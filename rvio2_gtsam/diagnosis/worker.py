@@ -1,7 +1,8 @@
 """What a worker process of the diagnosis's pool runs (effect_tests.run_fits, shared_pool): one fit,
 and the warm-up at its start. Kept apart from effect_tests so that a worker imports only the
 filter and what a fit needs (not scipy.stats and the diagnosis's statistics: about 1.2 s a
-process, paid before its first fit)."""
+process, paid before its first fit). Its own import is light (the filter is imported by the warm-up
+and the first job), so that ``rvio2 diagnose`` starts the pool about 1 s sooner."""
 from __future__ import annotations
 
 import atexit
@@ -10,11 +11,11 @@ import sys
 import threading
 import time
 
-from .recording import RefitDiverged, fit
-
 
 def _job(args):
     """One fit (recording.fit); a refit stopped early returns its RefitDiverged, a failure its message."""
+    from .recording import RefitDiverged, fit  # here, not at the top: the pool's import stays light (pool.py)
+
     dataset, model, window, init, options = args
     try:
         return fit(dataset, model, window=window, init=init, **options)
