@@ -49,6 +49,33 @@ def test_likelihood_ratio_uses_the_common_innovations_and_the_laplace_term():
     assert lr2 == pytest.approx(lr + math.log(36.0 / 0.0036) + 1 / 4 + 9 / 9)
 
 
+def test_common_innovations_match_the_dict_of_records():
+    """common_innovations (arrays, sorted keys) against the plain reading of innovation_nll's dicts: a
+    key both hold with the same dof and finite values, the last record of a key recorded twice, in the
+    base's order; random keys with repeats, other dofs, NaNs and two aiding sensors."""
+    from rvio2_gtsam.diagnosis.recording import common_innovations
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        def rec(n):
+            keys = rng.integers(0, 6, size=(n, 3))
+            r = _record(keys, rng.normal(10, 3, n))
+            r.landmarks.dof[:] = rng.choice([3, 5], n)
+            r.landmarks.d2[rng.random(n) < 0.1] = np.nan
+            r.aiding_nll.update({(s, int(t)): (float(rng.normal(3, 1)), int(rng.choice([1, 3])), 0.0)
+                                 for s in ("position", "altimeter") for t in rng.integers(0, 5, 3) * 10**15})
+            return r
+
+        a, b = rec(40), rec(40)
+        da, db = a.innovation_nll(), b.innovation_nll()
+        want = [k for k in da if k in db and da[k][1] == db[k][1] and np.isfinite(da[k][0]) and np.isfinite(db[k][0])]
+        ta, tb = a.innovation_table(), b.innovation_table()
+        ia, ib, n = common_innovations(ta, tb)
+        assert n == len(da) and len(ia) == len(want) and np.all(np.diff(ia) > 0)
+        assert sorted(ta.nll[ia] - tb.nll[ib]) == pytest.approx(sorted(da[k][0] - db[k][0] for k in want))
+        assert sum(ta.nll[ia]) == pytest.approx(sum(da[k][0] for k in want))
+
+
 def test_wald_statistic_is_the_mahalanobis_distance_from_nominal():
     """W = (θ − θ₀)ᵀ P⁻¹ (θ − θ₀), p = χ²_sf(W, dim), σ = √diag P, observable when σ/σ_prior < the
     ratio: computed by hand for a 2-parameter effect (focal_length, nominal from the model)."""

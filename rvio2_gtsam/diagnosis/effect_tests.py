@@ -129,7 +129,7 @@ from factors.effects import EFFECT_NAMES, get_effect
 
 from ..estimator.model import Model
 from . import pool as fit_pool
-from .recording import FitRecord, RefitDiverged
+from .recording import FitRecord, RefitDiverged, common_innovations
 from .worker import _job
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
@@ -401,28 +401,29 @@ def likelihood_ratio(base: FitRecord, refit: FitRecord, d: np.ndarray, P0: np.nd
 
     so ``LR = (−2 log p)_base − (−2 log p)_refit + log(det P₀/det P) + dᵀP₀⁻¹d ~ χ²(dim)`` when the
     effect is absent (nested models, Wilks). Returns ``(LR, log10 p, common fraction)``."""
-    a, b = base.innovation_nll(), refit.innovation_nll()
-    common = [k for k in a if k in b and a[k][1] == b[k][1] and np.isfinite(a[k][0]) and np.isfinite(b[k][0])]
-    if not common:
+    a, b = base.innovation_table(), refit.innovation_table()
+    ia, ib, n_a = common_innovations(a, b)
+    if not len(ia):
         return float("nan"), float("nan"), 0.0
     occam = float(np.linalg.slogdet(P0)[1] - np.linalg.slogdet(P)[1] + d @ np.linalg.solve(P0, d))
-    lr = float(sum(a[k][0] for k in common) - sum(b[k][0] for k in common)) + occam
-    return lr, log10_chi2_sf(max(lr, 0.0), len(d)), len(common) / max(len(a), 1)
+    lr = float(a.nll[ia].sum() - b.nll[ib].sum()) + occam
+    return lr, log10_chi2_sf(max(lr, 0.0), len(d)), len(ia) / max(n_a, 1)
 
 
 def predictive_gains(base: FitRecord, refit: FitRecord) -> tuple[float, float]:
     """``(all, second half)``: Σ over the innovations both fits used of the base's −2 log-likelihood minus
     the refit's (prediction-error decomposition; no Occam term: each innovation is out of sample), each d²
     capped at its χ²(dof) ``GAIN_CAP_QUANTILE`` (robust: outliers neither win nor lose a comparison)."""
-    a, b = base.innovation_nll(GAIN_CAP_QUANTILE), refit.innovation_nll(GAIN_CAP_QUANTILE)
-    common = [k for k in a if k in b and a[k][1] == b[k][1] and np.isfinite(a[k][0]) and np.isfinite(b[k][0])]
-    if not common:
+    a, b = base.innovation_table(GAIN_CAP_QUANTILE), refit.innovation_table(GAIN_CAP_QUANTILE)
+    ia, ib, _ = common_innovations(a, b)
+    if not len(ia):
         return float("nan"), float("nan")
-    last = np.array([k[3] if k[0] == "landmark" else -1 for k in common])  # image the landmark was processed at
-    lm = last >= 0
+    key = a.key[ia]
+    lm = key["kind"] == "landmark"
+    last = key["c"]  # image the landmark was processed at
     split = np.median(last[lm]) if lm.any() else np.inf
-    gain = np.array([a[k][0] - b[k][0] for k in common])
-    late = np.array([(k[0] == "landmark" and k[3] > split) for k in common])
+    gain = a.nll[ia] - b.nll[ib]
+    late = lm & (last > split)
     return float(gain.sum()), float(gain[late].sum()) if late.any() else float("nan")
 
 

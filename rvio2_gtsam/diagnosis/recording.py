@@ -129,6 +129,45 @@ def _chi2_quantiles(q: float, dof: np.ndarray) -> np.ndarray:
     return chi2.ppf(q, u)[inv.reshape(-1)]
 
 
+_INNOVATION_KEY = np.dtype([("kind", "U40"), ("a", np.int64), ("b", np.int64), ("c", np.int64)])
+
+
+@dataclass
+class InnovationTable:
+    """Every innovation of a fit (FitRecord.innovation_table): ``key`` ("landmark", feature id, part,
+    processing image) or (sensor, stamp [ns], 0, 0); ``nll`` = d² + log det S; ``dof``."""
+
+    key: np.ndarray
+    nll: np.ndarray
+    dof: np.ndarray
+
+
+def common_innovations(a: InnovationTable, b: InnovationTable) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(ia, ib, n)``: the innovations both fits produced (same key, same dof, finite in both), in the
+    order of ``a``, and ``n`` the number of distinct keys of ``a``; a key recorded twice counts with
+    its last record (as a dict of the records would)."""
+    kinds = {k: n for n, k in enumerate(sorted(set(a.key["kind"].tolist()) | set(b.key["kind"].tolist())))}
+
+    def codes(t):  # each key as 24 bytes (kind number, a, b, c): sorted and matched as raw bytes
+        k = np.empty((len(t.key), 4), dtype=np.int64)
+        k[:, 0] = [kinds[x] for x in t.key["kind"].tolist()] if len(kinds) > 1 else 0
+        k[:, 1], k[:, 2], k[:, 3] = t.key["a"], t.key["b"], t.key["c"]
+        return np.ascontiguousarray(k).view(np.dtype((np.void, 32)))[:, 0]
+
+    def last(c):
+        _, i = np.unique(c[::-1], return_index=True)
+        return len(c) - 1 - i  # the last record of each key
+
+    ca, cb = codes(a), codes(b)
+    ua, ub = last(ca), last(cb)
+    _, ja, jb = np.intersect1d(ca[ua], cb[ub], assume_unique=True, return_indices=True)
+    ia, ib = ua[ja], ub[jb]
+    keep = (a.dof[ia] == b.dof[ib]) & np.isfinite(a.nll[ia]) & np.isfinite(b.nll[ib])
+    ia, ib = ia[keep], ib[keep]
+    order = np.argsort(ia, kind="stable")
+    return ia[order], ib[order], len(ua)
+
+
 @dataclass
 class FitRecord:
     """One fit: the estimator result plus the diagnostic records (small, picklable)."""
@@ -144,21 +183,35 @@ class FitRecord:
         """``{key: (d² + log det S, dof)}`` of every innovation (landmarks, gated or not, and
         positions): −2 log-likelihood up to a constant, by the prediction-error decomposition.
         ``cap_quantile``: each ``d²`` capped at that χ²(dof) quantile (a robust score: on real data a few
-        outlier landmarks with d² in the thousands otherwise decide any comparison of two fits)."""
+        outlier landmarks with d² in the thousands otherwise decide any comparison of two fits).
+        The same as :meth:`innovation_table`, as a dict keyed ``("landmark", feature id, part, image)``
+        or ``(sensor, stamp)``."""
+        t = self.innovation_table(cap_quantile)
+        return {((str(k[0]), int(k[1]), int(k[2]), int(k[3])) if k[0] == "landmark" else (str(k[0]), int(k[1]))):
+                (float(v), int(n)) for k, v, n in zip(t.key, t.nll, t.dof)}
+
+    def innovation_table(self, cap_quantile: float | None = None) -> "InnovationTable":
+        """:meth:`innovation_nll` as arrays (what two fits' comparisons match, :func:`common_innovations`)."""
         lm = self.landmarks
         d2 = np.asarray(lm.d2, dtype=float)
         dof = np.asarray(lm.dof, dtype=int)
         if cap_quantile:  # the quantile once per dof (scipy's ppf costs ~0.1 ms a call)
             d2 = np.minimum(d2, _chi2_quantiles(cap_quantile, dof))
-        out = {("landmark", *map(int, k)): (float(v), int(n))
-               for k, v, n in zip(lm.key, d2 + np.asarray(lm.logdet, dtype=float), dof)}
+        key = np.zeros(len(d2), dtype=_INNOVATION_KEY)
+        key["kind"] = "landmark"
+        if len(d2):
+            k = np.asarray(lm.key, dtype=np.int64).reshape(-1, 3)
+            key["a"], key["b"], key["c"] = k[:, 0], k[:, 1], k[:, 2]
+        nll = d2 + np.asarray(lm.logdet, dtype=float)
         if self.aiding_nll:
-            keys = list(self.aiding_nll)
+            ka = np.zeros(len(self.aiding_nll), dtype=_INNOVATION_KEY)
+            ka["kind"] = [name for name, _ in self.aiding_nll]
+            ka["a"] = [int(t) for _, t in self.aiding_nll]
             d, n, ld = (np.array([v[i] for v in self.aiding_nll.values()]) for i in range(3))
             if cap_quantile:
                 d = np.minimum(d, _chi2_quantiles(cap_quantile, n))
-            out.update({(name, int(t)): (float(v), int(m)) for (name, t), v, m in zip(keys, d + ld, n)})
-        return out
+            key, nll, dof = np.r_[key, ka], np.r_[nll, d + ld], np.r_[dof, np.asarray(n, dtype=int)]
+        return InnovationTable(key, nll, dof)
 
     def _aiding_chi2(self) -> tuple[float, int]:
         """χ² and dof of every term but the camera's (the aiding sensors' innovations: never gated)."""
