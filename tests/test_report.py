@@ -20,7 +20,7 @@ from factors.effects import get_effect
 from factors.imu_term import ImuNoise
 from rvio2_gtsam.diagnosis.effect_tests import EffectTest, absorbed_share, group_findings, rank, verdict
 from rvio2_gtsam.diagnosis.recording import FitRecord, ImuRecord, LandmarkRecord
-from rvio2_gtsam.diagnosis.report import (_html, dataset_name, diagnose, diagnosis_json, fmt_num, fmt_pm,
+from rvio2_gtsam.diagnosis.report import (FIGURE_PARTS, _html, dataset_name, diagnose, diagnosis_json, fmt_num, fmt_pm,
                                           summary_lines, write_diagnosis)
 from rvio2_gtsam.estimator.model import Model
 from rvio2_gtsam.estimator.result import EstimatorResult
@@ -346,10 +346,11 @@ def test_held_effects_are_reported_with_their_estimates():
     assert len(line) == 1 and "truth 0.01" in line[0] and "±" in line[0]
 
 
-def test_the_residual_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path, monkeypatch):
-    """write_diagnosis inside diagnosis/pool.shared_pool renders the residual figures in parts
-    (report.RESIDUAL_PARTS) on the worker processes: the same files, byte for byte, listed in the
-    same order as when one process draws them all; an unknown figure name is an error."""
+def test_the_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path, monkeypatch):
+    """write_diagnosis inside diagnosis/pool.shared_pool renders all the report's figures in parts
+    (report.FIGURE_PARTS) on the worker processes: the same files, byte for byte, listed in the
+    same order as when one process draws them all; the parts name every figure once; an unknown
+    figure name is an error."""
     from rvio2_gtsam.diagnosis.residuals import RESIDUAL_FIGURES, figures
 
     d = _diagnose(tmp_path, monkeypatch)
@@ -359,6 +360,9 @@ def test_the_residual_figures_render_on_the_diagnosis_workers_as_in_one_process(
         two = write_diagnosis(tmp_path / "two", d, _camera(), command=cmd)
     assert list(one["figures"].items()) == list(two["figures"].items())
     assert set(RESIDUAL_FIGURES) <= set(one["figures"])
+    names = [n for part in FIGURE_PARTS for n in part]
+    assert sorted(names) == sorted({"effect_tests", "refits", "estimate", "drift", *RESIDUAL_FIGURES})
+    assert {"effect_tests", "refits", "estimate"} <= set(one["figures"])
     for name in one["figures"].values():
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
     with pytest.raises(ValueError, match="unknown residual figure"):

@@ -964,32 +964,20 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
         fits = {"before": d.base}
         if d.after is not None:
             fits[f"after (+{d.after_name})"] = d.after
-        figs = {}
-        residual, parts = {}, []  # parts: the residual figures rendered on the diagnosis's workers meanwhile
-        pool = shared_executor()
+        row = None
         if camera is not None:  # camera-less: IMU + position
             row = dict(fits)
             for n in ("time_offset", "rolling_shutter"):
                 if n in d.candidates.refits and n != d.after_name:
                     row[f"+{n} (refit)"] = d.candidates.refits[n]
-            if pool is not None:
-                parts = [pool.submit(residual_figures, fits, camera, tmp, row_fits=row, only=g) for g in RESIDUAL_PARTS]
-            else:
-                residual = residual_figures(fits, camera, tmp, row_fits=row)
-        if d.candidates.tests:
-            effect_figure(d, tmp / "effect_tests.png")
-            refit_figure(d, tmp / "refits.png")
-            figs.update(effect_tests="effect_tests.png", refits="refits.png")
-        if d.after is not None:
-            estimate_figure(d, tmp / "estimate.png")
-            figs["estimate"] = "estimate.png"
-        if d.drift:
-            from .drift import drift_figure
-
-            figs["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), tmp / "drift.png")
-        for f in parts:
-            residual.update(f.result())
-        figs.update((n, residual[n]) for n in RESIDUAL_FIGURES if n in residual)  # the order of one process
+        pool = shared_executor()
+        if pool is not None:  # the diagnosis's workers render the figures, in two parts of about equal cost
+            parts = [pool.submit(figure_part, d, fits, row, camera, tmp, part) for part in FIGURE_PARTS]
+            drawn = {k: v for f in parts for k, v in f.result().items()}
+        else:
+            drawn = figure_part(d, fits, row, camera, tmp, [n for part in FIGURE_PARTS for n in part])
+        order = ["effect_tests", "refits", "estimate", "drift", *RESIDUAL_FIGURES]  # the report's order
+        figs = {n: drawn[n] for n in order if drawn.get(n)}
         for sensor in AIDING_SENSORS:  # each plugin sensor's figures
             figs.update(sensor.figures(fits, tmp))
         if camera is None:
@@ -1002,9 +990,37 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
     return js
 
 
-# the residual figures in two parts of about equal cost, for two worker processes
-RESIDUAL_PARTS = (("residual_field", "residual_vs_row", "residual_vs_radius"),
-                  ("residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
+# the report's figures in two parts of about equal cost, for two worker processes (measured on the 30 s
+# of benchmarks/bench_diagnose.py, one process, in s: residual_field 0.65, residual_vs_row 0.33,
+# residual_vs_radius 0.55, residual_vs_speed 0.64, imu_residuals 0.93, innovations 0.72, chi2_per_term
+# 0.30, effect_tests 0.66, refits 0.47, estimate 0.24, drift 0.21)
+FIGURE_PARTS = (("effect_tests", "refits", "drift", "residual_field", "residual_vs_row", "residual_vs_radius"),
+                ("estimate", "residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
+
+
+def figure_part(d: Diagnosis, fits: dict, row_fits: dict | None, camera, out_dir: Path, names) -> dict[str, str]:
+    """The report's figures ``names`` (of ``FIGURE_PARTS``) that apply to ``d``, written under ``out_dir``
+    (one process's part: write_diagnosis runs the parts on the diagnosis's workers); returns
+    ``{figure name: file name}``. The residual figures need ``camera`` (None: none of them)."""
+    names = list(names)
+    out = {}
+    if d.candidates.tests and "effect_tests" in names:
+        effect_figure(d, out_dir / "effect_tests.png")
+        out["effect_tests"] = "effect_tests.png"
+    if d.candidates.tests and "refits" in names:
+        refit_figure(d, out_dir / "refits.png")
+        out["refits"] = "refits.png"
+    if d.after is not None and "estimate" in names:
+        estimate_figure(d, out_dir / "estimate.png")
+        out["estimate"] = "estimate.png"
+    if d.drift and "drift" in names:
+        from .drift import drift_figure
+
+        out["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), out_dir / "drift.png")
+    residual = [n for n in names if n in RESIDUAL_FIGURES]
+    if camera is not None and residual:
+        out.update(residual_figures(fits, camera, out_dir, row_fits=row_fits, only=residual))
+    return out
 
 
 def summary_lines(js: dict) -> list[str]:
