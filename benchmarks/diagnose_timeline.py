@@ -1,6 +1,6 @@
 """Where the wall time of ``rvio2 diagnose`` goes (issue 15): one run of the command's own code
 (``cli.main.main``, in this process) with every job of its pool of workers timed from its submission
-to its end — the workers' warm-up, each fit (base, refits, the drift test's walks), the report's
+to its end (the first ones from the workers' warm-up's end) — the workers' warm-up, each fit (base, refits, the drift test's walks), the report's
 figure parts — and this process's phases between them, plus the CPU time of this process and of the
 workers. A fit is submitted only when a worker is free (effect_tests.run_fits), so its submission is
 its start.
@@ -105,7 +105,7 @@ def chart(jobs, phases, path: Path, title: str) -> None:
         ax.text(e + 0.2, i, f"{lab} ({e - s:.1f} s)", va="center", fontsize=7)
     ax.set_yticks([])
     ax.invert_yaxis()
-    ax.set_xlim(0, phases["total"][1] * 1.45)
+    ax.set_xlim(0, phases["total"][1] * 1.7)
     ax.set_xlabel("wall time since the command started [s]")
     ax.set_title(title, fontsize=10)
     ax.grid(axis="x", alpha=0.3)
@@ -122,11 +122,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
-        if data is None:
-            from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
+        if data is None:  # in another process: this one starts the command as a user's would (nothing imported)
+            import subprocess
 
             data = Path(tmp) / "data"
-            write_simulation(simulate(SimConfig(duration=args.duration, seed=0, effects={"time_offset": [0.01]})), data)
+            subprocess.run([sys.executable, "-c", "import sys; from rvio2_gtsam.sim.simulate import SimConfig, simulate, "
+                            "write_simulation; write_simulation(simulate(SimConfig(duration=float(sys.argv[1]), seed=0, "
+                            "effects={'time_offset': [0.01]})), sys.argv[2])", str(args.duration), str(data)], check=True)
             what = f"simulated `handheld`, {args.duration:g} s, 150 features, hidden `time_offset` 10 ms"
         else:
             what = f"`{data}`"
@@ -136,6 +138,11 @@ def main(argv=None) -> int:
         cpu_parent = time.process_time() - cpu0
         cpu_workers = (kids.ru_utime - kids0.ru_utime) + (kids.ru_stime - kids0.ru_stime)
     total = phases["total"][1]
+    ready = sorted(e for _, e, lab in jobs if lab.startswith("worker start"))
+    if ready:  # a job submitted before its worker was ready starts when the worker is (the first ones)
+        early = sorted((j for j in jobs if not j[2].startswith("worker start") and j[0] < ready[-1]), key=lambda j: j[0])
+        starts = {id(j): max(j[0], r) for j, r in zip(early, ready)}
+        jobs = sorted((starts.get(id(j), j[0]), j[1], j[2]) for j in jobs)
     fits = [j for j in jobs if j[2].startswith("fit")]
     figs = [j for j in jobs if j[2].startswith("figures")]
     busy = sum(e - s for s, e, _ in fits)
@@ -148,7 +155,8 @@ def main(argv=None) -> int:
         "",
         f"`python benchmarks/diagnose_timeline.py{'' if args.data is None else ' --data ' + str(args.data)}` on "
         f"{platform.machine()} ({cores} cores), Python {platform.python_version()}; {what}. One run; every "
-        "job of the pool timed from its submission (a fit is submitted when a worker is free) to its end.",
+        "job of the pool timed from its start (its submission: a fit is submitted when a worker is free; the "
+        "first ones, submitted while the workers warm up, from the warm-up's end) to its end.",
         "",
         f"- wall time **{total:.1f} s**; CPU time: this process {cpu_parent:.1f} s, the workers {cpu_workers:.1f} s "
         f"(together {(cpu_parent + cpu_workers) / total:.2f} of {cores} cores over the run)",

@@ -134,6 +134,19 @@ def test_a_worker_and_the_program_start_light():
     assert out == "[] ['rvio2_gtsam.cli.run_cmd'] ['rvio2_gtsam.cli.run_cmd']", out
 
 
+def test_a_worker_draws_the_report_without_scipy_stats():
+    """The report's figures are drawn on the workers (report.figure_part), which unpickle the diagnosis
+    (report, effect_tests, drift): those imports must not pull in scipy.stats (0.9–2.8 s measured in
+    each worker, on the critical path at the end of a diagnosis); the statistics import it where used."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from rvio2_gtsam.diagnosis import worker; worker._warm_up_with_figures(); "
+            "import rvio2_gtsam.diagnosis.report, rvio2_gtsam.diagnosis.drift; print('scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False", out
+
+
 def test_the_pool_starts_before_the_filter_is_imported():
     """``rvio2 diagnose`` starts its pool first (diagnose_cmd.run): importing diagnosis.pool must not
     import the filter and the results' module (recording → estimator.result → scipy.spatial: 1.1 s

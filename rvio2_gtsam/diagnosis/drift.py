@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from ..estimator.model import Model
 from . import effect_tests
@@ -82,6 +81,8 @@ def test_densities(fit_c: FitRecord, name: str) -> list[float]:
 
 def drift_threshold(n_densities: int, alpha: float = ALPHA) -> float:
     """``c`` with ``½ P(χ²₁ > c) = α / n``: the boundary mixture's quantile, Bonferroni over the densities."""
+    from scipy.stats import chi2  # here: the report's figures unpickle this module's types on the workers
+
     return float(chi2.isf(2.0 * alpha / n_densities, 1))
 
 

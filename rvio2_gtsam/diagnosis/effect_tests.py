@@ -122,7 +122,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import gammaln
-from scipy.stats import chi2
 
 from factors.calibration import RADTAN
 from factors.effects import EFFECT_NAMES, get_effect
@@ -165,6 +164,8 @@ def consistency_band(dof: int) -> tuple[float, float]:
 def log10_chi2_sf(x: float, k: int) -> float:
     """log10 of the χ²(k) upper tail, accurate where ``chi2.sf`` underflows (asymptotic
     ``Γ(s, y) ≈ y^(s−1) e^(−y) (1 + (s−1)/y)``, s = k/2, y = x/2)."""
+    from scipy.stats import chi2  # here: the report's figures unpickle this module's types on the workers
+
     if not np.isfinite(x):
         return -math.inf
     p = chi2.sf(x, k)
@@ -357,6 +358,8 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
 def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
     """Wald test of effect ``name`` in ``refit`` (which holds it) against its nominal value; with
     the ``base`` fit also the likelihood-ratio test of the same refit."""
+    from scipy.stats import chi2
+
     from ..estimator.run import ate_against_groundtruth
 
     e = get_effect(name)
@@ -534,7 +537,7 @@ def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
 
 def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> list[NoiseTest]:
     """The noise model's level and tails on the base fit's landmark innovations (module docstring)."""
-    from scipy.stats import binomtest
+    from scipy.stats import binomtest, chi2
 
     lm = base.landmarks
     if len(lm.d2) == 0:
