@@ -30,7 +30,7 @@ def _warm_up() -> None:
     so that its first fit does not pay them."""
     from factors import camera_batch, imu_kernel
 
-    from ..filter.srf import SquareRootFilter  # noqa: F401  (the import is the point)
+    from . import recording  # noqa: F401  (the import is the point: the filter, the results, scipy.spatial)
 
     camera_batch.load_kernels()
     imu_kernel.load()
