@@ -74,6 +74,12 @@ def test_common_innovations_match_the_dict_of_records():
         assert n == len(da) and len(ia) == len(want) and np.all(np.diff(ia) > 0)
         assert sorted(ta.nll[ia] - tb.nll[ib]) == pytest.approx(sorted(da[k][0] - db[k][0] for k in want))
         assert sum(ta.nll[ia]) == pytest.approx(sum(da[k][0] for k in want))
+    # two aiding sensors whose long names share their first 60 characters stay two
+    long = "x" * 60
+    a = _record([(1, 0, 4)], [1.0], {(long + "a", 5): (1.0, 1, 0.0), (long + "b", 5): (2.0, 1, 0.0)})
+    b = _record([(1, 0, 4)], [1.0], {(long + "b", 5): (3.0, 1, 0.0)})
+    ia, ib, n = common_innovations(a.innovation_table(), b.innovation_table())
+    assert ia.tolist() == [0, 2] and ib.tolist() == [0, 1] and n == 3
 
 
 def test_wald_statistic_is_the_mahalanobis_distance_from_nominal():

@@ -129,7 +129,11 @@ def _chi2_quantiles(q: float, dof: np.ndarray) -> np.ndarray:
     return chi2.ppf(q, u)[inv.reshape(-1)]
 
 
-_INNOVATION_KEY = np.dtype([("kind", "U40"), ("a", np.int64), ("b", np.int64), ("c", np.int64)])
+def _innovation_key(kinds) -> np.dtype:
+    """The key of an innovation: its kind ("landmark" or an aiding sensor's name, as long as the
+    longest) and three integers."""
+    width = max([len("landmark"), *(len(k) for k in kinds)])
+    return np.dtype([("kind", f"U{width}"), ("a", np.int64), ("b", np.int64), ("c", np.int64)])
 
 
 @dataclass
@@ -148,7 +152,7 @@ def common_innovations(a: InnovationTable, b: InnovationTable) -> tuple[np.ndarr
     its last record (as a dict of the records would)."""
     kinds = {k: n for n, k in enumerate(sorted(set(a.key["kind"].tolist()) | set(b.key["kind"].tolist())))}
 
-    def codes(t):  # each key as 24 bytes (kind number, a, b, c): sorted and matched as raw bytes
+    def codes(t):  # each key as 32 bytes (kind number, a, b, c): sorted and matched as raw bytes
         k = np.empty((len(t.key), 4), dtype=np.int64)
         k[:, 0] = [kinds[x] for x in t.key["kind"].tolist()] if len(kinds) > 1 else 0
         k[:, 1], k[:, 2], k[:, 3] = t.key["a"], t.key["b"], t.key["c"]
@@ -197,14 +201,15 @@ class FitRecord:
         dof = np.asarray(lm.dof, dtype=int)
         if cap_quantile:  # the quantile once per dof (scipy's ppf costs ~0.1 ms a call)
             d2 = np.minimum(d2, _chi2_quantiles(cap_quantile, dof))
-        key = np.zeros(len(d2), dtype=_INNOVATION_KEY)
+        dtype = _innovation_key(name for name, _ in self.aiding_nll)
+        key = np.zeros(len(d2), dtype=dtype)
         key["kind"] = "landmark"
         if len(d2):
             k = np.asarray(lm.key, dtype=np.int64).reshape(-1, 3)
             key["a"], key["b"], key["c"] = k[:, 0], k[:, 1], k[:, 2]
         nll = d2 + np.asarray(lm.logdet, dtype=float)
         if self.aiding_nll:
-            ka = np.zeros(len(self.aiding_nll), dtype=_INNOVATION_KEY)
+            ka = np.zeros(len(self.aiding_nll), dtype=dtype)
             ka["kind"] = [name for name, _ in self.aiding_nll]
             ka["a"] = [int(t) for _, t in self.aiding_nll]
             d, n, ld = (np.array([v[i] for v in self.aiding_nll.values()]) for i in range(3))
