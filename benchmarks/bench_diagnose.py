@@ -81,7 +81,8 @@ def main() -> None:
                                capture_output=True)
         proc = now_proc
         t_diag = float(np.median(times["now"]))
-    n_fits = 1 + len(js["effects"])
+    n_walks = sum(len(t.get("densities", [])) for t in js.get("drift_tests", []) if t.get("conclusive"))
+    n_fits = 1 + len(js["effects"]) + n_walks
     eta = next((x for x in proc.stderr.replace("\r", "\n").splitlines() if x.startswith("diagnose: the base fit took")), None)
     stopped = [e["name"] for e in js["effects"] if e.get("stopped_at") is not None]
     refit_s = [e["refit"]["seconds"] for e in js["effects"] if e["refit"].get("seconds")]
@@ -91,7 +92,8 @@ def main() -> None:
              f"{len(ds.images)} images, {len(ds.tracks)} observations, hidden `time_offset` 10 ms.", "",
              "| what | wall s | × one filter fit |", "|---|---:|---:|",
              f"| one square-root filter fit (nominal model, {one.ms_per_step:.0f} ms/step) | {t_fit:.1f} | 1.0 |",
-             f"| `rvio2 diagnose` ({n_fits} fits: base + {n_fits - 1} candidate effects, all cores), median of "
+             f"| `rvio2 diagnose` ({n_fits} fits: base + {len(js['effects'])} candidate effects + {n_walks} drift-test walks, "
+             f"all cores), median of "
              f"{len(times['now'])} ({min(times['now']):.1f}–{max(times['now']):.1f}) | {t_diag:.1f} | {t_diag / t_fit:.1f} |",
              *([f"| the same on `{args.before}` (before), median of {len(times['before'])} "
                 f"({min(times['before']):.1f}–{max(times['before']):.1f}) | {np.median(times['before']):.1f} | "
