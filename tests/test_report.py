@@ -367,3 +367,23 @@ def test_the_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path,
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
     with pytest.raises(ValueError, match="unknown residual figure"):
         figures({"before": d.base}, _camera(), tmp_path, only=["residual_feild"])
+
+
+def test_the_run_row_counts_every_fit_started_and_says_which_stopped(tmp_path, monkeypatch):
+    """run.fits counts the base and every refit started, a refit stopped early included (it once counted
+    only the refits run to their end: "8 fits" for the demo's 12), and the page says how many stopped
+    and how many random-walk fits the drift test made."""
+    import html as html_lib
+
+    d = _diagnose(tmp_path, monkeypatch)
+    js, page = _page(d)
+    n = len(d.candidates.tests)
+    assert js["run"]["fits"] == 1 + n and js["run"]["fits_stopped_early"] == 0
+    assert f"{1 + n} fits (the model and one refit per candidate) " in html_lib.unescape(page)
+    d.candidates.tests[-1].stopped_at = 0.3
+    walks = sum(len(t.densities) for t in d.drift if t.conclusive)
+    js, page = _page(d)
+    assert js["run"]["fits"] == 1 + n and js["run"]["fits_stopped_early"] == 1 and js["run"]["drift_walks"] == walks
+    text = html_lib.unescape(page)
+    assert f"{1 + n} fits (the model and one refit per candidate, 1 of them stopped early as diverged)" in text
+    assert (f"and {walks} random-walk fits of the drift test" in text) == (walks > 0)

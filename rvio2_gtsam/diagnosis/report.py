@@ -375,7 +375,10 @@ def run_metadata(d: Diagnosis, command=None) -> dict:
                               "gyro_random_walk": m.imu_noise.gyro_random_walk,
                               "accel_noise_density": m.imu_noise.accel_noise_density,
                               "accel_random_walk": m.imu_noise.accel_random_walk},
-                "fits": 1 + len(d.candidates.refits), "seconds": round(d.candidates.seconds, 1),
+                "fits": 1 + len(d.candidates.tests),  # the base and every refit started (run to its end or not)
+                "fits_stopped_early": sum(1 for t in d.candidates.tests if getattr(t, "stopped_at", None) is not None),
+                "drift_walks": sum(len(t.densities) for t in d.drift if t.conclusive),
+                "seconds": round(d.candidates.seconds, 1),
                 "written": datetime.datetime.now().isoformat(timespec="seconds")})
     return run
 
@@ -842,8 +845,10 @@ def _metadata_html(js: dict) -> str:
                                        f"{sim.get('seed', '?')}; hidden: {hid} (truth.json)")))
     if run:
         est = (f"{run.get('estimator_description', ESTIMATOR)}; window {run.get('window', '–')}, initialization "
-               f"{run.get('init', '–')}; {run.get('fits', '?')} fits (the model and one refit per candidate) in "
-               f"{run.get('seconds', '?')} s")
+               f"{run.get('init', '–')}; {run.get('fits', '?')} fits (the model and one refit per candidate"
+               + (f", {run['fits_stopped_early']} of them stopped early as diverged" if run.get("fits_stopped_early") else "")
+               + ")" + (f" and {run['drift_walks']} random-walk fits of the drift test" if run.get("drift_walks") else "")
+               + f" in {run.get('seconds', '?')} s")
         if run.get("estimated_span_s") is not None:
             est += f"; estimated span {run['estimated_span_s']:.1f} s ({run.get('estimated_images', '?')} images)"
         rows.append(("estimator", esc(est)))
