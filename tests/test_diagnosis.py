@@ -50,10 +50,16 @@ def test_likelihood_ratio_uses_the_common_innovations_and_the_laplace_term():
 
 
 def test_common_innovations_match_the_dict_of_records():
-    """common_innovations (arrays, sorted keys) against the plain reading of innovation_nll's dicts: a
+    """common_innovations (arrays, sorted keys) against the plain reading of the records as dicts: a
     key both hold with the same dof and finite values, the last record of a key recorded twice, in the
     base's order; random keys with repeats, other dofs, NaNs and two aiding sensors."""
     from rvio2_gtsam.diagnosis.recording import common_innovations
+
+    def records(r):  # {key: (d² + log det S, dof)}, a later record of a key replacing an earlier one
+        lm = r.landmarks
+        out = {("landmark", *map(int, k)): (float(d + ld), int(n)) for k, d, ld, n in zip(lm.key, lm.d2, lm.logdet, lm.dof)}
+        out.update({key: (d + ld, n) for key, (d, n, ld) in r.aiding_nll.items()})
+        return out
 
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -67,7 +73,7 @@ def test_common_innovations_match_the_dict_of_records():
             return r
 
         a, b = rec(40), rec(40)
-        da, db = a.innovation_nll(), b.innovation_nll()
+        da, db = records(a), records(b)
         want = [k for k in da if k in db and da[k][1] == db[k][1] and np.isfinite(da[k][0]) and np.isfinite(db[k][0])]
         ta, tb = a.innovation_table(), b.innovation_table()
         ia, ib, n = common_innovations(ta, tb)

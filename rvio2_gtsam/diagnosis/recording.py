@@ -183,19 +183,12 @@ class FitRecord:
     seconds: float = float("nan")
     aiding_nll: dict = field(default_factory=dict)  # (sensor, stamp [ns]) -> (d², dof, log det S) of each aiding innovation
 
-    def innovation_nll(self, cap_quantile: float | None = None) -> dict:
-        """``{key: (d² + log det S, dof)}`` of every innovation (landmarks, gated or not, and
-        positions): −2 log-likelihood up to a constant, by the prediction-error decomposition.
-        ``cap_quantile``: each ``d²`` capped at that χ²(dof) quantile (a robust score: on real data a few
-        outlier landmarks with d² in the thousands otherwise decide any comparison of two fits).
-        The same as :meth:`innovation_table`, as a dict keyed ``("landmark", feature id, part, image)``
-        or ``(sensor, stamp)``."""
-        t = self.innovation_table(cap_quantile)
-        return {((str(k[0]), int(k[1]), int(k[2]), int(k[3])) if k[0] == "landmark" else (str(k[0]), int(k[1]))):
-                (float(v), int(n)) for k, v, n in zip(t.key, t.nll, t.dof)}
-
     def innovation_table(self, cap_quantile: float | None = None) -> "InnovationTable":
-        """:meth:`innovation_nll` as arrays (what two fits' comparisons match, :func:`common_innovations`)."""
+        """Every innovation (landmarks, gated or not, and the aiding sensors') with its −2 log-likelihood up
+        to a constant, ``d² + log det S`` (the prediction-error decomposition), what two fits' comparisons
+        match (:func:`common_innovations`). ``cap_quantile``: each ``d²`` capped at that χ²(dof) quantile
+        (a robust score: on real data a few outlier landmarks with d² in the thousands otherwise decide
+        any comparison of two fits)."""
         lm = self.landmarks
         d2 = np.asarray(lm.d2, dtype=float)
         dof = np.asarray(lm.dof, dtype=int)

@@ -376,7 +376,7 @@ def run_metadata(d: Diagnosis, command=None) -> dict:
                               "accel_noise_density": m.imu_noise.accel_noise_density,
                               "accel_random_walk": m.imu_noise.accel_random_walk},
                 "fits": 1 + len(d.candidates.tests),  # the base and every refit started (run to its end or not)
-                "fits_stopped_early": sum(1 for t in d.candidates.tests if getattr(t, "stopped_at", None) is not None),
+                "fits_stopped_early": sum(1 for t in d.candidates.tests if t.stopped_at is not None),
                 "drift_walks": sum(len(t.densities) for t in d.drift if t.conclusive),
                 "seconds": round(d.candidates.seconds, 1),
                 "written": datetime.datetime.now().isoformat(timespec="seconds")})
