@@ -10,9 +10,11 @@ unmodified one moved by the hidden change (hide_real's "Exactness"): ``t̂_d + v
 ``Log(Exp(δθ̂)·Exp(v))``; camera intrinsics ``θ̂ + (v − nominal)`` (= ``v`` itself when θ̂ is nominal);
 ``D̂·D_h``; ``T̂_g + T_h``.
 
-    python benchmarks/real_hidden_battery.py [--quick] [--effects NAME ...] [--duration S] [--workers N]
+    python benchmarks/real_hidden_battery.py [--quick] [--effects NAME ...] [--duration S] [--workers N] [--keep DIR]
 
-``--quick``: time_offset and focal_length on the first 10 s. Writes docs/results/real_hidden_battery.md.
+``--quick``: time_offset and focal_length on the first 10 s. ``--keep DIR``: also pickle each case's
+diagnosis (rvio2_gtsam.diagnosis.report.Diagnosis, with every refit) as DIR/CASE.pkl, to study the
+decision rules on them without refitting. Writes docs/results/real_hidden_battery.md.
 """
 from __future__ import annotations
 
@@ -98,6 +100,8 @@ def main() -> None:
                     help="initialization (default rest, as rvio2 diagnose)")
     ap.add_argument("--csv", type=Path, default=None, help="the EqVIO CSV (default: the gtsam wheel's)")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="also pickle each case's diagnosis there (CASE.pkl: replay the decision rules without refitting)")
     args = ap.parse_args()
     names = list(args.effects or (QUICK_EFFECTS if args.quick else HIDABLE_IN_REAL))
     duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else None)
@@ -118,6 +122,12 @@ def main() -> None:
         for e in reference:
             model = model.with_effect(e)
         d = diagnose(ds, model, init=args.init, workers=args.workers, truth=truth, progress=True)
+        if args.keep is not None:
+            import pickle
+
+            args.keep.mkdir(parents=True, exist_ok=True)
+            case = next(iter(truth), "unmodified") + "".join(f"+{e}" for e in reference)
+            (args.keep / f"{case}.pkl").write_bytes(pickle.dumps(d))
         return d, time.perf_counter() - t0
 
     base, s_base = run(ds0, {})

@@ -201,6 +201,41 @@ def test_ate_rotation_agrees_with_pose_errors():
     assert res.rmse_deg == pytest.approx(ape.get_statistic(StatisticsType.rmse), rel=1e-12)
 
 
+def test_ate_comparison_is_a_paired_batch_means_test_of_the_squared_errors():
+    """Against scipy's one-sample t test of the block means (an independent computation), and its
+    three cases: the same estimate (no evidence either way), a consistently worse one (tiny p), one
+    worse in some stretches and better in others by as much (no evidence)."""
+    from scipy.stats import ttest_1samp
+
+    from rvio2_gtsam.evaluation.metrics import ate_comparison
+
+    rng = np.random.default_rng(11)
+    truth = synthetic_trajectory(600)
+    drift = np.cumsum(rng.normal(0.0, 0.002, (600, 3)), axis=0)  # a correlated error, as a filter's drift
+    a = ate(make_trajectory(truth.t_ns, truth.p + drift, truth.q_wxyz), truth, alignment="none")
+    same = ate_comparison(a, a)
+    assert same.ratio == 1.0 and same.t == 0.0 and same.p == 0.5
+    worse = ate(make_trajectory(truth.t_ns, truth.p + 1.3 * drift + 0.002, truth.q_wxyz), truth, alignment="none")
+    c = ate_comparison(a, worse)
+    assert c.ratio > 1.2 and c.p < 1e-3 and c.poses == 600 and c.blocks == 10
+    d = worse.position_errors_m**2 - a.position_errors_m**2
+    ref = ttest_1samp([b.mean() for b in np.array_split(d, 10)], 0.0, alternative="greater")
+    assert c.t == pytest.approx(ref.statistic, rel=1e-12) and c.p == pytest.approx(ref.pvalue, rel=1e-12)
+    sign = np.where((np.arange(600) // 60) % 2 == 0, 1.0, -1.0)[:, None]  # worse, then better, block by block
+    mixed = ate(make_trajectory(truth.t_ns, truth.p + drift * (1 + 0.3 * sign), truth.q_wxyz), truth, alignment="none")
+    assert ate_comparison(a, mixed).p > 0.05
+    # stamped in another clock (a fit that estimates the camera's time offset): paired by the nearest stamp
+    shifted = ate(make_trajectory(truth.t_ns + 1_000_000, truth.p + 1.3 * drift + 0.002, truth.q_wxyz), truth,
+                  alignment="none", max_diff_ns=2_000_000)
+    c = ate_comparison(a, shifted)
+    assert c.poses == 600 and c.p < 1e-3
+    assert ate_comparison(a, shifted, max_diff_ns=0).poses == 0
+    # only the common stamps are compared; too few of them: no test, the ratio alone
+    short = ate(make_trajectory(truth.t_ns[:15], truth.p[:15] + 2 * drift[:15], truth.q_wxyz[:15]), truth, alignment="none")
+    c = ate_comparison(a, short)
+    assert c.poses == 15 and np.isnan(c.p) and c.ratio > 1.5
+
+
 # ---------------------------------------------------------------- RPE
 
 

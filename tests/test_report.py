@@ -21,7 +21,7 @@ from factors.imu_term import ImuNoise
 from rvio2_gtsam.diagnosis.effect_tests import EffectTest, absorbed_share, group_findings, rank, verdict
 from rvio2_gtsam.diagnosis.recording import FitRecord, ImuRecord, LandmarkRecord
 from rvio2_gtsam.diagnosis.report import (FIGURE_PARTS, _html, dataset_name, diagnose, diagnosis_json, fmt_num, fmt_pm,
-                                          summary_lines, write_diagnosis)
+                                          status_words, summary_lines, write_diagnosis)
 from rvio2_gtsam.estimator.model import Model
 from rvio2_gtsam.estimator.result import EstimatorResult
 
@@ -203,6 +203,22 @@ def test_when_no_refit_explains_the_data_the_wald_test_orders_them_not_the_chi2_
                     explains_data=True, **kw),
          EffectTest("time_offset", 1, predictive_gain=20.0, log10_p=-90, chi2_per_dof_ungated=1.10, explains_data=True, **kw)]
     assert [r.name for r in rank(t)] == ["rolling_shutter", "time_offset"]
+
+
+def test_the_ground_truth_vetoes_a_recommendation_only_when_the_ate_is_worse_beyond_chance():
+    """Real V1_01 with a 1.5° extrinsic rotation hidden: its refit predicted the measurements best and
+    estimated the rotation to 0.4σ, but its ATE was 1.27× the model's with p = 0.09 (paired over time)."""
+    kw = dict(finding=True, plausible=True, observable=True, predictive_gain=623.0, predictive_gain_late=413.0)
+    assert et.is_recommended(EffectTest("extrinsic_rotation", 3, ate_ratio=1.27, ate_p=0.09, **kw))
+    vetoed = EffectTest("extrinsic_rotation", 3, ate_ratio=1.27, ate_p=0.003, **kw)
+    assert not et.is_recommended(vetoed)
+    assert et.is_recommended(EffectTest("x", 3, ate_ratio=1.04, ate_p=1e-9, **kw))  # significant, but small
+    assert not et.is_recommended(EffectTest("x", 3, ate_ratio=1.27, ate_p=float("nan"), **kw))  # untestable: the ratio
+    assert et.is_recommended(EffectTest("x", 3, **kw))  # no ground truth
+    assert not et.is_recommended(EffectTest("x", 3, ate_ratio=0.9, ate_p=0.9, **dict(kw, predictive_gain_late=-1.0)))
+    c = SimpleNamespace(threshold=1e-4)
+    assert status_words(vetoed, c) == ("significant, not recommended: its refit's ATE is 1.27× the model's "
+                                       "(paired over time: p = 0.003)")
 
 
 def test_verdict_never_names_an_absorbed_effect_and_says_when_the_best_explains_only_part():

@@ -60,7 +60,13 @@ all of them (each d² capped at its χ²(dof) 99.9 % quantile: on V1_01 the unca
 decided by the heavy tails, every refit "gained" 1e4) and over the second half of the data alone (``predictive_gain_late``: the effect
 estimated on the first half, scored on the second: a split-half check), both must be positive; and
 where there is ground truth the refit's ATE must not exceed the base's by more than
-``ATE_TOLERANCE``. A significant effect whose refit predicts worse is absorbing a misfit it does not
+``ATE_TOLERANCE`` *and* by more than chance (``ate_worse``: a paired batch-means test of the two
+fits' per-pose errors, one-sided p < ``ATE_ALPHA``). The ground truth vetoes what the measurements
+support only when it is sure: on real V1_01 with a 1.5° extrinsic rotation hidden, its refit
+predicted the measurements far better than any other (gain 623 / 413) and estimated the hidden
+rotation to 0.4σ, but its ATE was 1.27× the model's (2.8 → 3.6 cm, p = 0.09; on the unmodified
+recording, too, estimating the rotation raises the ATE, 1.47×), and the ratio alone made
+gyro_g_sensitivity the verdict (docs/results/real_hidden_battery.md). A significant effect whose refit predicts worse is absorbing a misfit it does not
 explain (on clean foreign data ``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no
 finding is recommended the verdict is "no candidate explains the misfit".
 
@@ -135,7 +141,9 @@ ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
 PLAUSIBLE_PRIOR_SIGMAS = 4.0  # an estimate farther than this many prior σ from nominal is implausible
 RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
-ATE_TOLERANCE = 1.05  # a recommended refit's ATE is at most 5 % above the base fit's
+ATE_TOLERANCE = 1.05  # a recommended refit's ATE is not 5 % above the base fit's ...
+ATE_ALPHA = 0.01  # ... by more than chance: one-sided p of the paired ATE comparison (ate_worse)
+ATE_BLOCKS = 10  # the comparison's blocks of time (evaluation.metrics.ate_comparison)
 TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
 GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
 ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
@@ -209,7 +217,8 @@ class EffectTest:
     predictive_gain: float = float("nan")  # Σ(ν'S⁻¹ν + log det S) base − refit on common innovations (> 0: refit better)
     predictive_gain_late: float = float("nan")  # the same on the second half of the data
     ate_ratio: float = float("nan")  # refit ATE / base ATE (ground truth only)
-    recommended: bool = False  # finding, plausible, predicts better (both halves), ATE not worse
+    ate_p: float = float("nan")  # one-sided p of "the refit's ATE is not larger" (ate_worse)
+    recommended: bool = False  # finding, plausible, predicts better (both halves), ATE not significantly worse
     absorbed_by: str | None = None  # the head finding whose refit explains the same misfit better (group_findings)
     absorbed_share: float = float("nan")  # share(self | absorbed_by), else the largest under any head
 
@@ -667,16 +676,17 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     threshold = decision_threshold(alpha, len(names))
     for t in tests:
         t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
+    from ..evaluation.metrics import ate_comparison
+
     ate0 = _ate(base.result, dataset)
     for t in tests:
         if t.error is not None:
             continue
         t.predictive_gain, t.predictive_gain_late = predictive_gains(base, refits[t.name])
-        if ate0 and t.ate_m is not None:
-            t.ate_ratio = float(t.ate_m / ate0)
-        t.recommended = bool(t.finding and t.plausible and t.predictive_gain > 0
-                             and not (t.predictive_gain_late <= 0)
-                             and not (np.isfinite(t.ate_ratio) and t.ate_ratio > ATE_TOLERANCE))
+        if ate0 is not None and ate0.rmse_m > 0 and t.ate_m is not None:
+            t.ate_ratio = float(t.ate_m / ate0.rmse_m)
+            t.ate_p = ate_comparison(ate0, _ate(refits[t.name].result, dataset), ATE_BLOCKS).p
+        t.recommended = is_recommended(t)
     band = consistency_band(base.chi2_ungated[1])
     for t in tests:
         # below the band counts: the refit removed the misfit, and the rest is a pixel σ assumed too large
@@ -696,8 +706,24 @@ def _say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _ate(result, dataset) -> float | None:
+def _ate(result, dataset):
+    """The fit's ATE (evaluation.metrics.AteResult, per pose), or None without ground truth."""
     from ..estimator.run import ate_against_groundtruth
 
-    a = ate_against_groundtruth(result, dataset)
-    return None if a is None else float(a.rmse_m)
+    return ate_against_groundtruth(result, dataset)
+
+
+def is_recommended(t: EffectTest) -> bool:
+    """A finding that is plausible, predicts the data better (all of it and its second half) and whose
+    ATE is not significantly worse (module docstring, Recommendation)."""
+    return bool(t.finding and t.plausible and t.predictive_gain > 0 and not (t.predictive_gain_late <= 0)
+                and not ate_worse(t))
+
+
+def ate_worse(t: EffectTest) -> bool:
+    """The refit's ATE is worse than the base fit's, by more than ``ATE_TOLERANCE`` and by more than
+    chance (the paired batch-means test of evaluation.metrics.ate_comparison, one-sided p below
+    ``ATE_ALPHA``); where that test cannot be made (too few poses) the ratio alone decides."""
+    if not (np.isfinite(t.ate_ratio) and t.ate_ratio > ATE_TOLERANCE):
+        return False
+    return not (np.isfinite(t.ate_p) and t.ate_p >= ATE_ALPHA)

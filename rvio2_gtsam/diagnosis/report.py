@@ -44,7 +44,7 @@ from factors.effects import get_effect
 
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
-from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, run_effect_tests
+from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, ate_worse, run_effect_tests
 from .explanations import explanation
 from .figures import pyplot, save_figure
 from .pool import shared_executor, shared_pool
@@ -258,6 +258,14 @@ def _p_html(e: dict) -> str:
     return html.escape(t)
 
 
+def _ate_p_words(t) -> str:
+    """How sure the comparison of the two ATEs is (effect_tests.ate_worse)."""
+    p = getattr(t, "ate_p", float("nan"))
+    if not np.isfinite(p):
+        return " (too few poses to test it)"
+    return f" (paired over time: p = {p:.1g})" if p >= 1e-4 else " (paired over time: p < 1e-4)"
+
+
 def status_words(t, c: Candidates) -> str:
     """What the diagnosis concludes about one candidate, in words (report table, terminal, json)."""
     if t.error is not None and t.diverged:
@@ -274,7 +282,7 @@ def status_words(t, c: Candidates) -> str:
     if t.finding:
         why = ("its refit predicts the measurements worse" if not t.predictive_gain > 0 else
                "its refit predicts the second half of the data worse" if not t.predictive_gain_late > 0 else
-               f"its refit's ATE is {t.ate_ratio:.2f}× the model's" if np.isfinite(t.ate_ratio) and t.ate_ratio > 1 else
+               f"its refit's ATE is {t.ate_ratio:.2f}× the model's{_ate_p_words(t)}" if ate_worse(t) else
                "its estimate is implausible")
         return f"significant, not recommended: {why}" + ("" if t.plausible else " (implausible estimate)")
     if not t.observable:
@@ -402,7 +410,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                  "absorbed_by": absorbed_by, "absorbed_share": _f(getattr(t, "absorbed_share", None)),
                  "status": status_words(t, c),
                  "predictive_gain": {"all": _f(t.predictive_gain), "second_half": _f(t.predictive_gain_late),
-                                     "ate_ratio": _f(t.ate_ratio)},
+                                     "ate_ratio": _f(t.ate_ratio), "ate_p": _f(getattr(t, "ate_p", None))},
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
                                       "common_fraction": _f(t.lr_common_fraction)},

@@ -11,6 +11,7 @@ Error convention (estimators' covariances MUST use the same one):
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from scipy.stats import chi2
 from rvio2_gtsam.evaluation.align import RigidTransform, align_trajectory
 from rvio2_gtsam.evaluation.trajectory import (
     DEFAULT_MAX_DIFF_NS,
+    associate,
     associate_trajectories,
     rotations_from_wxyz,
     to_evo,
@@ -106,6 +108,46 @@ def ate(
         idx_estimate=idx_est,
         idx_truth=idx_ref,
     )
+
+
+@dataclass
+class AteComparison:
+    """Is trajectory B's ATE larger than A's by more than chance? (:func:`ate_comparison`)"""
+
+    ratio: float  # ATE_B / ATE_A over the poses both have
+    t: float  # the paired batch-means t statistic of |e_B|² − |e_A|² (> 0: B worse)
+    p: float  # one-sided p-value of "B is not worse" (nan: too few common poses)
+    blocks: int
+    poses: int
+
+
+def ate_comparison(a: AteResult, b: AteResult, blocks: int = 10, max_diff_ns: int | None = None) -> AteComparison:
+    """Paired comparison of two ATEs of the same run (two estimates of the same poses, each aligned
+    to the ground truth on its own): ``D_i = |e_B,i|² − |e_A,i|²`` on the poses both have, so that
+    ``mean D = ATE_B² − ATE_A²``. A trajectory's errors are strongly correlated in time (a drift), so
+    the ``D_i`` are not independent: the test is a batch-means t test over ``blocks`` contiguous blocks
+    of time (Student's t with ``blocks − 1`` dof on the block means). Nearby blocks are still
+    correlated, which makes it err towards calling B worse. Poses are paired by the nearest stamp
+    within ``max_diff_ns`` (default: half of A's median pose interval), so that an estimate stamped
+    in another clock (a fit that estimates the camera's time offset) still pairs image by image."""
+    from scipy.stats import t as student_t
+
+    ta = np.asarray(a.t_ns, dtype=np.int64)
+    if max_diff_ns is None:
+        max_diff_ns = int(np.median(np.diff(ta)) // 2) if len(ta) > 1 else 0
+    ia, ib = associate(ta, np.asarray(b.t_ns, dtype=np.int64), max_diff_ns)
+    ea, eb = np.asarray(a.position_errors_m)[ia], np.asarray(b.position_errors_m)[ib]
+    n = len(ia)
+    ratio = float(np.sqrt(np.mean(eb**2) / np.mean(ea**2))) if n and np.mean(ea**2) > 0 else float("nan")
+    if n < 2 * blocks:
+        return AteComparison(ratio, float("nan"), float("nan"), blocks, n)
+    means = np.array([d.mean() for d in np.array_split(eb**2 - ea**2, blocks)])
+    se = means.std(ddof=1) / np.sqrt(blocks)
+    if not se > 0:
+        t = math.copysign(math.inf, means.mean()) if means.mean() != 0 else 0.0
+    else:
+        t = float(means.mean() / se)
+    return AteComparison(ratio, t, float(student_t.sf(t, blocks - 1)), blocks, n)
 
 
 def rpe(
