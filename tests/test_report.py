@@ -219,6 +219,10 @@ def test_the_ground_truth_vetoes_a_recommendation_only_when_the_ate_is_worse_bey
     c = SimpleNamespace(threshold=1e-4)
     assert status_words(vetoed, c) == ("significant, not recommended: its refit's ATE is 1.27× the model's "
                                        "(paired over time: p = 0.003)")
+    from rvio2_gtsam.diagnosis.report import _ate_clause
+
+    assert "more than 5 % above the model's, beyond chance (p &lt; 0.01" in _ate_clause({"ate_m": 0.03})
+    assert _ate_clause({"ate_m": None}) == ""  # no ground truth: the page does not speak of it
 
 
 def test_verdict_never_names_an_absorbed_effect_and_says_when_the_best_explains_only_part():

@@ -266,6 +266,17 @@ def _ate_p_words(t) -> str:
     return f" (paired over time: p = {p:.1g})" if p >= 1e-4 else " (paired over time: p < 1e-4)"
 
 
+def _ate_clause(js: dict) -> str:
+    """The ground truth's part of the recommendation rule, in words (effect_tests.ate_worse)."""
+    if js.get("ate_m") is None:
+        return ""
+    from .effect_tests import ATE_ALPHA, ATE_TOLERANCE
+
+    return (f" and, with ground truth, does not make the trajectory worse: a refit whose ATE is more than "
+            f"{100 * (ATE_TOLERANCE - 1):.0f} % above the model's, beyond chance (p &lt; {ATE_ALPHA:g}, the two fits' "
+            f"pose errors compared block by block over time), is not recommended")
+
+
 def status_words(t, c: Candidates) -> str:
     """What the diagnosis concludes about one candidate, in words (report table, terminal, json)."""
     if t.error is not None and t.diverged:
@@ -952,7 +963,7 @@ test of the refit's final estimate against the nominal value with the refit's po
 effect's dimension); LR is the likelihood-ratio test of the same refit (statistic, log10 p). A finding needs
 p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates), an observable parameter
 (posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component) and a refit that did not diverge; it is recommended
-when its refit also predicts the data better (predictive gain &gt; 0 on all data and on the second half).
+when its refit also predicts the data better (predictive gain &gt; 0 on all data and on the second half){_ate_clause(js)}.
 Findings whose explained part of the model's residual a better refit removes as well (at least half of it, measured per
 camera observation) are listed under it (↳, "absorbs the same misfit as"): what they explain, that one explains.
 Files: <a href='diagnosis.json'>diagnosis.json</a>.</p>
