@@ -9,6 +9,7 @@ from functools import lru_cache
 import numpy as np
 
 from factors.camera_model import undistort
+from factors import triangulation_kernel
 from factors.camera_batch import RETRY
 from factors.camera_term import LandmarkRejected
 
@@ -79,6 +80,9 @@ class CameraFilterPart:
             from factors import camera_batch
 
             camera_batch.load_kernels()
+        # the compiled triangulation applies end_to_drop's rule itself (camera_batch.triangulate, trim=):
+        # its tracks need no second check; the numpy fallback keeps every observation and this part trims
+        self.kernel_trims = triangulation_kernel.available()
         self.max_features = filt.max_features
         self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.skipped = {k: 0 for k in SKIP_REASONS}
@@ -142,7 +146,7 @@ class CameraFilterPart:
                     again.append((i, track, x, dropped, lam[l]))
                 elif not ok[l]:
                     self.skipped[skip_reason(LandmarkRejected(reasons[l]))] += 1
-                elif (end := end_to_drop(track, r[l])) is not None:
+                elif not self.kernel_trims and (end := end_to_drop(track, r[l])) is not None:
                     # without its last observation the anchor stays and λ is a start; without its first it moves
                     start = lam[l] if end == -1 else np.full(3, np.nan)
                     again.append((i, without_end(track, end), x[1:] if end == 0 else x[:-1], dropped + 1, start))
