@@ -67,8 +67,9 @@ predicted the measurements far better than any other (gain 623 / 413) and estima
 rotation to 0.4σ, but its ATE was 1.27× the model's (2.8 → 3.6 cm, p = 0.09; on the unmodified
 recording, too, estimating the rotation raises the ATE, 1.47×), and the ratio alone made
 gyro_g_sensitivity the verdict (docs/results/real_hidden_battery.md). A significant effect whose
-refit predicts worse is absorbing a misfit it does not explain (on clean foreign data ``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no
-finding is recommended the verdict is "no candidate explains the misfit".
+refit predicts worse is absorbing a misfit it does not explain (on clean foreign data
+``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no finding is recommended the
+verdict is "no candidate explains the misfit".
 
 Grouping (``group_findings``). When a model misses one effect, most candidates are findings: each
 absorbs part of the same misfit (with a hidden 10 ms time offset on 30 s of handheld data, a rolling
