@@ -365,12 +365,10 @@ def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest",
     return results
 
 
-def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: FitRecord | None = None) -> EffectTest:
+def wald_test(name: str, model: Model, refit: FitRecord, base: FitRecord | None = None) -> EffectTest:
     """Wald test of effect ``name`` in ``refit`` (which holds it) against its nominal value; with
     the ``base`` fit also the likelihood-ratio test of the same refit."""
     from scipy.stats import chi2
-
-    from ..estimator.run import ate_against_groundtruth
 
     e = get_effect(name)
     res = refit.result
@@ -392,9 +390,6 @@ def wald_test(name: str, model: Model, refit: FitRecord, dataset=None, base: Fit
     if base is not None:
         t.lr_statistic, t.lr_log10_p, t.lr_common_fraction = likelihood_ratio(
             base, refit, d, np.diag(np.asarray(e.prior_sigma, dtype=float) ** 2 * np.ones(e.dim)), P)
-    if dataset is not None:
-        a = ate_against_groundtruth(res, dataset)
-        t.ate_m = None if a is None else float(a.rmse_m)
     return t
 
 
@@ -671,22 +666,25 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
             tests.append(EffectTest(name=name, dof=get_effect(name).dim, error=f))
             continue
         refits[name] = f
-        t = wald_test(name, model, f, dataset, base=base)
+        t = wald_test(name, model, f, base=base)
         t.diverged = diverged(base, f)
         tests.append(t)
     threshold = decision_threshold(alpha, len(names))
     for t in tests:
         t.finding = bool(t.error is None and t.observable and not t.diverged and t.p_value < threshold)
+    from ..estimator.run import ate_against_groundtruth
     from ..evaluation.metrics import ate_comparison
 
-    ate0 = _ate(base.result, dataset)
+    ate0 = ate_against_groundtruth(base.result, dataset)  # None without ground truth
     for t in tests:
         if t.error is not None:
             continue
         t.predictive_gain, t.predictive_gain_late = predictive_gains(base, refits[t.name])
-        if ate0 is not None and ate0.rmse_m > 0 and t.ate_m is not None:
+        a = ate_against_groundtruth(refits[t.name].result, dataset)  # once per refit: its ATE and the comparison
+        t.ate_m = None if a is None else float(a.rmse_m)
+        if ate0 is not None and ate0.rmse_m > 0 and a is not None:
             t.ate_ratio = float(t.ate_m / ate0.rmse_m)
-            t.ate_p = ate_comparison(ate0, _ate(refits[t.name].result, dataset), ATE_BLOCKS).p
+            t.ate_p = ate_comparison(ate0, a, ATE_BLOCKS).p
         t.recommended = is_recommended(t)
     band = consistency_band(base.chi2_ungated[1])
     for t in tests:
@@ -705,13 +703,6 @@ def _say(line: str) -> None:
     import sys
 
     print(line, file=sys.stderr, flush=True)
-
-
-def _ate(result, dataset):
-    """The fit's ATE (evaluation.metrics.AteResult, per pose), or None without ground truth."""
-    from ..estimator.run import ate_against_groundtruth
-
-    return ate_against_groundtruth(result, dataset)
 
 
 def is_recommended(t: EffectTest) -> bool:
