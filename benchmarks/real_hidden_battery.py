@@ -11,6 +11,7 @@ unmodified one moved by the hidden change (hide_real's "Exactness"): ``t̂_d + v
 ``D̂·D_h``; ``T̂_g + T_h``.
 
     python benchmarks/real_hidden_battery.py [--quick] [--effects NAME ...] [--duration S] [--workers N] [--keep DIR]
+                                             [--scale K] [--out FILE]
 
 ``--quick``: time_offset and focal_length on the first 10 s. ``--keep DIR``: also pickle each case's
 diagnosis (rvio2_gtsam.diagnosis.report.Diagnosis, with every refit) as DIR/CASE.pkl, to study the
@@ -60,6 +61,22 @@ def hidden_values(nominal) -> dict[str, list[float]]:
     }
 
 
+def scaled_values(values: dict[str, list[float]], nominal, scale: float) -> dict[str, list[float]]:
+    """Each hidden change multiplied by ``scale`` (``--scale``): t_d, δθ and T_g times scale, D = I + scale·(D − I),
+    camera intrinsics nominal + scale·(v − nominal)."""
+    out = {}
+    for name, v in values.items():
+        v = np.asarray(v, float)
+        if name in ("gyro_intrinsics", "accel_intrinsics"):
+            base = upper_triangular_to_vector(np.eye(3))
+        elif name in ("focal_length", "principal_point", "radial_distortion", "tangential_distortion"):
+            base = np.asarray(get_effect(name).nominal_value(nominal), float)
+        else:  # time_offset (relative to the declared t_d), extrinsic_rotation, gyro_g_sensitivity: zero-based
+            base = np.zeros_like(v)
+        out[name] = (base + scale * (v - base)).tolist()
+    return out
+
+
 def expected_estimate(name: str, unmodified: np.ndarray, applied: np.ndarray, nominal) -> np.ndarray:
     """What the estimate on the modified data should be, given the one on the unmodified data."""
     if name in ("time_offset", "gyro_g_sensitivity"):
@@ -99,6 +116,8 @@ def main() -> None:
     ap.add_argument("--init", default="rest", choices=["rest", "groundtruth"],
                     help="initialization (default rest, as rvio2 diagnose)")
     ap.add_argument("--csv", type=Path, default=None, help="the EqVIO CSV (default: the gtsam wheel's)")
+    ap.add_argument("--scale", type=float, default=1.0,
+                    help="multiply each hidden change by this (default 1: the realistic magnitudes; a detection threshold study)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--keep", type=Path, default=None,
                     help="also pickle each case's diagnosis there (CASE.pkl: replay the decision rules without refitting)")
@@ -111,7 +130,7 @@ def main() -> None:
     ds0 = slice_dataset(ds0, None, duration)
     span = (ds0.imu.t_ns[-1] - ds0.imu.t_ns[0]) * 1e-9
     nominal = declared_calibration(ds0)
-    values = hidden_values(nominal)
+    values = scaled_values(hidden_values(nominal), nominal, args.scale)
 
     reference: list[str] = []  # what the unmodified data call for (the loop followed on them first)
 
@@ -169,7 +188,9 @@ def main() -> None:
 
     cmd = "python benchmarks/real_hidden_battery.py" + (" --quick" if args.quick else "") + \
         (f" --effects {' '.join(args.effects)}" if args.effects else "") + \
-        (f" --duration {args.duration:g}" if args.duration is not None else "")
+        (f" --duration {args.duration:g}" if args.duration is not None else "") + \
+        (f" --scale {args.scale:g}" if args.scale != 1.0 else "") + \
+        (f" --out {args.out.relative_to(ROOT) if args.out.is_relative_to(ROOT) else args.out}" if args.out != OUT else "")
     head = [
         "# The diagnosis on real data with a known answer (EuRoC V1_01, effects hidden in the real measurements)", "",
         "Reference model: the loop followed on the unmodified data first (diagnose, add what it recommends, "

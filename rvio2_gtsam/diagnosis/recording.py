@@ -27,10 +27,6 @@ it then stops as soon as it fits clearly worse than the base did on the same ima
 base model, so a refit that falls that far behind has left its linearization, and the rest of its
 run would be spent on a verdict ("diverged: not evidence") that is already known.
 
-One deliberate difference from the plain filter: with ``gyro_g_sensitivity`` in the model the
-initial prior on the gyro bias is widened (``init_prior``), because the rest initialization
-cannot tell ``b_g`` from ``T_g g``; everything else is identical.
-
 The landmark loop mirrors ``CameraFilterPart.linearizer`` (sensors/camera/filter_part.py) (same gate, same skip
 counters); ``tests/test_diagnosis.py`` checks that the recorded run's χ² equals the plain filter's.
 """
@@ -262,25 +258,6 @@ class RecordingFilter(SquareRootFilter):
         self._lm: list[tuple] = []
         self._imu: list[tuple] = []
         self._aiding: dict = {}
-
-    def init_prior(self, sigmas: np.ndarray) -> None:
-        """The filter's prior, with one correction when the model holds ``gyro_g_sensitivity``:
-        the rest initialization takes the mean gyroscope reading at rest as ``b_g`` (σ = 1e-3
-        rad/s), but at rest the gyroscope reads ``b_g + T_g a_rest`` (|a_rest| = g), so with T_g
-        unknown (prior σ_T per entry) the rest mean knows ``b_g`` only to
-        ``√(σ_bg² + (σ_T g)²)`` per axis (0.049 rad/s). Without this the prior pins ``T_g``'s
-        gravity column to nominal: measured on 8 s of handheld data with T_g hidden, its estimate
-        was 16σ off the truth (2.2σ with the widened prior), and on ``planar`` motion the gravity
-        column, which the self-calibration paper's Table 2 calls unobservable (constant specific
-        force along that axis), showed σ_post/σ_prior = 0.02 (0.70 with it)."""
-        sigmas = np.array(sigmas, dtype=float)
-        if "gyro_g_sensitivity" in self.model.effects:
-            from factors.effects import get_effect
-
-            cols = self.state.columns([("b_g", self.k0)])
-            at_rest = get_effect("gyro_g_sensitivity").prior_sigma * float(np.linalg.norm(self.model.nominal.gravity))
-            sigmas[cols] = np.hypot(sigmas[cols], at_rest)
-        super().init_prior(sigmas)
 
     def _landmark_tested(self, track, r, d2, dof, accepted, S, logdet=None) -> None:
         n = len(self._lm)

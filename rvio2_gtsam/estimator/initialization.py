@@ -87,6 +87,16 @@ class InitialState:
     bias_source: str = ""
     notes: list = field(default_factory=list)
     rest: "RestPeriod | None" = None  # the rest initialized from (zero-velocity updates, IMU noise at rest)
+    rest_mean: "tuple[np.ndarray, np.ndarray] | None" = None  # (ω̄_m, ā_m) averaged there, when b_g, g_R0 come from it
+
+    def coupling(self, calib: Calibration, effects) -> dict:
+        """``{effect: ∂c_ω/∂θ}``: how the rest's ``b_g`` depends on the IMU effects estimated
+        (factors/rest_prior.py); empty unless it was measured at a rest."""
+        if self.rest_mean is None:
+            return {}
+        from factors.rest_prior import rest_coupling
+
+        return rest_coupling(calib, *self.rest_mean, self.b_g, self.b_a, effects)
 
 
 @dataclass
@@ -242,22 +252,26 @@ def rest_average(dataset: Dataset, rest: RestPeriod) -> tuple[int, np.ndarray, n
 
 
 def initialize_from_rest(dataset: Dataset, calib: Calibration) -> InitialState:
-    """R-VIO §II-F at the rest period of :func:`find_rest`: ``g_R0`` = −mean accel, ``b_g`` = mean gyro,
-    ``b_a`` = 0 (not separable from gravity at rest, prior σ 0.1 m/s²), zero velocity; the estimators start
-    at the first image of the rest."""
+    """R-VIO §II-F at the rest period of :func:`find_rest`: ``g_R0`` = −mean accel, ``b_g`` = mean gyro (both
+    through the nominal IMU intrinsics, factors.rest_prior.rest_reading), ``b_a`` = 0 (not separable from
+    gravity at rest, prior σ 0.1 m/s²), zero velocity; the estimators start at the first image of the rest.
+    ``rest_mean`` keeps the mean reading: with ``T_g`` estimated, the prior of ``b_g`` is coupled to it
+    (:meth:`InitialState.coupling`)."""
+    from factors.rest_prior import rest_reading
+
     rest = find_rest(dataset, calib)
     t_end, w_mean, a_mean, n = rest_average(dataset, rest)
-    g_R0 = -a_mean
+    b_g, g_R0 = rest_reading(calib, w_mean, a_mean)  # ω̄_m, −ā_m with the nominal IMU intrinsics
     k0 = first_image(dataset, calib, after_ns=rest.t0_ns)
     s = lambda t: (t - int(dataset.imu.t_ns[0])) * 1e-9  # noqa: E731
     t_k0 = int(dataset.images.t_ns[k0]) + int(round(calib.t_d * 1e9))
     notes = [f"rest {s(rest.t0_ns):.2f}–{s(rest.t1_ns):.2f} s after the first IMU sample (IMU quiet"
              + "".join(f"; {c}" for c in rest.confirmed_by) + f"), averaged {s(rest.t0_ns):.2f}–{s(t_end):.2f} s "
-             f"({n} samples): b_g = {np.array2string(w_mean, precision=4)} rad/s, "
+             f"({n} samples): b_g = {np.array2string(b_g, precision=4)} rad/s, "
              f"|g| = {np.linalg.norm(g_R0):.3f} m/s²; start at image {k0} ({s(t_k0):.2f} s)",
              "b_a = 0 with prior σ 0.1 m/s² (at rest it is not separable from gravity)"]
-    return InitialState(k0, _align_gravity(g_R0), np.zeros(3), g_R0, np.zeros(3), w_mean, np.zeros(3),
-                        bias_source="rest", notes=notes, rest=rest)
+    return InitialState(k0, _align_gravity(g_R0), np.zeros(3), g_R0, np.zeros(3), b_g, np.zeros(3),
+                        bias_source="rest", notes=notes, rest=rest, rest_mean=(w_mean, a_mean))
 
 
 # ---------------------------------------------------------------- ground truth

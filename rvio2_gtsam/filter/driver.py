@@ -109,8 +109,19 @@ class RobocentricFilter:
         return False
 
     # ------------------------------------------------------------------ algebra (subclasses)
-    def init_prior(self, sigmas: np.ndarray) -> None:
+    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None) -> None:
+        """The prior centred on the starting values: square-root information ``diag(1/σ)`` plus the
+        off-diagonal blocks ``coupled`` = ``[(rows, cols, B)]`` (the rest's coupling of ``b_g`` to ``T_g``,
+        factors/rest_prior.py)."""
         raise NotImplementedError
+
+    @staticmethod
+    def prior_information_sqrt(sigmas: np.ndarray, coupled: list) -> np.ndarray:
+        """``diag(1/σ)`` with the blocks of ``coupled`` added (init_prior)."""
+        L = np.diag(1.0 / np.asarray(sigmas, dtype=float))
+        for rows, cols, B in coupled:
+            L[np.ix_(rows, cols)] += B
+        return L
 
     def augment(self, pre, k: int) -> None:
         raise NotImplementedError
@@ -167,7 +178,11 @@ class RobocentricFilter:
             st.add(key, val)
             sig += [sg] * 3
         self.state = st
-        self.init_prior(np.array(sig))  # the prior is centred on the starting values
+        coupled = []  # the rest measured b_g + T_g a, not b_g alone (factors/rest_prior.py)
+        for n, J in init.coupling(calib, model.effects).items():
+            if np.any(J != 0):
+                coupled.append((st.columns([("b_g", k)]), st.columns([("effect", n)]), J / s["b_g"]))
+        self.init_prior(np.array(sig), coupled)  # the prior is centred on the starting values
         return st
 
     def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool, S: np.ndarray,

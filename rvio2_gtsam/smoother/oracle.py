@@ -95,8 +95,18 @@ class OracleSmoother:
         for key, kind, mean, sigma in blocks:
             values.insert(key, gtsam.Rot3(mean) if kind == gf.ROT else np.asarray(mean, dtype=float))
             stamps[key] = 0.0
+        # the rest measured b_g + T_g a, not b_g alone: its prior row reaches T_g (factors/rest_prior.py),
+        # as the filter's
+        coupling = {n: J for n, J in init.coupling(calib, self.model.effects).items() if np.any(J != 0)}
         for key, kind, mean, sigma in blocks:  # the prior is centred on the starting values, as the filter's
-            self._add(graph, "prior", gf.diagonal_prior([key], [kind], [mean], [sigma]))
+            if key != K.b_g(k) or not coupling:
+                self._add(graph, "prior", gf.diagonal_prior([key], [kind], [mean], [sigma]))
+                continue
+            names = list(coupling)
+            R = np.hstack([np.eye(3)] + [coupling[n] for n in names]) / sigma
+            keys = [key] + [self.effect_key(n, k) for n in names]
+            means = [mean] + [self.model.initial_effect_value(n) for n in names]
+            self._add(graph, "prior", gf.prior_factor(R, np.zeros(3), keys, [gf.VEC] * len(keys), means))
         self._update(graph, values, stamps)
 
     def _update(self, graph, values, stamps):
