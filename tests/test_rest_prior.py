@@ -112,3 +112,17 @@ def test_filter_recovers_a_hidden_g_sensitivity_from_a_rest_start():
     est, sig = res.effects["gyro_g_sensitivity"][-1], res.effect_sigmas["gyro_g_sensitivity"][-1]
     z = np.abs(est - np.asarray(T_G)) / sig
     assert np.all(z < 3.0), z.round(2)
+
+
+def test_smoother_starts_from_the_same_coupled_prior_as_the_filter():
+    """The oracle's prior factor on ``(b_g, T_g)`` (smoother/oracle.py) and the filter's: on 4 s from a rest
+    with T_g hidden, the two estimates of T_g agree to a small part of their σ, and so do the σ."""
+    from rvio2_gtsam.estimator.run import run_estimator
+
+    sim = simulated(duration=4.0, seed=0, effects={"gyro_g_sensitivity": T_G})
+    model = model_for(sim.dataset).with_effect("gyro_g_sensitivity")
+    out = {e: run_estimator(e, sim.dataset, model, init="rest") for e in ("smoother", "filter")}
+    est = {e: r.effects["gyro_g_sensitivity"][-1] for e, r in out.items()}
+    sig = {e: r.effect_sigmas["gyro_g_sensitivity"][-1] for e, r in out.items()}
+    assert np.all(np.abs(est["smoother"] - est["filter"]) < 0.3 * sig["filter"])
+    assert np.allclose(sig["smoother"], sig["filter"], rtol=0.05)
