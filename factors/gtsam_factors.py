@@ -127,6 +127,17 @@ def diagonal_prior(keys: Sequence[int], kinds: Sequence[str], means: Sequence[np
     return prior_factor(R, np.zeros(R.shape[0]), keys, kinds, means)
 
 
+def gravity_magnitude_factor(key: int, g_known: float) -> gtsam.CustomFactor:
+    """``(|g| − g_known)/σ`` on gravity's variable (factors/gravity_magnitude.py)."""
+    from .gravity_magnitude import gravity_magnitude_residual
+
+    def fn(x, want):
+        r, J = gravity_magnitude_residual(x[0], g_known, jacobians=want)
+        return r, ([J] if want else None)
+
+    return custom_factor([key], [VEC], gtsam.noiseModel.Unit.Create(1), fn)
+
+
 def random_walk_factor(key0: int, key1: int, dim: int, sigma: float) -> gtsam.CustomFactor:
     """``x1 − x0 ~ N(0, σ² I)``: one step of a random walk of a vector (a drifting effect)."""
     eye = np.eye(dim)

@@ -7,9 +7,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg as sla
 from tqdm import tqdm
 
 from factors.effects import get_effect
+from factors.gravity_magnitude import combined_start, gravity_magnitude_residual, holds_scale
 
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
@@ -109,19 +111,26 @@ class RobocentricFilter:
         return False
 
     # ------------------------------------------------------------------ algebra (subclasses)
-    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None) -> None:
+    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None, rows: list | None = None) -> None:
         """The prior centred on the starting values: square-root information ``diag(1/σ)`` plus the
         off-diagonal blocks ``coupled`` = ``[(rows, cols, B)]`` (the rest's coupling of ``b_g`` to ``T_g``,
-        factors/rest_prior.py)."""
+        factors/rest_prior.py) and the extra rows ``rows`` = ``[(cols, J)]`` (the magnitude of gravity,
+        factors/gravity_magnitude.py)."""
         raise NotImplementedError
 
     @staticmethod
-    def prior_information_sqrt(sigmas: np.ndarray, coupled: list) -> np.ndarray:
-        """``diag(1/σ)`` with the blocks of ``coupled`` added (init_prior)."""
+    def prior_information_sqrt(sigmas: np.ndarray, coupled: list | None, rows: list | None = None) -> np.ndarray:
+        """The upper-triangular square root of the prior's information: ``diag(1/σ)`` with the blocks of
+        ``coupled`` added and the ``rows`` stacked below, triangularized by a QR (init_prior)."""
         L = np.diag(1.0 / np.asarray(sigmas, dtype=float))
-        for rows, cols, B in coupled:
-            L[np.ix_(rows, cols)] += B
-        return L
+        for r, c, B in coupled or []:
+            L[np.ix_(r, c)] += B
+        extra = []
+        for cols, J in rows or []:
+            row = np.zeros((J.shape[0], L.shape[1]))
+            row[:, cols] = J
+            extra.append(row)
+        return sla.qr(np.vstack([L, *extra]), mode="r", check_finite=False)[0][: L.shape[1]]
 
     def augment(self, pre, k: int) -> None:
         raise NotImplementedError
@@ -182,7 +191,12 @@ class RobocentricFilter:
         for n, J in init.coupling(calib, model.effects).items():
             if np.any(J != 0):
                 coupled.append((st.columns([("b_g", k)]), st.columns([("effect", n)]), J / s["b_g"]))
-        self.init_prior(np.array(sig), coupled)  # the prior is centred on the starting values
+        rows = []  # with D_a estimated, the known |g| holds the metric scale (factors/gravity_magnitude.py)
+        if holds_scale(model.effects):
+            g_known = float(np.linalg.norm(model.nominal.gravity))
+            st.values[("g",)] = combined_start(st.values[("g",)], s["g"], g_known)  # the combined prior's mean
+            rows.append((st.columns([("g",)]), gravity_magnitude_residual(st.values[("g",)], g_known)[1]))
+        self.init_prior(np.array(sig), coupled, rows)  # the prior is centred on the starting values
         return st
 
     def _landmark_tested(self, track, r: np.ndarray, d2: float, dof: int, accepted: bool, S: np.ndarray,

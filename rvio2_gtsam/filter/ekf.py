@@ -87,12 +87,13 @@ class RobocentricEKF(RobocentricFilter):
         self.compress = bool(compress)
 
     # ------------------------------------------------------------------ prior, propagation
-    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None) -> None:
-        if not coupled:
+    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None, rows: list | None = None) -> None:
+        if not coupled and not rows:
             self.P = np.diag(np.asarray(sigmas, dtype=self.dtype) ** 2)
             return
-        L_inv = sla.inv(self.prior_information_sqrt(sigmas, coupled))  # P = (LᵀL)⁻¹ = L⁻¹ L⁻ᵀ
-        self.P = _sym(L_inv @ L_inv.T).astype(self.dtype)
+        R = self.prior_information_sqrt(sigmas, coupled, rows)  # P = (RᵀR)⁻¹ = R⁻¹ R⁻ᵀ
+        R_inv = sla.solve_triangular(R, np.eye(R.shape[0]), check_finite=False)
+        self.P = _sym(R_inv @ R_inv.T).astype(self.dtype)
 
     def augment(self, pre, k: int) -> None:
         """``P ← [[P, P Φᵀ], [Φ P, Φ P Φᵀ + Q]]`` from the whitened IMU rows at the prediction."""

@@ -94,12 +94,11 @@ class SquareRootFilter(RobocentricFilter):
 
     name = "filter"
 
-    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None) -> None:
-        if not coupled:
+    def init_prior(self, sigmas: np.ndarray, coupled: list | None = None, rows: list | None = None) -> None:
+        if not coupled and not rows:
             self.R = np.diag(1.0 / sigmas).astype(self.dtype)
             return
-        L = self.prior_information_sqrt(sigmas, coupled)  # not triangular: the coupled rows reach left
-        self.R = sla.qr(L, mode="r", check_finite=False)[0].astype(self.dtype)
+        self.R = self.prior_information_sqrt(sigmas, coupled, rows).astype(self.dtype)
 
     def augment(self, pre, k: int) -> None:
         """Append zero columns for the new blocks (eq. 38) and fold in the IMU term at the

@@ -15,6 +15,7 @@ from tqdm import tqdm
 from factors import gtsam_factors as gf
 from factors.composition import compose_global
 from factors.effects import get_effect
+from factors.gravity_magnitude import holds_scale
 from factors.imu_term import IMU_EFFECTS, preintegrate
 
 from ..estimator.initialization import initialize
@@ -107,6 +108,8 @@ class OracleSmoother:
             keys = [key] + [self.effect_key(n, k) for n in names]
             means = [mean] + [self.model.initial_effect_value(n) for n in names]
             self._add(graph, "prior", gf.prior_factor(R, np.zeros(3), keys, [gf.VEC] * len(keys), means))
+        if holds_scale(self.model.effects):  # with D_a estimated the known |g| holds the scale, as in the filter
+            self._add(graph, "prior", gf.gravity_magnitude_factor(K.g(k), float(np.linalg.norm(self.model.nominal.gravity))))
         self._update(graph, values, stamps)
 
     def _update(self, graph, values, stamps):
