@@ -1,6 +1,6 @@
 """The known magnitude of gravity when the accelerometer's intrinsics are estimated
 (factors/gravity_magnitude.py): the residual against a numerical derivative, the combined start against
-a least-squares solver, the estimators' starting prior, filter against smoother, and the real V1_01."""
+a least-squares solver, the estimators' starting prior and the real V1_01 (filter against smoother: tests/test_rest_prior.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -57,22 +57,6 @@ def test_starting_prior_holds_the_magnitude_only_with_accel_intrinsics(estimator
     v = np.cross(u, [1.0, 0.0, 0.0])
     v /= np.linalg.norm(v)
     assert np.isclose(v @ P @ v, s_g**2, rtol=1e-9)
-
-
-def test_smoother_and_filter_agree_with_accel_intrinsics():
-    """The oracle's gravity-magnitude factor (factors/gtsam_factors.py) and the filter's prior row: on 4 s with
-    D_a hidden, the two estimates of D_a agree to a small part of their σ."""
-    from rvio2_gtsam.estimator.run import run_estimator
-
-    D_A = [0.99, 0.004, 1.01, 0.005, -0.004, 1.01]
-    sim = simulated(duration=4.0, seed=0, effects={"accel_intrinsics": D_A})
-    model = model_for(sim.dataset).with_effect("accel_intrinsics")
-    out = {e: run_estimator(e, sim.dataset, model, init="rest") for e in ("smoother", "filter")}
-    est = {e: r.effects["accel_intrinsics"][-1] for e, r in out.items()}
-    sig = {e: r.effect_sigmas["accel_intrinsics"][-1] for e, r in out.items()}
-    assert np.all(np.abs(est["smoother"] - est["filter"]) < 0.3 * sig["filter"])
-    assert np.allclose(sig["smoother"], sig["filter"], rtol=0.05)
-    assert np.all(np.abs(est["filter"] - np.asarray(D_A)) < 3.0 * sig["filter"])
 
 
 def test_real_v101_accel_intrinsics_keep_the_scale():

@@ -1,6 +1,7 @@
 """The rest's gyro-bias prior coupled to the gyroscope's g-sensitivity (factors/rest_prior.py): the
 coupling against a numerical derivative of the IMU model, the estimators' starting covariance against
-the joint Gaussian it stands for, and a fit that recovers a hidden ``T_g``."""
+the joint Gaussian it stands for, a fit that recovers a hidden ``T_g``; and the smoother against the filter
+with both start priors (this one and factors/gravity_magnitude.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -114,15 +115,19 @@ def test_filter_recovers_a_hidden_g_sensitivity_from_a_rest_start():
     assert np.all(z < 3.0), z.round(2)
 
 
-def test_smoother_starts_from_the_same_coupled_prior_as_the_filter():
-    """The oracle's prior factor on ``(b_g, T_g)`` (smoother/oracle.py) and the filter's: on 4 s from a rest
-    with T_g hidden, the two estimates of T_g agree to a small part of their σ, and so do the σ."""
+@pytest.mark.parametrize("name, value", [("gyro_g_sensitivity", T_G),
+                                         ("accel_intrinsics", [0.99, 0.004, 1.01, 0.005, -0.004, 1.01])])
+def test_smoother_starts_from_the_same_priors_as_the_filter(name, value):
+    """The oracle's prior factor on ``(b_g, T_g)`` and its gravity-magnitude factor (smoother/oracle.py,
+    factors/gtsam_factors.py) against the filter's prior rows: on 4 s from a rest with the effect hidden,
+    the two estimates agree to a small part of their σ, so do the σ, and both are within 3σ of the truth."""
     from rvio2_gtsam.estimator.run import run_estimator
 
-    sim = simulated(duration=4.0, seed=0, effects={"gyro_g_sensitivity": T_G})
-    model = model_for(sim.dataset).with_effect("gyro_g_sensitivity")
+    sim = simulated(duration=4.0, seed=0, effects={name: value})
+    model = model_for(sim.dataset).with_effect(name)
     out = {e: run_estimator(e, sim.dataset, model, init="rest") for e in ("smoother", "filter")}
-    est = {e: r.effects["gyro_g_sensitivity"][-1] for e, r in out.items()}
-    sig = {e: r.effect_sigmas["gyro_g_sensitivity"][-1] for e, r in out.items()}
+    est = {e: r.effects[name][-1] for e, r in out.items()}
+    sig = {e: r.effect_sigmas[name][-1] for e, r in out.items()}
     assert np.all(np.abs(est["smoother"] - est["filter"]) < 0.3 * sig["filter"])
     assert np.allclose(sig["smoother"], sig["filter"], rtol=0.05)
+    assert np.all(np.abs(est["filter"] - np.asarray(value)) < 3.0 * sig["filter"])
