@@ -232,8 +232,10 @@ def test_clean_data_is_consistent(clean):
 
 
 def test_recording_filter_is_the_square_root_filter(clean):
-    sim, _ = clean  # the first 60 steps of both filters, with an effect held (the estimate must not change)
-    model = model_for(sim.dataset, ["time_offset"])
+    # the first 60 steps of both filters, with effects held (the estimates must not change); among them
+    # gyro_g_sensitivity, whose start prior the diagnosis's filter once set apart (factors/rest_prior.py)
+    sim, _ = clean
+    model = model_for(sim.dataset, ["time_offset", "gyro_g_sensitivity"])
     plain = SquareRootFilter(sim.dataset, model).run(max_steps=60)
     from rvio2_gtsam.filter import terms
 
@@ -249,6 +251,7 @@ def test_recording_filter_is_the_square_root_filter(clean):
     assert mine.chi2 == pytest.approx(plain.chi2, rel=1e-12) and mine.dof == plain.dof and mine.dof > 0
     np.testing.assert_allclose(mine.p_G_I, plain.p_G_I, atol=1e-12)
     np.testing.assert_allclose(mine.effects["time_offset"], plain.effects["time_offset"], atol=1e-15)
+    np.testing.assert_allclose(mine.effects["gyro_g_sensitivity"], plain.effects["gyro_g_sensitivity"], atol=1e-15)
     assert mine.skipped == plain.skipped and len(rec._lm) >= mine.skipped["chi2_gate"]
     # the IMU record (residual without Jacobians, samples by sorted search) is imu_rows's residual at the
     # updated state and the interval's mean measurements
