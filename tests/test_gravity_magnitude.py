@@ -57,6 +57,8 @@ def test_starting_prior_holds_the_magnitude_only_with_accel_intrinsics(estimator
     v = np.cross(u, [1.0, 0.0, 0.0])
     v /= np.linalg.norm(v)
     assert np.isclose(v @ P @ v, s_g**2, rtol=1e-9)
+    said = lambda flt: any(n.startswith("|g| held") for n in flt.init_notes)  # noqa: E731  (summary.json initialization)
+    assert said(f) and not said(plain)
 
 
 def test_real_v101_accel_intrinsics_keep_the_scale():

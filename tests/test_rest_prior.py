@@ -99,6 +99,8 @@ def test_starting_covariance_is_the_joint_gaussian_of_the_rest(estimator):
     plain._initial_state()
     M = plain.R if estimator == "filter" else plain.P
     assert np.array_equal(M, np.diag(np.diag(M)))  # no IMU effect: R-VIO's diagonal prior, bit for bit
+    said = lambda flt: any("b_g + T_g a" in n for n in flt.init_notes)  # noqa: E731  (summary.json initialization)
+    assert said(f) and not said(plain)
 
 
 def test_filter_recovers_a_hidden_g_sensitivity_from_a_rest_start():
