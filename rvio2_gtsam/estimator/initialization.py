@@ -89,17 +89,18 @@ class InitialState:
     rest: "RestPeriod | None" = None  # the rest initialized from (zero-velocity updates, IMU noise at rest)
     rest_mean: "tuple[np.ndarray, np.ndarray] | None" = None  # (ω̄_m, ā_m) averaged there, when b_g, g_R0 come from it
 
-    def prior_notes(self, effects) -> list[str]:
+    def prior_notes(self, effects, gravity) -> list[str]:
         """What the start prior holds beyond R-VIO's, for the notes a run prints (``summary.json``
-        ``initialization``): the coupled gyro bias and the magnitude of gravity, when the model needs them."""
+        ``initialization``): the coupled gyro bias and the magnitude of ``gravity`` (the nominal g_G), when the
+        model needs them."""
         from factors.gravity_magnitude import GRAVITY_MAGNITUDE_SIGMA, holds_scale
 
         out = []
         if self.rest_mean is not None and "gyro_g_sensitivity" in effects:
             out.append("b_g's prior is on b_g + T_g a, what the rest measured (factors/rest_prior.py)")
         if holds_scale(effects):
-            out.append(f"|g| held at the data set's gravity ± {GRAVITY_MAGNITUDE_SIGMA:g} m/s²: with accel_intrinsics "
-                       "estimated it carries the metric scale (factors/gravity_magnitude.py)")
+            out.append(f"|g| held at {np.linalg.norm(gravity):.4g} ± {GRAVITY_MAGNITUDE_SIGMA:g} m/s² (the data set's gravity): "
+                       "with accel_intrinsics estimated it carries the metric scale (factors/gravity_magnitude.py)")
         return out
 
     def coupling(self, calib: Calibration, effects) -> dict:

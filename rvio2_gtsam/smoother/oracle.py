@@ -82,7 +82,7 @@ class OracleSmoother:
         calib = self.model.calibration({n: self.model.initial_effect_value(n) for n in self.model.effects})
         init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
         self.k0 = k = init.k0
-        self.init_notes = list(init.notes) + init.prior_notes(self.model.effects)
+        self.init_notes = list(init.notes) + init.prior_notes(self.model.effects, self.model.nominal.gravity)
         self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
         s = init.sigma
         values, graph, stamps = gtsam.Values(), gtsam.NonlinearFactorGraph(), {}
