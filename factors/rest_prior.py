@@ -21,10 +21,11 @@ The prior row of ``b_g`` is written on ``c_ω``: ``r = (c_ω(b_g, θ) − c_ω(b
 signal Jacobians (factors/imu_term.py), so the model is defined once.
 
 Gravity is left as R-VIO has it (``g_R0 ~ N(−ā_m, σ_g²)``, independent of ``D_a``): the accelerometer's
-rest reading is also ``−D_a⁻¹ g``, but the magnitude of gravity is known (9.81 m/s²; EuRoC V1_01's
-rest reads 9.777), and that prior is what carries it. Coupling ``g_R0`` to ``D_a`` the same way frees
-the accelerometer's scale along gravity: on the real V1_01 the accel_intrinsics refit then ran to a
-scale of 0.86 and an ATE of 13 cm (6.5 cm with the independent prior).
+rest reading is also ``−D_a⁻¹ g``, but what holds the accelerometer's scale is the known magnitude of
+gravity (9.81 m/s²; EuRoC V1_01's rest reads 9.777), which factors/gravity_magnitude.py adds when ``D_a``
+is estimated. Coupling ``g_R0`` to ``D_a`` the same way instead frees that scale: on the real V1_01 the
+accel_intrinsics refit then ran to a scale of 0.86 and an ATE of 13 cm (6.5 cm with the independent
+prior alone, 2.3 cm with the magnitude prior; the model's 2.3 cm).
 """
 from __future__ import annotations
 
