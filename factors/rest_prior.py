@@ -54,7 +54,7 @@ def rest_coupling(calib: Calibration, gyro_mean, accel_mean, b_g, b_a, effects) 
     names = [n for n in effects if n in REST_EFFECTS]
     if not names:
         return {}
-    w, a, w_raw, a_raw = _corrected(calib, np.asarray(gyro_mean, float)[None], np.asarray(accel_mean, float)[None],
+    _, a, w_raw, a_raw = _corrected(calib, np.asarray(gyro_mean, float)[None], np.asarray(accel_mean, float)[None],
                                     np.asarray(b_g, float), np.asarray(b_a, float))
     J, _ = _signal_jacobians(calib, w_raw, a_raw, a, names)  # (1, 6, 6 + Σ dim): b_g, b_a, then the effects
     J_w = J[0, 0:3, 6:]
