@@ -40,8 +40,8 @@ def _lp(t):
 
 
 def single(args) -> list[str]:
-    lines = ["| hidden | rank | p | first ranked | finding | max |est−truth|/σ | χ²/dof before → after | ATE [m] before → after | s |",
-             "|---|---:|---:|---|---|---:|---|---|---:|"]
+    lines = ["| hidden | rank | p | first ranked | finding | verdict | max |est−truth|/σ | χ²/dof before → after | ATE [m] before → after | where (base fit) | s |",
+             "|---|---:|---:|---|---|---|---:|---|---|---|---:|"]
     names = args.effects or list(HIDDEN)
     for name in names:
         t0 = time.perf_counter()
@@ -54,8 +54,9 @@ def single(args) -> list[str]:
         after = d.after
         c1 = f"{after.chi2_per_dof_ungated:.3f}" if after is not None else "–"
         a1 = f"{d.ate_after:.4f}" if d.ate_after is not None else "–"
-        lines.append(f"| {name} | {rank} | {_lp(t)} | {tests[0].name} | {t.finding} | {z:.2f} | "
-                     f"{d.base.chi2_per_dof_ungated:.3f} → {c1} | {d.ate_base:.4f} → {a1} | {time.perf_counter() - t0:.0f} |")
+        where = d.candidates.location.locations[0].words() if d.candidates.location and d.candidates.location.localized else "–"
+        lines.append(f"| {name} | {rank} | {_lp(t)} | {tests[0].name} | {t.finding} | {d.candidates.verdict} | {z:.2f} | "
+                     f"{d.base.chi2_per_dof_ungated:.3f} → {c1} | {d.ate_base:.4f} → {a1} | {where} | {time.perf_counter() - t0:.0f} |")
         print(lines[-1], flush=True)
     return lines
 

@@ -107,8 +107,7 @@ def walk_speculation(model: Model) -> Speculation:
     (effect_tests.Speculation), keyed ``(effect, "held"|"added", density)`` as drift_tests looks
     them up: once the base fit is done and inside the consistency band, those of every constant
     effect the model holds (certain: they need only the base fit); once a refit is done that brings
-    a base fit above the band inside it (not diverged), those of its effect: the likely verdict, since a
-    refit inside the band ranks first among the recommended ones (effect_tests._fit_order). At
+    a base fit above the band inside it (not diverged), those of its effect: the likely verdict. At
     most ``MAX_SPECULATED`` such effects, the best χ²/dof first; a wrong guess costs their fits'
     time, never a result (drift_tests fits what it does not find)."""
     added: list[str] = []

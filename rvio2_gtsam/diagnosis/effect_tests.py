@@ -148,6 +148,7 @@ ATE_BLOCKS = 10  # the comparison's blocks of time (evaluation.metrics.ate_compa
 TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
 GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
 ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
+COMPARABLE_FRACTION = 0.5  # two refits' predictive gains are compared when both share this much of the model's innovations
 
 
 def decision_threshold(alpha: float, n_candidates: int) -> float:
@@ -222,6 +223,8 @@ class EffectTest:
     recommended: bool = False  # finding, plausible, predicts better (both halves), ATE not significantly worse
     absorbed_by: str | None = None  # the head finding whose refit explains the same misfit better (group_findings)
     absorbed_share: float = float("nan")  # share(self | absorbed_by), else the largest under any head
+    misfit_location: object = None  # the refit's misfit_location.MisfitLocation (what structure it leaves)
+    removes: list = field(default_factory=list)  # per base location: (no longer significant, share removed)
 
 
 @dataclass
@@ -254,6 +257,8 @@ class Candidates:
     seconds: float
     noise_tests: list = field(default_factory=list)  # [NoiseTest]
     verdict: str = ""  # "consistent" | "add NAME" | "no candidate explains the misfit"
+    location: object = None  # the base fit's misfit_location.MisfitLocation
+    unexplained: list = field(default_factory=list)  # [(base Location, nearest refit's name or None, its share removed)]
 
 
 def candidate_effects(model: Model) -> tuple[list[str], dict[str, str]]:
@@ -496,24 +501,39 @@ def absorbed_share(corr_y, corr_x) -> float:
     return float(np.sum(dy * dx) / den) if den > 0 else float("nan")
 
 
-def _explains_order(t: EffectTest):
-    """How well a finding's refit explains the data: recommended first, then inside the band; between
-    refits inside the band the smaller ungated χ²/dof, between the others the stronger Wald test (the
-    smaller log10 p), then the larger predictive gain. Outside the band the χ²/dof does not tell: it
-    leaves out log det S, so a refit whose extra parameter only widens S lowers it without explaining
-    anything (real V1_01: a rolling-shutter refit estimating t_r = 0.00001 ± 0.00012 s took χ²/dof
-    22.98 → 16.1), and the predictive gain is biased for refits that process their landmarks at other
-    images (a rolling shutter's: few innovations match the model's)."""
-    g = t.predictive_gain if np.isfinite(t.predictive_gain) else -math.inf
-    return (not t.recommended, *_fit_order(t), -g)
+def comparable_gain(t: EffectTest) -> bool:
+    """Whether a refit's predictive gain can be compared with another's: both fits produced at least
+    ``COMPARABLE_FRACTION`` of the model's innovations in common. A rolling-shutter refit schedules its
+    landmarks at other images, and only 2–4 % of the model's innovations match (a camera clock drifting
+    200 ppm, 20 s: 1.9 %), so its gain is a sum over a few of them: neither scaled up (× 50 it beat a time
+    offset whose gain was 26× larger) nor taken as it is."""
+    return bool(np.isfinite(t.predictive_gain) and np.isfinite(t.lr_common_fraction)
+                and t.lr_common_fraction >= COMPARABLE_FRACTION)
 
 
-def _fit_order(t: EffectTest) -> tuple[bool, float]:
-    """Between recommended refits (``_explains_order``): inside the band first; inside it the smaller
-    ungated χ²/dof, outside it the smaller log10 p."""
-    c = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-    lp = t.log10_p if np.isfinite(t.log10_p) else 0.0
-    return (not t.explains_data, c if t.explains_data else lp)
+def evidence_order(a: EffectTest, b: EffectTest) -> int:
+    """Which of two recommended refits has the stronger evidence (< 0: ``a``): the larger out-of-sample
+    predictive gain when both are comparable (``comparable_gain``), else the stronger Wald test (the smaller
+    log10 p); never the refits' χ²/dof, whose third decimal is noise between two refits that reach the band
+    (a clock drifting 200 ppm: time_offset 0.998 against rolling_shutter 0.999, gains +386 against +9.9) and
+    which, outside the band, leaves out log det S (a refit whose extra parameter only widens S lowers it
+    without explaining anything: real V1_01, a rolling shutter estimating t_r = 0.00001 ± 0.00012 s took
+    χ²/dof 22.98 → 16.1)."""
+    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:
+        return -1 if a.predictive_gain > b.predictive_gain else 1
+    la = a.log10_p if np.isfinite(a.log10_p) else 0.0
+    lb = b.log10_p if np.isfinite(b.log10_p) else 0.0
+    return int(la > lb) - int(la < lb)
+
+
+def _evidence_sorted(tests: list[EffectTest]) -> list[EffectTest]:
+    """Recommended findings by ``evidence_order``, then the others: inside the band first, then by Wald."""
+    import functools
+
+    rec = sorted((t for t in tests if t.recommended), key=functools.cmp_to_key(evidence_order))
+    lp = lambda t: t.log10_p if np.isfinite(t.log10_p) else 0.0  # noqa: E731
+    rest = sorted((t for t in tests if not t.recommended), key=lambda t: (not t.explains_data, lp(t)))
+    return rec + rest
 
 
 def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
@@ -521,7 +541,7 @@ def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
     """Set ``absorbed_by`` of every finding whose refit removes the same part of the model's residual as
     a head (a recommended finding) that explains the data better (module docstring, Grouping); returns
     the heads, best first."""
-    findings = sorted((t for t in tests if t.finding and t.error is None and t.name in refits), key=_explains_order)
+    findings = _evidence_sorted([t for t in tests if t.finding and t.error is None and t.name in refits])
     delta = {t.name: corrections(base, refits[t.name]) for t in findings}
     heads: list[EffectTest] = []
     for t in findings:
@@ -574,12 +594,15 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
     return out
 
 
-def verdict(tests: list[EffectTest], consistent: bool) -> str:
+def verdict(tests: list[EffectTest], consistent: bool, unexplained: list | None = None) -> str:
     """One line: ``consistent``; ``add NAME`` (the first recommended finding that no other absorbs) when
     its refit explains the data (``explains_data``: χ²/dof inside the band); ``add NAME (explains part of
     the misfit)`` when it predicts the data better but leaves χ²/dof outside the band; otherwise
-    ``no candidate explains the misfit``."""
+    ``no candidate explains the misfit`` — also when the base fit's misfit is localized somewhere that no
+    recommended refit removes (``unexplained``, :func:`unexplained_locations`)."""
     rec = [t for t in tests if t.recommended and getattr(t, "absorbed_by", None) is None]
+    if rec and unexplained:
+        return "no candidate explains the misfit"
     if rec:
         if getattr(rec[0], "explains_data", True):
             return f"add {rec[0].name}"
@@ -611,10 +634,11 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
         failed = t.error is not None
         lp = t.log10_p if np.isfinite(t.log10_p) else (0.0 if failed else -math.inf)
         cd = t.chi2_per_dof_ungated if np.isfinite(t.chi2_per_dof_ungated) else math.inf
-        fit = _fit_order(t) if t.recommended else (False, 0.0)
-        return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, fit, round(lp, 6), cd)
+        return (not t.recommended, failed, not t.observable, t.diverged, not t.plausible, round(lp, 6), cd)
 
     ordered = sorted(tests, key=key)
+    rec = [t for t in ordered if t.recommended]
+    ordered = _evidence_sorted(rec) + [t for t in ordered if not t.recommended]
     names = {t.name for t in ordered}
     heads = [t for t in ordered if getattr(t, "absorbed_by", None) not in names]
     out = []
@@ -691,12 +715,60 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         # below the band counts: the refit removed the misfit, and the rest is a pixel σ assumed too large
         # (measured while the misfit was in the residuals); the report says so
         t.explains_data = bool(t.error is None and not t.diverged and t.chi2_per_dof_ungated <= band[1])
+    location = locate_misfit(dataset, model, base, refits, tests, alpha)
     group_findings(tests, base, refits)
-    c = base.chi2_per_dof_ungated
-    consistent = (not any(t.recommended for t in tests)) and bool(band[0] <= c <= band[1])
+    consistent = is_consistent(base, tests, band, location)
     ranked = rank(tests)
+    left = unexplained_locations(location, ranked)
     return Candidates(model, base, refits, ranked, alpha, threshold, band, consistent, skipped,
-                      time.perf_counter() - t0, noise_tests(base, model.pixel_noise, alpha), verdict(ranked, consistent))
+                      time.perf_counter() - t0, noise_tests(base, model.pixel_noise, alpha),
+                      verdict(ranked, consistent, left), location, left)
+
+
+def is_consistent(base: FitRecord, tests: list, band: tuple, location=None) -> bool:
+    """The data agree with the model: no effect recommended, the base fit's ungated χ²/dof inside the band
+    and its residuals without a significant location (misfit_location): a misfit that lives in a few
+    hundred of 56 000 observations (the corners of a lens the model does not hold) moves the χ²/dof far
+    less than the band's width."""
+    c = base.chi2_per_dof_ungated
+    return (not any(t.recommended for t in tests)) and bool(band[0] <= c <= band[1]) \
+        and not (location is not None and location.localized)
+
+
+def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: list, alpha: float = ALPHA):
+    """Where the base fit's misfit lives (misfit_location.locate), what structure each refit leaves
+    (``EffectTest.misfit_location``) and whether it removes each of the base's locations
+    (``EffectTest.removes``). Returns the base's MisfitLocation."""
+    from .misfit_location import locate, removes
+
+    camera = model.nominal.camera if dataset.images is not None else None
+    t_img = np.asarray(dataset.images.t_ns, dtype=float) * 1e-9 if dataset.images is not None else np.zeros(0)
+    t0 = float(dataset.imu.t_ns[0]) * 1e-9
+    location = locate(base, camera, t_img, t0, alpha)
+    for t in tests:
+        if t.error is None and t.name in refits:
+            t.misfit_location = locate(refits[t.name], camera, t_img, t0, alpha)
+            t.removes = [removes(refits[t.name], loc, camera, t_img, t0, location.threshold)
+                         for loc in location.locations]
+    return location
+
+
+def unexplained_locations(location, tests: list) -> list:
+    """The base fit's locations that no recommended head's refit removes (``EffectTest.removes``), each with
+    the refit that removes most of it (any refit that ran to its end; None when none has data there) and its
+    share: ``[(Location, nearest, share)]``. A candidate explains a localized misfit only if its refit
+    removes the structure there, not when its χ²/dof moves inside the band."""
+    if location is None or not location.localized:
+        return []
+    heads = [t for t in tests if t.recommended and getattr(t, "absorbed_by", None) is None]
+    out = []
+    for i, loc in enumerate(location.locations):
+        if any(len(h.removes) > i and h.removes[i][0] for h in heads):
+            continue
+        ran = [(t.removes[i][1], t.name) for t in tests if len(t.removes) > i and np.isfinite(t.removes[i][1])]
+        share, nearest = max(ran) if ran else (float("nan"), None)
+        out.append((loc, nearest, share))
+    return out
 
 
 def _say(line: str) -> None:

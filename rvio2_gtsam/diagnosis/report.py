@@ -174,6 +174,8 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     if truth is None:
         truth = read_truth(dataset.root)
     first = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
+    if cand.verdict.startswith("no candidate"):  # a recommended refit that leaves the localized misfit is not the after
+        first = None
     a0 = ate_against_groundtruth(cand.base.result, dataset)
     after = None if first is None else first.name
     a1 = None if after is None else ate_against_groundtruth(cand.refits[after].result, dataset)
@@ -338,11 +340,35 @@ def headline(d: Diagnosis, js: dict) -> str:
                 f"The best, {name}, predicts the measurements better (χ²/dof → {a['chi2_per_dof']:.3f}): a step, "
                 f"not the explanation. Add it and diagnose again; what remains is a second effect or something no "
                 f"candidate is (see the noise tests and the figures).{also}")
+    if js.get("unexplained"):
+        return unexplained_headline(js, band)
     sig = [e["name"] for e in js["effects"] if e.get("finding")]
     return (f"No candidate explains the misfit: χ²/dof {chi:.3f} is outside {band}, and no significant effect's "
             f"refit predicts the data better" + (f" ({len(sig)} {'are' if len(sig) > 1 else 'is'} significant, "
                                                    f"absorbing part of a misfit without explaining it)" if sig else "")
             + ". Look at the noise tests and the figures.")
+
+
+def unexplained_headline(js: dict, band: str) -> str:
+    """The headline when the base fit's misfit is localized where no recommended refit removes it."""
+    u = js["unexplained"][0]
+    rec = [g["head"] for g in js.get("groups", []) if g["recommended"]]
+    words = f"No candidate explains the misfit at {u['words']}. What lives there: {u['physics']}."
+    if u.get("nearest") is not None:
+        pct = u.get("removed_share")
+        words += (f" The nearest candidate, {u['nearest']}, removes "
+                  f"{'–' if pct is None else f'{100 * pct:.0f} %'} of it.")
+    if rec:
+        chi = {e["name"]: (e.get("refit") or {}).get("chi2_per_dof") for e in js["effects"]}
+        what = ", ".join(f"{n} (refit χ²/dof {chi[n]:.3f})" if chi.get(n) is not None else n for n in rec)
+        words += (f" {what} {'is' if len(rec) == 1 else 'are'} significant and predict{'s' if len(rec) == 1 else ''} "
+                  f"the data better, but {'its refit leaves' if len(rec) == 1 else 'their refits leave'} this structure: "
+                  f"a χ²/dof inside {band} is not the explanation. Adding {rec[0]} is a step "
+                  f"(rvio2 diagnose … --with {rec[0]}), not the answer.")
+    more = len(js["unexplained"]) - 1
+    if more > 0:
+        words += f" {more} more location{'s' if more > 1 else ''} unexplained (misfit_location)."
+    return words + " Model the effect that lives there (docs/effects.md, Adding an effect) and diagnose again."
 
 
 def groups(tests) -> list[dict]:
@@ -427,7 +453,10 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                                       "common_fraction": _f(t.lr_common_fraction)},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
                            "gated_fraction": _f(t.gated_fraction), "ate_m": _f(t.ate_m), "seconds": _f(t.seconds)},
-                 "error": t.error, "stopped_at": _f(getattr(t, "stopped_at", None))}
+                 "error": t.error, "stopped_at": _f(getattr(t, "stopped_at", None)),
+                 "misfit_location": ([x.as_json() for x in t.misfit_location.locations]
+                                     if getattr(t, "misfit_location", None) is not None else None),
+                 "removes": [{"removed": bool(r), "share": _f(sh)} for r, sh in getattr(t, "removes", [])]}
         if t.diverged:
             entry["explanation"] += (" The refit with this effect fits the data worse than the model without it, "
                                      "so the filter diverged: not evidence either way.")
@@ -452,6 +481,11 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
            "gated_fraction": _f(b.gated_fraction), "ate_m": _f(d.ate_base), "alpha": c.alpha,
            "per_test_threshold": c.threshold, "chi2_band": list(c.band), "observable_ratio": OBSERVABLE_RATIO,
            "skipped": c.skipped, "seconds": round(c.seconds, 1),
+           "misfit_location": [x.as_json() for x in c.location.locations] if c.location is not None else [],
+           "misfit_location_tests": ({k: v for k, v in c.location.as_json().items() if k != "locations"}
+                                     if c.location is not None else None),
+           "unexplained": [dict(loc.as_json(), words=loc.words(), nearest=nearest, removed_share=_f(share))
+                           for loc, nearest, share in c.unexplained],
            "dataset": dict(d.data) if d.data else {"name": dataset_name(d.dataset_root), "root": final_path(d.dataset_root)},
            "run": run_metadata(d, command)}
     if camera is not None:
@@ -1047,11 +1081,24 @@ def figure_part(d: Diagnosis, fits: dict, row_fits: dict | None, camera, out_dir
     return out
 
 
+WHERE_LINES = 3  # locations of the misfit the terminal prints (diagnosis.json has all)
+
+
+def location_words(loc: dict) -> str:
+    """A location of diagnosis.json's ``misfit_location`` in words (misfit_location.Location.words)."""
+    from .misfit_location import Location
+
+    fields = {k: (float("nan") if v is None else v) for k, v in loc.items() if k in Location.__dataclass_fields__}
+    return Location(**fields).words()
+
+
 def summary_lines(js: dict) -> list[str]:
     """A short text summary for the terminal."""
     lines = [f"verdict: {js['verdict']}"]
     if js.get("headline"):
         lines.append(f"  {js['headline']}")
+    for loc in js.get("misfit_location", [])[:WHERE_LINES]:
+        lines.append(f"  where: {location_words(loc)} (log10 p {loc['log10_p']:.3g})")
     for n in js.get("noise_tests", []):
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
     lines += [f"model {model_words(js['model'])}: χ²/dof {js['chi2_per_dof']:.3g} (gated {js['chi2_per_dof_gated']:.3g}), "

@@ -1,0 +1,517 @@
+"""Where the misfit lives: tests of a fit's residuals for structure along the coordinates through
+which physical effects act.
+
+A missing effect leaves its mark where it acts: a lens term beyond the model's at large image radius,
+a readout along the image rows, a clock error along the image motion, a transient in a window of
+time, a tracker that drifts along a track's age. This module tests the recorded residuals of one fit
+(``recording.FitRecord``) bin by bin along each such coordinate, and reports the bins where they are
+systematic — whether or not any candidate effect of ``factors.effects`` explains them. It answers
+"where does the model fail?", which the effect tests (which effect explains it?) cannot when the
+effect is none of the candidates.
+
+Coordinates (``COORDINATES``; each observation's value, or its landmark's):
+
+========== ========== ============================================================================
+name       unit       value
+========== ========== ============================================================================
+time       s          the observation's image time, from the data set's first IMU sample
+radius     px         distance of the measured pixel from the principal point
+row        px         the measured pixel's image row
+field      px         the cell of a ``FIELD_GRID`` grid over the image (``where`` = [u lo, u hi, v lo, v hi])
+speed      px/s       the track's measured image speed at the observation
+rate       rad/s      the IMU's mean angular rate over the interval that ends at the image
+age        images     images since the track's first observation in this landmark
+parallax   px         the landmark's image travel: first to last observation of its track
+SENSOR     s          each aiding sensor's measurement time, from the same origin (its innovations' excess only)
+========== ========== ============================================================================
+
+Two statistics per bin, both **self-normalized over landmarks** (the observations of one track are
+correlated; a landmark is the independent unit), so that no noise level is assumed and one outlier
+track cannot make a bin significant (its sum dominates the numerator and the denominator alike):
+
+- **mean** of a residual component ``y`` (px): ``z = Σ_b y / √(Σ_l (Σ_{b,l} y)²)``, the sums over the
+  bin's observations and, inside the root, per landmark ``l``; ``z ~ N(0, 1)`` when the residual has no
+  systematic part there. Components: image ``u``/``v`` (time, field), ``radial``/``tangential``
+  (radius), ``along``/``across`` the track's image motion (row, speed, rate, age);
+- **excess** (one-sided: only where the model fits worse) of the χ² over its level in the run: each landmark's innovation
+  ``d²`` (capped at its χ²(dof) ``CAP_QUANTILE``, so outliers count once, not a thousand times) minus
+  ``ρ dof`` with ``ρ`` the fit's own capped χ²/dof, shared out over its observations in proportion to
+  their squared pixel residual; the same self-normalized sum. It finds a span where the model fits
+  worse than elsewhere (a takeoff, a corner of the image), not a level: the level is the χ² band's.
+
+All bins of all coordinates and components are one family: a bin is significant when its two-sided
+p is below ``ALPHA / n_tests`` (Bonferroni; ``ALPHA`` is the diagnosis's family-wise false-alarm
+probability, ``effect_tests.ALPHA``). Adjacent significant bins of one coordinate and component with
+the same sign are one location, tested again as one span. Each location reports ``excess_share``:
+the share of the fit's excess χ² (``Σ (d² − dof)``, uncapped) that its observations carry.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .effect_tests import ALPHA, log10_chi2_sf
+from .recording import FitRecord
+from .residuals import OUTLIER_PX
+
+BINS = 12  # bins along each coordinate (equal width between its 0.1 % and 99.9 % quantiles)
+FIELD_GRID = (4, 3)  # cells of the image field: columns, rows
+MIN_OBSERVATIONS = 30  # a bin needs this many observations ...
+MIN_LANDMARKS = 10  # ... of this many landmarks to be tested
+CAP_QUANTILE = 0.999  # each landmark's d² capped at this χ²(dof) quantile for the excess statistic
+TIME_BIN_S = 1.0  # the shortest window of time tested [s]
+
+# name -> (unit, components of the mean statistic, what kind of physics lives there: docs/diagnosis.md)
+COORDINATES = {
+    "time": ("s", ("u", "v"), "clock drift, a transient (takeoff, a bump), initialization, a time-varying calibration"),
+    "radius": ("px", ("radial", "tangential"), "the lens: a distortion term or model beyond the candidates, the focal length"),
+    "row": ("px", ("along", "across"), "the readout: a rolling shutter, a row-dependent timing"),
+    "field": ("px", ("u", "v"), "a local lens defect, a decentred lens, the principal point"),
+    "speed": ("px/s", ("along", "across"), "timing (an offset, a drifting clock, the readout) and motion blur"),
+    "rate": ("rad/s", ("along", "across"), "gyroscope scale or misalignment, timing under rotation"),
+    "age": ("images", ("along", "across"), "tracker drift along a track (feature template updates)"),
+    "parallax": ("px", (), "scale, the extrinsic translation, depth-dependent errors"),
+}
+AIDING_PHYSICS = "the aiding sensor: its bias, lever arm, clock or a dropout"
+# what a residual component says, before where it is (the physics of a location: component, then coordinate)
+COMPONENT_PHYSICS = {
+    "along": "a residual along the image motion is timing (a clock offset or drift, the readout) or motion blur",
+    "across": "a residual across the image motion is a rotation (the extrinsic rotation, the gyroscope) or the lens",
+    "radial": "a radial residual is the lens (distortion, focal length)",
+    "tangential": "a tangential residual is a decentred lens or a rotation about the optical axis",
+    "u": "a residual in one image direction is the principal point, the extrinsics or the lens",
+    "v": "a residual in one image direction is the principal point, the extrinsics or the lens",
+    "excess": "where the model fits worse than elsewhere",
+}
+
+
+@dataclass
+class Location:
+    """One span of one coordinate where the residuals are systematic (module docstring)."""
+
+    coordinate: str  # a key of COORDINATES, or an aiding sensor's name (its measurement time)
+    where: list  # [lo, hi] (field: [u lo, u hi, v lo, v hi])
+    unit: str
+    component: str  # the residual component of the mean statistic, or "excess"
+    statistic: float  # z² ~ χ²(1) under no structure
+    z: float  # signed: the component's sign, or more (> 0) / less χ² than elsewhere
+    p_value: float  # per test, two-sided (an excess: one-sided); significant below the per-test threshold
+    log10_p: float
+    excess_share: float  # share of the fit's excess χ² its observations carry (NaN: no excess)
+    mean: float  # mean component [px]; for "excess" the span's χ²/dof over the fit's
+    observations: int
+    landmarks: int
+    physics: str  # what kind of effect lives there (COORDINATES)
+
+    def words(self) -> str:
+        """The location in words: "image radius 412–520 px: radial residual +0.35 px, 8 % of the excess χ²"."""
+        if self.coordinate == "field":
+            span = (f"image cell u {self.where[0]:.0f}–{self.where[1]:.0f} px, v {self.where[2]:.0f}–"
+                    f"{self.where[3]:.0f} px")
+        else:
+            lo, hi = self.where
+            name = {"time": "time", "radius": "image radius", "row": "image row", "speed": "image speed",
+                    "rate": "angular rate", "age": "track age", "parallax": "track parallax"}.get(
+                        self.coordinate, f"{self.coordinate} time")
+            span = f"{name} {_num(lo)}–{_num(hi)} {self.unit}"
+        if self.component == "excess":
+            what = f"χ²/dof {self.mean:.2g}× the run's"
+        else:
+            what = f"{self.component} residual {self.mean:+.2g} px"
+        share = "" if not np.isfinite(self.excess_share) else f", {100 * self.excess_share:.0f} % of the excess χ²"
+        return f"{span}: {what}{share}"
+
+    def as_json(self) -> dict:
+        out = asdict(self)
+        for k, v in out.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                out[k] = None
+        out["where"] = [float(x) for x in self.where]
+        return out
+
+
+@dataclass
+class MisfitLocation:
+    """The tests of one fit: every significant location (most significant first) and the family's size."""
+
+    locations: list  # [Location]
+    tests: int  # bins tested, all coordinates and components (the Bonferroni family)
+    alpha: float
+    excess_chi2: float  # Σ (d² − dof) of the fit's landmarks (uncapped)
+
+    @property
+    def threshold(self) -> float:
+        return self.alpha / max(self.tests, 1)
+
+    @property
+    def localized(self) -> bool:
+        return bool(self.locations)
+
+    def as_json(self) -> dict:
+        return {"locations": [x.as_json() for x in self.locations], "tests": int(self.tests), "alpha": self.alpha,
+                "per_test_threshold": self.threshold, "excess_chi2": float(self.excess_chi2)}
+
+
+def _num(x: float) -> str:
+    return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
+
+
+def _observations(fit: FitRecord, camera, image_t_s: np.ndarray, t0_s: float):
+    """Per observation of the fit's landmarks (residuals beyond OUTLIER_PX left out): its landmark, the
+    residual (N, 2) [px] and each coordinate's value; and per landmark the excess weights' inputs."""
+    L = fit.landmarks
+    r = np.asarray(L.residual_px, dtype=float).reshape(-1, 2)
+    lm = np.asarray(L.landmark, dtype=int)
+    ok = np.all(np.isfinite(r), axis=1) & (np.linalg.norm(r, axis=1) < OUTLIER_PX)
+    uv = np.asarray(L.uv, dtype=float).reshape(-1, 2)
+    img = np.asarray(L.image, dtype=int)
+    vel = _velocity_without_own_noise(lm, np.asarray(image_t_s, dtype=float)[img], uv)
+    coords = {}
+    t = np.asarray(image_t_s, dtype=float)
+    coords["time"] = t[img] - t0_s if len(t) else np.zeros(len(img))
+    d = uv - np.array([camera.cu, camera.cv])
+    rad = np.linalg.norm(d, axis=1)
+    coords["radius"] = rad
+    coords["row"] = uv[:, 1]
+    coords["field"] = uv
+    speed = np.linalg.norm(vel, axis=1)  # NaN where a track of two leaves no other observation
+    coords["speed"] = speed
+    rate = np.full(len(img), np.nan)
+    if len(fit.imu.step):
+        w = np.linalg.norm(np.asarray(fit.imu.gyro, dtype=float), axis=1)
+        table = np.full(int(max(img.max(initial=0), np.max(fit.imu.step)) + 1), np.nan)
+        table[np.asarray(fit.imu.step, dtype=int)] = w
+        rate = table[img]
+    coords["rate"] = rate
+    first = np.full(int(lm.max(initial=-1)) + 1, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(first, lm, img)
+    coords["age"] = (img - first[lm]).astype(float)
+    # parallax: image travel of the landmark's track, first to last observation (rows of a track contiguous)
+    n_lm = len(first)
+    lo_i = np.full(n_lm, -1)
+    hi_i = np.full(n_lm, -1)
+    idx = np.arange(len(lm))
+    if len(lm):
+        lo_i[lm[::-1]] = idx[::-1]
+        hi_i[lm] = idx
+    travel = np.zeros(n_lm)
+    have = lo_i >= 0
+    travel[have] = np.linalg.norm(uv[hi_i[have]] - uv[lo_i[have]], axis=1)
+    coords["parallax"] = travel[lm]
+    # components
+    e_rad = d / np.maximum(rad, 1e-9)[:, None]
+    e_vel = vel / np.maximum(speed, 1e-9)[:, None]
+    moving = np.nan_to_num(speed) > 1e-6
+    comp = {"u": r[:, 0], "v": r[:, 1], "radial": np.sum(r * e_rad, axis=1),
+            "tangential": r[:, 1] * e_rad[:, 0] - r[:, 0] * e_rad[:, 1],
+            "along": np.where(moving, np.sum(r * e_vel, axis=1), np.nan),
+            "across": np.where(moving, r[:, 1] * e_vel[:, 0] - r[:, 0] * e_vel[:, 1], np.nan)}
+    return ok, lm, r, coords, comp
+
+
+def _velocity_without_own_noise(track_of: np.ndarray, t: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Each observation's image velocity [px/s] from its track's *other* observations: the central
+    difference of its neighbours inside a track, the difference of the next two at the track's first
+    observation and of the previous two at its last; NaN for a track of two. The recorded velocity's
+    one-sided differences at a track's ends contain the observation's own pixel noise, which is also in
+    its residual: projected on that velocity the residual of a correct model has a mean of +0.04 px
+    at the first observation (20 s of simulated data, 1 px noise), a location that is not there."""
+    n = len(t)
+    vel = np.full((n, 2), np.nan)
+    if n < 3:
+        return vel
+    same = np.r_[track_of[1:] == track_of[:-1], False]  # i and i + 1 are one track
+    prev_same = np.r_[False, same[:-1]]
+    i = np.flatnonzero(same & prev_same)  # interior
+    vel[i] = (uv[i + 1] - uv[i - 1]) / (t[i + 1] - t[i - 1])[:, None]
+    first = np.flatnonzero(same & ~prev_same)
+    first = first[(first + 2 < n)]
+    first = first[same[first + 1]]
+    vel[first] = (uv[first + 2] - uv[first + 1]) / (t[first + 2] - t[first + 1])[:, None]
+    last = np.flatnonzero(~same & prev_same)
+    last = last[last >= 2]
+    last = last[prev_same[last - 1]]
+    vel[last] = (uv[last - 1] - uv[last - 2]) / (t[last - 1] - t[last - 2])[:, None]
+    return vel
+
+
+def _excess_per_observation(fit: FitRecord, lm: np.ndarray, r: np.ndarray, ok: np.ndarray):
+    """``(e, x, total)``: per observation its share of its landmark's capped χ² excess ``d² − ρ dof`` (the
+    statistic), of its uncapped excess ``d² − dof`` (for ``excess_share``), and the fit's total excess."""
+    from .recording import _chi2_quantiles
+
+    L = fit.landmarks
+    d2 = np.asarray(L.d2, dtype=float)
+    dof = np.asarray(L.dof, dtype=float)
+    good = np.isfinite(d2) & (dof > 0)
+    cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, np.asarray(L.dof, dtype=int)))
+    rho = float(cap[good].sum() / dof[good].sum()) if good.any() else 1.0
+    w2 = np.where(ok, np.sum(r * r, axis=1), 0.0)
+    w2 = np.nan_to_num(w2)
+    tot = np.bincount(lm, weights=w2, minlength=len(d2))
+    share = np.where(tot[lm] > 0, w2 / np.where(tot[lm] > 0, tot[lm], 1.0), 0.0)
+    e = np.where(good[lm], (cap - rho * dof)[lm] * share, 0.0)
+    x = np.where(good[lm], (d2 - dof)[lm] * share, 0.0)
+    return e, x, (float(np.sum((d2 - dof)[good])), float(dof[good].sum())), rho
+
+
+def _self_normalized(y: np.ndarray, lm: np.ndarray, bins: np.ndarray, n_bins: int, n_lm: int):
+    """Per bin: ``(z, n observations, n landmarks, sum)`` of the self-normalized landmark-clustered sum of ``y``."""
+    sel = (bins >= 0) & np.isfinite(y)
+    b, l, v = bins[sel], lm[sel], y[sel]
+    s = np.bincount(b, weights=v, minlength=n_bins)
+    n = np.bincount(b, minlength=n_bins)
+    key = b.astype(np.int64) * n_lm + l
+    uk, inv = np.unique(key, return_inverse=True)
+    cs = np.bincount(inv, weights=v)
+    kb = (uk // n_lm).astype(int)
+    ss = np.bincount(kb, weights=cs * cs, minlength=n_bins)
+    ng = np.bincount(kb, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = np.where(ss > 0, s / np.sqrt(ss), 0.0)
+    return z, n, ng, s
+
+
+def _edges(x: np.ndarray, n: int = BINS) -> np.ndarray:
+    x = x[np.isfinite(x)]
+    if len(x) < MIN_OBSERVATIONS:
+        return np.zeros(0)
+    lo, hi = np.quantile(x, [0.001, 0.999])
+    if not hi > lo:
+        return np.zeros(0)
+    return np.linspace(lo, hi, n + 1)
+
+
+def _bin_index(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    if len(edges) < 2:
+        return np.full(len(x), -1)
+    i = np.searchsorted(edges, x, side="right") - 1
+    i[x == edges[-1]] = len(edges) - 2
+    i[~np.isfinite(x) | (i < 0) | (i > len(edges) - 2)] = -1
+    return i
+
+
+def _p(z: float, one_sided: bool = False) -> tuple[float, float]:
+    """The p of a standard normal ``z`` and its log10 (computed as χ²(1) of z², which does not underflow):
+    two-sided, or ``one_sided`` for z > 0 (an excess: only a span that fits *worse* than the rest is a
+    location; one that fits better is its complement)."""
+    from scipy.special import ndtr
+
+    if one_sided:
+        if z <= 0:
+            return float(ndtr(-z)), math.log10(max(float(ndtr(-z)), 1e-300))
+        return float(ndtr(-z)), log10_chi2_sf(z * z, 1) - math.log10(2.0)
+    return float(2.0 * ndtr(-abs(z))), log10_chi2_sf(z * z, 1)
+
+
+@dataclass
+class _Group:
+    """One coordinate and component: a value ``y`` per unit (observation or innovation), its bin, the
+    bins' spans, the cluster (landmark) of each unit, and each unit's uncapped χ² excess."""
+
+    coordinate: str
+    unit: str
+    component: str
+    y: np.ndarray
+    bins: np.ndarray
+    spans: list
+    cluster: np.ndarray
+    excess: np.ndarray
+    physics: str
+    ordered: bool = True  # adjacent bins are neighbours (not the field's cells)
+    level: object = None  # units -> the span's χ²/dof over the fit's (excess groups)
+
+
+def _camera_groups(fit: FitRecord, camera, image_t_s, t0_s: float, time_bin_s: float):
+    """Every camera group, and the landmarks' total uncapped excess χ²."""
+    from .recording import _chi2_quantiles
+
+    ok, lm, r, coords, comp = _observations(fit, camera, image_t_s, t0_s)
+    L = fit.landmarks
+    excess, excess_raw, total, rho = _excess_per_observation(fit, lm, r, ok)
+    d2, dof = np.asarray(L.d2, float), np.asarray(L.dof, float)
+    cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, np.asarray(L.dof, dtype=int))) if len(d2) else d2
+
+    def level(mask):
+        lms = np.unique(lm[mask])
+        return float(cap[lms].sum() / max(dof[lms].sum(), 1) / rho) if rho > 0 else float("nan")
+
+    out = []
+    for name, (unit, comps, physics) in COORDINATES.items():
+        x = coords[name]
+        if name == "field":
+            nu, nv = FIELD_GRID
+            eu, ev = np.linspace(0, camera.width, nu + 1), np.linspace(0, camera.height, nv + 1)
+            iu, iv = _bin_index(x[:, 0], eu), _bin_index(x[:, 1], ev)
+            b = np.where((iu >= 0) & (iv >= 0), iv * nu + iu, -1)
+            spans = [[eu[k % nu], eu[k % nu + 1], ev[k // nu], ev[k // nu + 1]] for k in range(nu * nv)]
+        else:
+            edges = _time_edges(x, time_bin_s) if name == "time" else _edges(x[ok])
+            b = _bin_index(x, edges)
+            spans = [[edges[k], edges[k + 1]] for k in range(max(len(edges) - 1, 0))]
+        if not spans:
+            continue
+        b = np.where(ok, b, -1)
+        for c in comps:
+            out.append(_Group(name, unit, c, comp[c], b, spans, lm, excess_raw, physics, name != "field"))
+        out.append(_Group(name, unit, "excess", excess, b, spans, lm, excess_raw, physics, name != "field", level))
+    return out, total
+
+
+def _aiding_groups(fit: FitRecord, t0_s: float, time_bin_s: float):
+    """Each aiding sensor's innovations along its measurement time: the capped excess over the sensor's own
+    level (each innovation its own cluster), and the sensor's total uncapped excess χ²."""
+    from .recording import _chi2_quantiles
+
+    out, total = [], [0.0, 0.0]
+    by_sensor: dict = {}
+    for (sensor, stamp), (d2, dof, _) in fit.aiding_nll.items():
+        by_sensor.setdefault(sensor, []).append((stamp, d2, dof))
+    for sensor, rows in sorted(by_sensor.items()):
+        a = np.array(sorted(rows), dtype=float)
+        t, d2, dof = a[:, 0] * 1e-9 - t0_s, a[:, 1], a[:, 2]
+        good = np.isfinite(d2) & (dof > 0)
+        t, d2, dof = t[good], d2[good], dof[good]
+        if len(t) < MIN_OBSERVATIONS:
+            continue
+        cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, dof.astype(int)))
+        rho = float(cap.sum() / dof.sum())
+        edges = _time_edges(t, time_bin_s)
+        if len(edges) < 2:
+            continue
+        b = _bin_index(t, edges)
+        raw = d2 - dof
+        total[0] += float(raw.sum())
+        total[1] += float(dof.sum())
+
+        def level(mask, cap=cap, dof=dof, rho=rho):
+            return float(cap[mask].sum() / max(dof[mask].sum(), 1) / rho) if rho > 0 else float("nan")
+
+        out.append(_Group(sensor, "s", "excess", cap - rho * dof, b, [[edges[k], edges[k + 1]] for k in range(len(edges) - 1)],
+                          np.arange(len(t)), raw, AIDING_PHYSICS, True, level))
+    return out, total
+
+
+def _time_edges(t: np.ndarray, time_bin_s: float) -> np.ndarray:
+    """Windows of time of at least ``time_bin_s`` (at most 30 over the run)."""
+    t = t[np.isfinite(t)]
+    if len(t) < MIN_OBSERVATIONS:
+        return np.zeros(0)
+    span = float(t.max() - t.min())
+    if span <= 0:
+        return np.zeros(0)
+    nb = max(1, min(int(span // time_bin_s), 30))
+    return np.linspace(t.min(), t.max(), nb + 1)
+
+
+def locate(fit: FitRecord, camera, image_t_s, t0_s: float, alpha: float = ALPHA,
+           time_bin_s: float = TIME_BIN_S) -> MisfitLocation:
+    """The significant locations of ``fit``'s misfit (module docstring), most significant first.
+    ``image_t_s``: every image's time [s] (the data set's, indexed as the record's ``image``; empty without a
+    camera); ``t0_s``: the origin of the time coordinate (the data set's first IMU sample)."""
+    image_t_s = np.asarray(image_t_s, dtype=float)
+    groups, (excess, dof) = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \
+        if camera is not None and len(fit.landmarks.d2) else ([], (0.0, 0.0))
+    aiding, (excess_aiding, dof_aiding) = _aiding_groups(fit, t0_s, time_bin_s)
+    groups += aiding
+    total = excess + excess_aiding
+    # the excess is shared out only where there is one beyond chance (4 σ of χ²: √(2 dof))
+    shared = total if total > 4.0 * math.sqrt(2.0 * (dof + dof_aiding)) else float("nan")
+    evaluated = []
+    for g in groups:
+        n_cl = int(g.cluster.max(initial=-1)) + 1
+        z, n, ng, _ = _self_normalized(g.y, g.cluster, g.bins, len(g.spans), max(n_cl, 1))
+        testable = (n >= MIN_OBSERVATIONS) & (ng >= MIN_LANDMARKS)
+        evaluated.append((g, z, testable))
+    n_tests = int(sum(int(np.sum(t)) for _, _, t in evaluated))
+    threshold = alpha / max(n_tests, 1)
+    out = []
+    for g, z, testable in evaluated:
+        sig = testable & (np.array([_p(v, g.component == "excess")[0] for v in z]) < threshold)
+        runs = _runs(sig, np.sign(z)) if g.ordered else [[k] for k in np.flatnonzero(sig)]
+        out.extend(_location(g, run, shared) for run in runs)
+    out = [x for x in out if x.p_value < threshold]
+    out.sort(key=lambda x: (x.log10_p, -x.statistic))
+    return MisfitLocation(out, n_tests, alpha, total)
+
+
+def _runs(sig: np.ndarray, sign: np.ndarray) -> list[list[int]]:
+    """Maximal runs of adjacent significant bins with the same sign."""
+    runs: list[list[int]] = []
+    for k in np.flatnonzero(sig):
+        if runs and runs[-1][-1] == k - 1 and sign[k] == sign[runs[-1][-1]]:
+            runs[-1].append(int(k))
+        else:
+            runs.append([int(k)])
+    return runs
+
+
+def _location(g: _Group, run: list[int], total_excess: float) -> Location:
+    """The span of bins ``run`` of group ``g`` tested again as one bin."""
+    inside = np.isin(g.bins, run) & np.isfinite(g.y)
+    n_cl = int(g.cluster.max(initial=-1)) + 1
+    z, n, ng, _ = _self_normalized(g.y, g.cluster, np.where(inside, 0, -1), 1, max(n_cl, 1))
+    zz = float(z[0])
+    p, lp = _p(zz, g.component == "excess")
+    where = list(g.spans[run[0]]) if not g.ordered else [g.spans[run[0]][0], g.spans[run[-1]][1]]
+    share = float(np.sum(g.excess[inside]) / total_excess) if total_excess > 0 else float("nan")  # NaN: no excess
+    mean = g.level(inside) if g.component == "excess" else float(np.mean(g.y[inside]))
+    return Location(g.coordinate, [float(w) for w in where], g.unit, g.component, zz * zz, zz, p, lp, share, mean,
+                    int(n[0]), int(ng[0]), f"{COMPONENT_PHYSICS[g.component]}; along this coordinate: {g.physics}")
+
+
+def statistic_at(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float,
+                 time_bin_s: float = TIME_BIN_S) -> float:
+    """``z`` of ``location``'s coordinate, component and span recomputed on another fit's residuals (a
+    refit's): what is left there. NaN when that fit has no data in the span."""
+    image_t_s = np.asarray(image_t_s, dtype=float)
+    if location.coordinate in COORDINATES:
+        groups, _ = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \
+            if camera is not None and len(fit.landmarks.d2) else ([], None)
+    else:
+        groups, _ = _aiding_groups(fit, t0_s, time_bin_s)
+    g = next((g for g in groups if g.coordinate == location.coordinate and g.component == location.component), None)
+    if g is None:
+        return float("nan")
+    if location.coordinate == "field":
+        x = _observations(fit, camera, image_t_s, t0_s)[3]["field"]
+        u0, u1, v0, v1 = location.where
+        inside = (x[:, 0] >= u0) & (x[:, 0] < u1) & (x[:, 1] >= v0) & (x[:, 1] < v1) & (g.bins >= 0)
+    else:
+        lo, hi = location.where
+        x = _coordinate_values(fit, camera, image_t_s, t0_s, location.coordinate)
+        inside = (x >= lo) & (x <= hi) & (g.bins >= 0)
+    n_cl = int(g.cluster.max(initial=-1)) + 1
+    z, n, ng, _ = _self_normalized(g.y, g.cluster, np.where(inside, 0, -1), 1, max(n_cl, 1))
+    return float(z[0]) if n[0] >= MIN_OBSERVATIONS and ng[0] >= MIN_LANDMARKS else float("nan")
+
+
+def _coordinate_values(fit, camera, image_t_s, t0_s: float, name: str) -> np.ndarray:
+    """Each unit's value of coordinate ``name``, in the order of its group (``_camera_groups``, ``_aiding_groups``)."""
+    if name in COORDINATES:
+        return _observations(fit, camera, image_t_s, t0_s)[3][name]
+    rows = sorted((stamp, d2, dof) for (sensor, stamp), (d2, dof, _) in fit.aiding_nll.items() if sensor == name)
+    a = np.array(rows, dtype=float).reshape(-1, 3)
+    good = np.isfinite(a[:, 1]) & (a[:, 2] > 0)
+    return a[good, 0] * 1e-9 - t0_s
+
+
+def removed_share(z_base: float, z_refit: float) -> float:
+    """How much of a location's structure a refit removes: ``1 − z_refit² / z_base²`` with the refit's
+    structure of either sign counted (a refit that over-corrects to the opposite residual of the same size
+    removes none of it), clipped to [0, 1]; NaN when the refit has no data there."""
+    if not (np.isfinite(z_base) and np.isfinite(z_refit)) or z_base == 0:
+        return float("nan")
+    return float(np.clip(1.0 - (z_refit / z_base) ** 2, 0.0, 1.0))
+
+
+def removes(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float, threshold: float) -> tuple[bool, float]:
+    """``(removed, share)``: whether ``location`` (the base fit's) is no longer significant at ``threshold`` in
+    ``fit`` (a refit), and :func:`removed_share` of it."""
+    z = statistic_at(fit, location, camera, image_t_s, t0_s)
+    if not np.isfinite(z):
+        return False, float("nan")
+    p = _p(z, location.component == "excess")[0]
+    return bool(p >= threshold), removed_share(location.z, z)
