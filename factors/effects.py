@@ -37,6 +37,9 @@ class UnknownEffect(ValueError):
     """An effect name that is not in CONVENTIONS §5."""
 
 
+RATE_PRIOR_SECONDS = 10.0  # a linear drift's rate prior: one prior σ of the effect over this many seconds
+
+
 @dataclass(frozen=True)
 class Effect:
     """One physical effect: its parameter block and how it sits in the calibration."""
@@ -53,6 +56,13 @@ class Effect:
     @property
     def dim(self) -> int:
         return len(self.params)
+
+    @property
+    def rate_prior_sigma(self) -> float:
+        """σ of the prior on each parameter's rate of a linear drift (``Model.with_drift``) [unit/s]: one prior
+        σ over ``RATE_PRIOR_SECONDS`` (a time offset's 0.02 s over 10 s is 2000 ppm, ten times a drifting
+        camera clock's 200 ppm)."""
+        return self.prior_sigma / RATE_PRIOR_SECONDS
 
     def value(self, calib: Calibration, nominal: Calibration) -> np.ndarray:
         """This effect's parameter vector in ``calib`` (relative to ``nominal`` where §5 says so)."""

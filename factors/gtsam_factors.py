@@ -148,6 +148,17 @@ def random_walk_factor(key0: int, key1: int, dim: int, sigma: float) -> gtsam.Cu
     return custom_factor([key0, key1], [VEC, VEC], gtsam.noiseModel.Isotropic.Sigma(dim, float(sigma)), fn)
 
 
+def linear_drift_factor(key0: int, key1: int, key_rate: int, dim: int, dt: float, sigma: float) -> gtsam.CustomFactor:
+    """``x1 − x0 − Δt ẋ ~ N(0, σ² I)``: one step of a linear drift of a vector at the rate ``ẋ`` (``σ`` tight:
+    an equality up to it)."""
+    eye = np.eye(dim)
+
+    def fn(x, want):
+        return x[1] - x[0] - dt * x[2], ([-eye, eye, -dt * eye] if want else None)
+
+    return custom_factor([key0, key1, key_rate], [VEC, VEC, VEC], gtsam.noiseModel.Isotropic.Sigma(dim, float(sigma)), fn)
+
+
 def term_factor(names: Sequence[str], keys: Sequence[int], kinds: Sequence[str], effect_names: Sequence[str],
                 effect_keys: Sequence[int], calibration: Callable, noise, residual: Callable) -> gtsam.CustomFactor:
     """A term on named variables and effects as a CustomFactor: ``residual(x, calib, want) -> (r, J)``

@@ -34,6 +34,9 @@ class Model:
     # both estimators add density² Δt to the effect's variance at every step, the smoother keeps one
     # value per step tied by a random-walk factor
     walks: dict = field(default_factory=dict)
+    # held effects that drift linearly, θ(t) = θ(t₀) + θ̇ (t − t₀) (a camera clock's ppm, a bias ramp): each
+    # estimator holds the rate θ̇ as a variable of its own, prior N(0, Effect.rate_prior_sigma²)
+    drifts: tuple[str, ...] = ()
 
     def with_effect(self, name: str, initial=None) -> "Model":
         """This model with effect ``name`` added as a variable (``UnknownEffect`` on a bad name)."""
@@ -55,6 +58,20 @@ class Model:
             raise ValueError(f"random-walk density of {name} must be finite and > 0, got {density}")
         model = self.with_effect(name)
         return replace(model, walks={**model.walks, name: density})
+
+    def with_drift(self, name: str) -> "Model":
+        """This model with effect ``name`` drifting linearly at an estimated rate (added as a variable if it
+        is not held yet); ValueError if it is a random walk already (one kind of time variation per effect)."""
+        if name in self.walks:
+            raise ValueError(f"{name} is held as a random walk (--walk); a linear drift (--drift) replaces it, not both")
+        model = self.with_effect(name)
+        if name in model.drifts:
+            return model
+        return replace(model, drifts=tuple(n for n in model.effects if n in model.drifts or n == name))
+
+    def time_variation(self, name: str) -> str:
+        """How effect ``name`` varies in time in this model: "constant", "linear" or "walk"."""
+        return "walk" if name in self.walks else "linear" if name in self.drifts else "constant"
 
     def initial_effect_value(self, name: str) -> np.ndarray:
         """The starting value of an effect's parameters (its nominal value unless given)."""

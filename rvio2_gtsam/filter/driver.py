@@ -139,6 +139,11 @@ class RobocentricFilter:
         """A random-walk step of the state on ``columns``: ``x ← x + w``, ``w ~ N(0, diag(variances))``."""
         raise NotImplementedError
 
+    def drift(self, effect_columns: np.ndarray, rate_columns: np.ndarray, dt: float) -> None:
+        """A linear drift's step of the error state: ``δθ ← δθ + Δt δθ̇`` on ``effect_columns`` from
+        ``rate_columns`` (the transition ``F = I + Δt E``; the means are moved by the caller)."""
+        raise NotImplementedError
+
     def update(self, linearize) -> None:
         raise NotImplementedError
 
@@ -182,6 +187,9 @@ class RobocentricFilter:
         for n in model.effects:
             st.add(("effect", n), model.initial_effect_value(n))
             sig += [get_effect(n).prior_sigma] * get_effect(n).dim
+        for n in model.drifts:  # a linear drift's rate, after the effects (composition leaves both unchanged)
+            st.add(("effect_rate", n), np.zeros(get_effect(n).dim))
+            sig += [get_effect(n).rate_prior_sigma] * get_effect(n).dim
         for key, val, sg in [(("v", k), init.v_I0, s["v"]), (("b_g", k), init.b_g, s["b_g"]),
                              (("b_a", k), init.b_a, s["b_a"])]:
             st.add(key, val)
@@ -214,6 +222,13 @@ class RobocentricFilter:
         pre = terms.preintegrate_step(st, model, self.ds, k)
         for part in self.parts:
             part.before_augment(k)
+        if model.drifts:  # linearly drifting effects: θ ← θ + θ̇ Δt over the interval
+            dt = (int(self.ds.images.t_ns[k]) - int(self.ds.images.t_ns[k - 1])) * 1e-9
+            effect_cols = st.columns([("effect", n) for n in model.drifts])
+            rate_cols = st.columns([("effect_rate", n) for n in model.drifts])
+            self.drift(effect_cols, rate_cols, dt)
+            for n in model.drifts:
+                st.values[("effect", n)] = st.values[("effect", n)] + dt * st.values[("effect_rate", n)]
         if model.walks:  # drifting effects: their variance grows by density² Δt over the interval
             dt = (int(self.ds.images.t_ns[k]) - int(self.ds.images.t_ns[k - 1])) * 1e-9
             cols = st.columns([("effect", n) for n in model.walks])
@@ -254,6 +269,15 @@ class RobocentricFilter:
                     cov_theta=cov_GI[:3, :3], cov_p=cov_GI[3:, 3:], eff=eff, sig=sig,
                     **{part.name: part.record() for part in self.parts})
 
+    def effect_rates(self) -> dict:
+        """``{effect: {"rate": [...], "sigma": [...]}}`` of every linearly drifting effect at the end [unit/s]."""
+        out = {}
+        for n in self.model.drifts:
+            cols = self.state.columns([("effect_rate", n)])
+            sig = np.sqrt(np.clip(np.diag(self.covariance(cols)), 0.0, None))
+            out[n] = {"rate": self.state.values[("effect_rate", n)].tolist(), "sigma": sig.tolist()}
+        return out
+
     def run(self, progress: bool = False, max_steps: int | None = None) -> EstimatorResult:
         self._initial_state()
         n_img = len(self.ds.images)
@@ -289,7 +313,8 @@ class RobocentricFilter:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
             chi2=sum(c for c, _ in by_term.values()), dof=sum(d for _, d in by_term.values()), chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=skipped,
-            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"relinearized_steps": self.relinearized_steps, "converged_early": self.converged_early,
+            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"effect_rates": self.effect_rates(),
+                                                                         "relinearized_steps": self.relinearized_steps, "converged_early": self.converged_early,
                                                                          "zero_velocity_steps": self.zero_velocity_steps,
                                                                          "init_notes": self.init_notes})
 

@@ -214,6 +214,14 @@ class RobocentricEKF(RobocentricFilter):
         c = np.asarray(columns, dtype=int)
         self.P[c, c] += np.asarray(variances, dtype=self.dtype)
 
+    def drift(self, effect_columns: np.ndarray, rate_columns: np.ndarray, dt: float) -> None:
+        """``P ← F P Fᵀ``, ``F = I + Δt E`` (E: rate → effect; exact, no process noise)."""
+        e, r = np.asarray(effect_columns, dtype=int), np.asarray(rate_columns, dtype=int)
+        P = self.P
+        P[e, :] += dt * P[r, :]
+        P[:, e] += dt * P[:, r]
+        self.P = _sym(P)
+
     def marginalize(self, columns: np.ndarray) -> None:
         keep = np.setdiff1d(np.arange(self.P.shape[0]), np.asarray(columns, dtype=int))
         self.P = np.ascontiguousarray(self.P[np.ix_(keep, keep)])

@@ -165,6 +165,13 @@ class SquareRootFilter(RobocentricFilter):
         R, _ = triangularize(A)
         self.R = R[d:, d:]
 
+    def drift(self, effect_columns: np.ndarray, rate_columns: np.ndarray, dt: float) -> None:
+        """``δx' = F δx``, ``F = I + Δt E`` (E: rate → effect): ``‖R δx‖² = ‖R F⁻¹ δx'‖²`` with
+        ``F⁻¹ = I − Δt E`` (E² = 0), so ``R' = qr(R F⁻¹)``: the rate columns less Δt × the effect columns."""
+        R = self.R.copy()
+        R[:, rate_columns] -= dt * R[:, effect_columns]
+        self.R, _ = triangularize(R)
+
     def marginalize(self, columns: np.ndarray) -> None:
         """Lemma 2: reorder to ``[x_m, x_r]``, re-triangularize, keep ``R_rr``."""
         m = np.asarray(columns)

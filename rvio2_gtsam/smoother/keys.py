@@ -17,6 +17,7 @@ def g(k): return gtsam.symbol("g", k)  # gravity in R_k
 def lam(j): return gtsam.symbol("l", j)  # inverse-depth landmark
 def effect(name): return gtsam.symbol("e", EFFECT_NAMES.index(name))  # an effect's parameter block
 def effect_at(name, k): return gtsam.symbol("d", (EFFECT_NAMES.index(name) << 32) + k)  # a drifting effect at step k
+def effect_rate(name): return gtsam.symbol("z", EFFECT_NAMES.index(name))  # a linearly drifting effect's rate
 
 
 def sensor_blocks() -> list[tuple[str, str, int]]:

@@ -27,6 +27,7 @@ from .marginals import WindowMarginals
 from ..types import Dataset
 from . import keys as K
 
+LINEAR_DRIFT_SIGMA = 1e-5  # a linear drift's step as an equality up to this many prior σ of its effect
 COMPOSITION_SIGMA = (1e-5, 1e-5, 1e-4)  # composition as an equality up to (rad, m, m/s²); a tighter gravity
 # block against the weak prior on gravity at rest makes GTSAM's Cholesky (Marginals) indeterminate
 
@@ -63,8 +64,11 @@ class OracleSmoother:
     # ------------------------------------------------------------------ helpers
     def effect_key(self, name: str, k: int) -> int:
         """The key of effect ``name`` for the terms of step k: one key for a constant effect, one per
-        step for a drifting one (``Model.walks``: tied by a random-walk factor)."""
-        return K.effect_at(name, k) if name in self.model.walks else K.effect(name)
+        step for a drifting one (``Model.walks``: tied by a random-walk factor; ``Model.drifts``: by a linear
+        drift's factor through the rate's key ``keys.effect_rate``)."""
+        if name in self.model.walks or name in self.model.drifts:
+            return K.effect_at(name, k)
+        return K.effect(name)
 
     def _effect_values(self, est: gtsam.Values, k: int) -> dict[str, np.ndarray]:
         return {n: est.atVector(self.effect_key(n, k)) for n in self.model.effects}
@@ -74,7 +78,7 @@ class OracleSmoother:
 
     def _add(self, graph, kind, factor):
         graph.add(factor)
-        if kind not in ("composition", "regularizer", "zero_velocity"):  # equality / not data / pseudo-measurement
+        if kind not in ("composition", "linear_drift", "regularizer", "zero_velocity"):  # equality / not data / pseudo-measurement
             self.pending.append((kind, factor))
 
     # ------------------------------------------------------------------ initialization
@@ -91,6 +95,8 @@ class OracleSmoother:
                   (K.b_g(k), gf.VEC, init.b_g, s["b_g"]), (K.b_a(k), gf.VEC, init.b_a, s["b_a"])]
         for name in self.model.effects:
             blocks.append((self.effect_key(name, k), gf.VEC, self.model.initial_effect_value(name), get_effect(name).prior_sigma))
+        for name in self.model.drifts:  # a linear drift's rate, prior N(0, rate_prior_sigma²) as in the filter
+            blocks.append((K.effect_rate(name), gf.VEC, np.zeros(get_effect(name).dim), get_effect(name).rate_prior_sigma))
         for part in self.parts:  # the sensors' own blocks and their priors (e.g. T_WG)
             part.start(init, calib, graph, values, stamps)
         for key, kind, mean, sigma in blocks:
@@ -149,7 +155,16 @@ class OracleSmoother:
             self._add(graph, "zero_velocity", gf.diagonal_prior([K.v(k)], [gf.VEC], [np.zeros(3)], [ZERO_VELOCITY_SIGMA]))
             self.zero_velocity_steps += 1
         for n in model.effects:
-            if n in model.walks:  # a drifting effect: a new value per step, x_k = x_{k-1} + w, w ~ N(0, q² Δt)
+            if n in model.drifts:  # a linear drift: a new value per step, x_k = x_{k-1} + Δt ẋ (tight)
+                key0, key1 = K.effect_at(n, k - 1), K.effect_at(n, k)
+                rate = est.atVector(K.effect_rate(n))
+                values.insert(key1, np.asarray(eff[n], dtype=float) + pre.dt * rate)
+                stamps[key1] = t
+                stamps[K.effect_rate(n)] = t  # the rate never leaves the window
+                sigma = LINEAR_DRIFT_SIGMA * get_effect(n).prior_sigma
+                self._add(graph, "linear_drift", gf.linear_drift_factor(key0, key1, K.effect_rate(n), get_effect(n).dim,
+                                                                        pre.dt, sigma))
+            elif n in model.walks:  # a drifting effect: a new value per step, x_k = x_{k-1} + w, w ~ N(0, q² Δt)
                 key0, key1 = K.effect_at(n, k - 1), K.effect_at(n, k)
                 values.insert(key1, np.asarray(eff[n], dtype=float))
                 stamps[key1] = t
@@ -239,6 +254,9 @@ class OracleSmoother:
                 residual_rms[part.name] = out["residual_rms"]
             extra.update(out["extra"])
             skipped.update(part.skipped)
+        extra["effect_rates"] = {n: {"rate": est.atVector(K.effect_rate(n)).tolist(),
+                                     "sigma": np.sqrt(np.clip(np.diag(marg.marginal(K.effect_rate(n))), 0, None)).tolist()}
+                                 for n in self.model.drifts}
         extra["zero_velocity_steps"] = self.zero_velocity_steps
         extra["init_notes"] = self.init_notes
         extra["ill_conditioned"] = {"marginals_by_qr": self.qr_marginal_steps,
