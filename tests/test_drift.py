@@ -30,6 +30,49 @@ def test_square_root_diffusion_equals_the_covariance_form():
     assert np.allclose(np.tril(f.R, -1), 0.0)
 
 
+def test_square_root_linear_drift_equals_the_covariance_form():
+    """SRF.drift (R' = qr(R F⁻¹)) and the EKF's (F P Fᵀ) give the same covariance as F P Fᵀ computed
+    directly, F = I + Δt E with E the rate columns into the effect columns."""
+    from rvio2_gtsam.filter.ekf import RobocentricEKF
+    from rvio2_gtsam.filter.srf import SquareRootFilter
+
+    rng = np.random.default_rng(1)
+    f = SquareRootFilter.__new__(SquareRootFilter)
+    f.dtype = np.dtype(float)
+    f.R = np.linalg.qr(rng.normal(size=(14, 10)), mode="r")
+    P = np.linalg.inv(f.R.T @ f.R)
+    eff, rate, dt = np.array([3, 4]), np.array([8, 9]), 0.05
+    F = np.eye(10)
+    F[eff, rate] = dt
+    expect = F @ P @ F.T
+    f.drift(eff, rate, dt)
+    assert np.allclose(f.covariance(np.arange(10)), expect, rtol=1e-10, atol=1e-12)
+    assert np.allclose(np.tril(f.R, -1), 0.0)
+    e = RobocentricEKF.__new__(RobocentricEKF)
+    e.dtype = np.dtype(float)
+    e.P = P.copy()
+    e.drift(eff, rate, dt)
+    assert np.allclose(e.P, expect, rtol=1e-12, atol=1e-14)
+
+
+def test_linear_drift_held_by_filter_ekf_and_smoother_recovers_the_rate():
+    """A camera clock 2 ms late and 1000 ppm fast (6 s): held as a linear drift (--drift), the filter and the
+    EKF agree to 1e-6 and the smoother within 0.5σ, each rate within 3σ of the truth."""
+    sim = simulated(duration=6.0, seed=3, features=40, effects={"time_offset": [0.002]}, drifts={"time_offset": 1e-3})
+    model = model_for(sim.dataset).with_drift("time_offset")
+    assert model.drifts == ("time_offset",) and model.time_variation("time_offset") == "linear"
+    rates = {}
+    for name in ("filter", "ekf", "smoother"):
+        r = run_estimator(name, sim.dataset, model).extra["effect_rates"]["time_offset"]
+        rates[name] = (r["rate"][0], r["sigma"][0])
+        assert abs(r["rate"][0] - 1e-3) < 3 * r["sigma"][0], (name, r)
+    (rf, sf), (re, se), (rs, ss) = rates["filter"], rates["ekf"], rates["smoother"]
+    assert abs(rf - re) < 1e-4 * sf and abs(sf / se - 1) < 1e-6, rates  # one algebra in two forms
+    assert abs(rf - rs) < 0.5 * sf and abs(sf / ss - 1) < 0.15, rates
+    with pytest.raises(ValueError, match="random walk"):
+        model_for(sim.dataset).with_walk("time_offset", 1e-3).with_drift("time_offset")
+
+
 def test_model_with_walk_holds_the_effect_and_rejects_bad_densities():
     ds = simulated(duration=4.0, seed=1, features=30).dataset
     m = model_for(ds).with_walk("time_offset", 1e-3)
@@ -106,9 +149,20 @@ def test_drift_test_tells_a_drifting_bias_from_a_constant_one(walking_bias):
         model = model_for(ds, ["altimeter_bias"])
         (t,) = drift_tests(ds, [("altimeter_bias", "added", model, fit(ds, model))], window=15, init="rest", workers=2)
         verdicts[label] = t
-    w, c = verdicts["walking"], verdicts["constant"]
-    assert w.drifting and max(w.gains) > w.threshold and "--walk altimeter_bias=" in w.words, w.words
-    assert not c.drifting and max(c.gains) < c.threshold and "constant" in c.words, c.words
+    ramp = simulated(duration=5.0, seed=2, features=30, sensors=("baro0",), effects={"altimeter_bias": [0.5]},
+                     drifts={"altimeter_bias": 0.2})
+    model = model_for(ramp.dataset, ["altimeter_bias"])
+    (verdicts["linear"],) = drift_tests(ramp.dataset, [("altimeter_bias", "added", model, fit(ramp.dataset, model))],
+                                        window=15, init="rest", workers=2)
+    w, c, lin = verdicts["walking"], verdicts["constant"], verdicts["linear"]
+    assert w.drifting and w.kind == "walk" and max(w.gains) > w.threshold and "--walk altimeter_bias=" in w.words, w.words
+    assert not c.drifting and c.kind == "constant" and max(c.gains) < c.threshold and "constant" in c.words, c.words
+    assert c.linear_gain < c.linear_threshold, c.words
+    # a bias ramp of 0.2 m/s: linear, not a walk, its rate within 3σ, and the option that holds it
+    assert lin.kind == "linear" and lin.linear_gain > lin.linear_threshold and lin.option == "--drift altimeter_bias"
+    assert lin.linear_gain >= max(lin.gains), lin.words
+    assert abs(lin.rate[0] - 0.2) < 3 * lin.rate_sigma[0], (lin.rate, lin.rate_sigma)
+    assert "drifts linearly at" in lin.words and "m/s" in lin.words, lin.words
 
 
 def test_an_inconclusive_drift_test_fits_no_walk(monkeypatch):

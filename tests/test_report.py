@@ -198,11 +198,14 @@ def test_when_no_refit_explains_the_data_the_wald_test_orders_them_not_the_chi2_
         assert [h.name for h in heads] == ["time_offset", "rolling_shutter"]  # distinct corrections: two heads
         assert [r.name for r in rank(t)] == ["time_offset", "rolling_shutter"]
         assert verdict(rank(t), consistent=False) == "add time_offset (explains part of the misfit)"
-    # inside the band the refit's χ²/dof decides (the misfit is gone; issue 12's images case)
-    t = [EffectTest("rolling_shutter", 1, predictive_gain=10.0, log10_p=-50, chi2_per_dof_ungated=0.95,
-                    explains_data=True, **kw),
-         EffectTest("time_offset", 1, predictive_gain=20.0, log10_p=-90, chi2_per_dof_ungated=1.10, explains_data=True, **kw)]
-    assert [r.name for r in rank(t)] == ["rolling_shutter", "time_offset"]
+    # inside the band too the evidence decides, not the refits' χ²/dof: the predictive gain when both refits
+    # share most of the model's innovations, else the Wald test
+    for frac, first in ((0.99, "time_offset"), (float("nan"), "rolling_shutter")):
+        t = [EffectTest("rolling_shutter", 1, predictive_gain=10.0, log10_p=-90, chi2_per_dof_ungated=0.95,
+                        explains_data=True, lr_common_fraction=frac, **kw),
+             EffectTest("time_offset", 1, predictive_gain=20.0, log10_p=-50, chi2_per_dof_ungated=1.10, explains_data=True,
+                        lr_common_fraction=frac, **kw)]
+        assert rank(t)[0].name == first
 
 
 def test_the_ground_truth_vetoes_a_recommendation_only_when_the_ate_is_worse_beyond_chance():

@@ -33,7 +33,7 @@ def run(args) -> int:
     from factors.effects import get_effect
 
     from ..diagnosis.pool import shared_pool
-    from ..diagnosis.report import diagnose, fmt_pm, summary_lines, write_diagnosis
+    from ..diagnosis.report import diagnose, fmt_pm, model_options, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..io import read_dataset
     from ..outputs import atomic_output_dir
@@ -83,15 +83,15 @@ def run(args) -> int:
                    "truth": value, "seconds": round(time.perf_counter() - t0, 1)}
         (tmp / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {args.out}/ (report: {args.out}/diagnosis/report.html) in {summary['seconds']:.0f} s")
-    print(f"next: rvio2 run {args.out}/dataset --estimator filter"
-          + (f" --with {d.after_name}" if d.after_name else "") + f" --out {args.out}/run")
+    opts = model_options(d, False)  # the simulator declares its pixel σ
+    print(f"next: rvio2 run {args.out}/dataset --estimator filter {' '.join(opts) + ' ' if opts else ''}--out {args.out}/run")
     return 0
 
 
 def _run_real(args, name, value) -> int:
     """The loop on the real V1_01 recording with ``name = value`` hidden in its measurements."""
     from ..diagnosis.pool import shared_pool
-    from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from ..diagnosis.report import diagnose, model_options, summary_lines, write_diagnosis
     from ..estimator.model import model_for
     from ..estimator.noise import noise_model
     from ..io import read_dataset, write_dataset
@@ -118,6 +118,6 @@ def _run_real(args, name, value) -> int:
                    "seconds": round(time.perf_counter() - t0, 1)}
         (tmp / "demo.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {args.out}/ (report: {args.out}/diagnosis/report.html) in {summary['seconds']:.0f} s")
-    print(f"next: rvio2 run {args.out}/dataset --estimator filter"
-          + (f" --with {d.after_name}" if d.after_name else "") + f" --out {args.out}/run")
+    opts = model_options(d, str(noise.get("pixel", {}).get("source", "")).startswith("measured"))
+    print(f"next: rvio2 run {args.out}/dataset --estimator filter {' '.join(opts) + ' ' if opts else ''}--out {args.out}/run")
     return 0

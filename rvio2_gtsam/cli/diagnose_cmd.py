@@ -32,9 +32,19 @@ def run(args) -> int:
         js = write_diagnosis(args.out, d, model.nominal.camera)
     print("\n".join(summary_lines(js)))
     print(f"wrote {args.out}/diagnosis.json, report.html and {len(js.get('figures', {}))} figures")
-    drifting = {t.name: t.density for t in d.drift if t.drifting}
-    withs = " ".join(f"--walk {n}={drifting[n]:.2g}" if n in drifting else f"--with {n}"
-                     for n in [*args.effects, *([d.after_name] if d.after_name else [])])
-    withs = " ".join([withs] + [f"--walk {n}={q:g}" for n, q in getattr(d.model, "walks", {}).items()]).strip()
-    print(f"next: rvio2 run {args.dataset} --estimator filter {withs + ' ' if withs else ''}--out {args.out}_run")
+    print(f"next: {next_command(args, d)}")
     return 0
+
+
+def next_command(args, d) -> str:
+    """The ``rvio2 run`` command that fits the model of the report's "after" (or the model) exactly as the
+    diagnosis did: the filter, the data set options given, every effect as the drift test chose it and the
+    pixel σ the fits used when it was measured (report.model_options)."""
+    import shlex
+
+    from ..diagnosis.report import model_options
+    from .run_cmd import dataset_options, pixel_noise_measured
+
+    opts = [*model_options(d, pixel_noise_measured(args)), *dataset_options(args)]
+    return (f"rvio2 run {shlex.quote(str(args.dataset))} --estimator filter {' '.join(opts) + ' ' if opts else ''}"
+            f"--out {shlex.quote(str(args.out))}_run")

@@ -5,6 +5,7 @@ rvio2_gtsam.evaluation)."""
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -23,6 +24,9 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--walk", action="append", default=[], metavar="NAME=DENSITY",
                    help="hold an effect as a random walk of DENSITY [its unit/√s] instead of a constant (a drifting "
                         "bias or clock; adds the effect if --with does not; repeatable; docs/effects.md)")
+    p.add_argument("--drift", action="append", default=[], metavar="NAME",
+                   help="hold an effect as a linear drift at an estimated rate [its unit/s] (a camera clock's ppm, a "
+                        "bias ramp; adds the effect if --with does not; repeatable; docs/effects.md)")
     p.add_argument("--calib", type=Path, metavar="CAMCHAIN", help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
     p.add_argument("--window", type=int, default=15, metavar="N", help="image steps in the window (default 15)")
@@ -60,7 +64,7 @@ def load(args):
     from ..io import read_dataset, read_kalibr
     from .simulate_cmd import parse_walk
 
-    for name in args.effects:
+    for name in [*args.effects, *getattr(args, "drift", [])]:
         get_effect(name)  # UnknownEffect before any work
     walks = dict(parse_walk(w, "--walk") for w in getattr(args, "walk", []))
     for name, density in walks.items():
@@ -90,6 +94,8 @@ def load(args):
                       sensor_noise=sensor_noise)
     for name, density in walks.items():
         model = model.with_walk(name, density)
+    for name in getattr(args, "drift", []):
+        model = model.with_drift(name)
     pixel = getattr(args, "pixel_noise", "auto")
     if pixel not in ("auto", "measure"):
         try:
@@ -105,6 +111,30 @@ def load(args):
     for line in noise_lines(args.noise_report):
         print(line, file=sys.stderr)
     return ds, model
+
+
+def dataset_options(args) -> list[str]:
+    """The data set options of ``args`` that change a fit (``add_dataset_arguments``), as given: what a
+    printed ``next:`` command repeats so that it fits the same data the same way."""
+    out = []
+    for flag, attr, default in (("--calib", "calib", None), ("--imu-calib", "imu_calib", None), ("--window", "window", 15),
+                                ("--init", "init", "rest"), ("--groundtruth", "groundtruth", None),
+                                ("--start", "start", None), ("--end", "end", None),
+                                ("--position-noise", "position_noise", None), ("--imu-noise-scale", "imu_noise_scale", None),
+                                ("--imu-noise", "imu_noise", "auto")):
+        v = getattr(args, attr, default)
+        if v is not None and v != default:
+            out.append(f"{flag} {shlex.quote(str(v))}")
+    out += [f"--sensor-noise {shlex.quote(s)}" for s in getattr(args, "sensor_noise", [])]
+    if getattr(args, "position_lever_arm_from_yaml", False):
+        out.append("--position-lever-arm-from-yaml")
+    return out
+
+
+def pixel_noise_measured(args) -> bool:
+    """Whether ``load`` measured the pixel σ (``args.noise_report``), rather than taking a declared or given one."""
+    src = str(((getattr(args, "noise_report", None) or {}).get("pixel") or {}).get("source", ""))
+    return bool(src) and not (src.startswith("declared") or src.startswith("given"))
 
 
 def _sensor_noise(text: str) -> tuple[str, float]:

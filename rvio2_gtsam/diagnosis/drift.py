@@ -17,6 +17,13 @@ in time, so when the constant fit's ungated χ²/dof is above the consistency ba
 gain of 946: docs/results/real_plugins.md), and the walks are not fitted at all: their gain could
 not be read (on real data, where no refit reaches the band, this saves the diagnosis two fits).
 
+Beside the walks, a **linear drift** (``Model.with_drift``: the effect's rate θ̇ estimated, a camera clock's
+ppm, a bias ramp) is fitted and scored the same way. The rate nests the constant at θ̇ = 0, an interior
+point, so its gain is at most a likelihood ratio of one parameter: ``P(G > c) ≤ P(χ²₁ > c)``; its
+threshold is that quantile at ``α / n``. ``n`` counts the walk densities and the linear drift (Bonferroni
+over all alternatives), and the kind with the larger gain above its threshold is the answer: ``kind`` ∈
+constant / linear / walk.
+
 The densities are scaled to what the data can tell: ``q = f σ_C / √T`` with ``σ_C`` the constant
 fit's posterior σ (mean over the components), ``T`` the fit's duration and ``f`` in
 ``DENSITY_FACTORS``: walks whose spread over the run is 10 and 100 times the constant's σ.
@@ -53,6 +60,13 @@ class DriftTest:
     walk_chi2_per_dof: float = float("nan")
     conclusive: bool = True  # the constant fit's χ²/dof is not above the consistency band
     band_high: float = float("nan")
+    kind: str = "constant"  # "constant" | "linear" | "walk": the time variation the data choose
+    linear_gain: float = float("nan")  # the linear drift's predictive gain over the constant
+    linear_threshold: float = float("nan")
+    rate: list | None = None  # the linear drift's rate [unit/s] and its σ (kind "linear")
+    rate_sigma: list | None = None
+    linear: dict = field(default_factory=dict)  # the linear fit's series (t_s, estimate, sigma)
+    fit: object = None  # the chosen drifting fit (FitRecord; kind linear or walk), for the misfit's location
 
     @property
     def words(self) -> str:
@@ -60,15 +74,42 @@ class DriftTest:
             return (f"{self.name}: inconclusive: the model holding it constant does not fit the data (χ²/dof "
                     f"{self.constant_chi2_per_dof:.3g} above the band's {self.band_high:.3g}), and a random walk would "
                     "absorb misfit of any kind, so none was fitted; find the misfit first")
+        if self.kind == "linear":
+            return (f"{self.name} drifts linearly at {rate_words(self.name, self.rate, self.rate_sigma)}: a linear drift "
+                    f"predicts the data better than a constant (−2 log-likelihood lower by {self.linear_gain:.1f} > "
+                    f"{self.linear_threshold:.1f}) and better than a random walk; hold it with --drift {self.name}")
         best = int(np.nanargmax(self.gains)) if np.any(np.isfinite(self.gains)) else None
         if best is None:
             return f"{self.name}: the random-walk refits failed; constant assumed"
         g, q = self.gains[best], self.densities[best]
+        lin = (f"; a linear drift gains {self.linear_gain:.1f} (threshold {self.linear_threshold:.1f})"
+               if np.isfinite(self.linear_gain) else "")
         if self.drifting:
             return (f"{self.name} drifts: a random walk of {q:.2g} per √s predicts the data better than a constant "
                     f"(−2 log-likelihood lower by {g:.1f} > {self.threshold:.1f}); hold it with --walk {self.name}={q:.2g}")
         return (f"{self.name} is constant: no random walk predicts the data better (best gain {g:.1f} ≤ "
-                f"{self.threshold:.1f}, at {q:.2g} per √s)")
+                f"{self.threshold:.1f}, at {q:.2g} per √s){lin}")
+
+    @property
+    def option(self) -> str | None:
+        """The command-line option that holds the effect as the data choose (None: constant)."""
+        if self.kind == "linear":
+            return f"--drift {self.name}"
+        if self.kind == "walk" and self.density is not None:
+            return f"--walk {self.name}={self.density:.2g}"
+        return None
+
+
+def rate_words(name: str, rate, sigma) -> str:
+    """A linear drift's rate ± 1σ in words: a time's rate in ppm (s per s × 10⁶), others in the effect's unit per second."""
+    from factors.effects import get_effect
+
+    from .report import fmt_pm
+
+    unit = get_effect(name).units
+    if unit == "s":
+        return ", ".join(f"{fmt_pm(1e6 * r, 1e6 * s)} ppm" for r, s in zip(rate, sigma))
+    return ", ".join(fmt_pm(r, s) for r, s in zip(rate, sigma)) + (f" {unit}/s" if unit else " per s")
 
 
 def test_densities(fit_c: FitRecord, name: str) -> list[float]:
@@ -84,6 +125,13 @@ def drift_threshold(n_densities: int, alpha: float = ALPHA) -> float:
     from scipy.stats import chi2  # here: the report's figures unpickle this module's types on the workers
 
     return float(chi2.isf(2.0 * alpha / n_densities, 1))
+
+
+def linear_threshold(n_alternatives: int, alpha: float = ALPHA) -> float:
+    """``c`` with ``P(χ²₁ > c) = α / n``: a linear drift's rate is an interior parameter (module docstring)."""
+    from scipy.stats import chi2
+
+    return float(chi2.isf(alpha / n_alternatives, 1))
 
 
 def _series(fit: FitRecord, name: str, t0_ns: int) -> dict:
@@ -117,14 +165,16 @@ def walk_speculation(model: Model) -> Speculation:
             return {}
         band = consistency_band(base.chi2_ungated[1])  # the diagnosis's band (Candidates.band)
         if conclusive(base, band)[0]:  # held effects: drift_tests fits their walks only then
-            return {(n, "held", q): model.with_walk(n, q)
-                    for n in model.effects if n not in model.walks for q in test_densities(base, n)}
+            held = [n for n in model.effects if n not in model.walks and n not in model.drifts]
+            out = {(n, "held", q): model.with_walk(n, q) for n in held for q in test_densities(base, n)}
+            return out | {(n, "held", "linear"): model.with_drift(n) for n in held}
         inside = sorted((f.chi2_per_dof_ungated, n) for n, f in refits.items()
                         if isinstance(f, FitRecord) and conclusive(f, band)[0] and not diverged(base, f))
         for _, n in inside:
             if n not in added and len(added) < MAX_SPECULATED:
                 added.append(n)
-        return {(n, "added", q): model.with_effect(n).with_walk(n, q) for n in added for q in test_densities(refits[n], n)}
+        out = {(n, "added", q): model.with_effect(n).with_walk(n, q) for n in added for q in test_densities(refits[n], n)}
+        return out | {(n, "added", "linear"): model.with_effect(n).with_drift(n) for n in added}
 
     return Speculation(propose)
 
@@ -140,9 +190,11 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
     # a constant fit outside the band: inconclusive whatever a walk gains, so no walk is fitted
     plans = [(name, held, model, fit_c, test_densities(fit_c, name), *conclusive(fit_c, band))
              for name, held, model, fit_c in items]
-    fits = dict(precomputed or {})  # (effect, held, density) -> walk fit
+    fits = dict(precomputed or {})  # (effect, held, density | "linear") -> walk or linear fit
     todo = {(name, held, q): model.with_walk(name, q)
             for name, held, model, _, qs, ok, _ in plans if ok for q in qs if (name, held, q) not in fits}
+    todo.update({(name, held, "linear"): model.with_drift(name)
+                 for name, held, model, _, _, ok, _ in plans if ok and (name, held, "linear") not in fits})
     # looked up at call time (not bound at import): tests replace effect_tests.run_fits with fakes
     if todo:
         fits.update(zip(todo, effect_tests.run_fits(dataset, list(todo.values()), window, init, workers, options,
@@ -158,16 +210,28 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
                 gains.append(float(gain))
             else:
                 gains.append(float("nan"))
-        c = drift_threshold(len(qs))
+        n_alt = len(qs) + 1  # the walks and the linear drift
+        c = drift_threshold(n_alt)
+        c_lin = linear_threshold(n_alt)
+        lin = fits.get((name, held, "linear")) if is_conclusive else None
+        g_lin = float(predictive_gains(fit_c, lin)[0]) if isinstance(lin, FitRecord) else float("nan")
         finite = [g for g in gains if np.isfinite(g)]
         best = int(np.nanargmax(gains)) if finite else None
-        drifting = bool(is_conclusive and best is not None and gains[best] > c)
-        t = DriftTest(name, held, qs, gains, c, drifting, qs[best] if drifting else None,
+        walk_ok = bool(is_conclusive and best is not None and gains[best] > c)
+        lin_ok = bool(is_conclusive and np.isfinite(g_lin) and g_lin > c_lin)
+        kind = ("linear" if lin_ok and (not walk_ok or g_lin >= gains[best]) else "walk" if walk_ok else "constant")
+        t = DriftTest(name, held, qs, gains, c, kind != "constant", qs[best] if kind == "walk" else None,
                       constant=_series(fit_c, name, t0), constant_chi2_per_dof=fit_c.chi2_per_dof_ungated,
-                      conclusive=is_conclusive, band_high=hi)
+                      conclusive=is_conclusive, band_high=hi, kind=kind, linear_gain=g_lin, linear_threshold=c_lin)
         if best is not None:
             t.walk = _series(walks[best], name, t0)
             t.walk_chi2_per_dof = walks[best].chi2_per_dof_ungated
+        if isinstance(lin, FitRecord):
+            t.linear = _series(lin, name, t0)
+            r = lin.result.extra.get("effect_rates", {}).get(name)
+            if r is not None:
+                t.rate, t.rate_sigma = list(r["rate"]), list(r["sigma"])
+        t.fit = lin if kind == "linear" else walks[best] if kind == "walk" else None
         out.append(t)
     return out
 

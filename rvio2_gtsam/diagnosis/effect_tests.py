@@ -512,13 +512,16 @@ def comparable_gain(t: EffectTest) -> bool:
 
 
 def evidence_order(a: EffectTest, b: EffectTest) -> int:
-    """Which of two recommended refits has the stronger evidence (< 0: ``a``): the larger out-of-sample
+    """Which of two recommended refits explains the data with the stronger evidence (< 0: ``a``): a refit that
+    brings χ²/dof inside the band (``explains_data``) before one that does not; then the larger out-of-sample
     predictive gain when both are comparable (``comparable_gain``), else the stronger Wald test (the smaller
     log10 p); never the refits' χ²/dof, whose third decimal is noise between two refits that reach the band
     (a clock drifting 200 ppm: time_offset 0.998 against rolling_shutter 0.999, gains +386 against +9.9) and
     which, outside the band, leaves out log det S (a refit whose extra parameter only widens S lowers it
     without explaining anything: real V1_01, a rolling shutter estimating t_r = 0.00001 ± 0.00012 s took
     χ²/dof 22.98 → 16.1)."""
+    if bool(a.explains_data) != bool(b.explains_data):
+        return -1 if a.explains_data else 1
     if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:
         return -1 if a.predictive_gain > b.predictive_gain else 1
     la = a.log10_p if np.isfinite(a.log10_p) else 0.0
@@ -574,16 +577,19 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
     ratio = float(np.median(d2 / dof) / np.median(med / dof))
     sigma_wanted = float(pixel_noise * np.sqrt(max(ratio, 0.0)))
     sig_level = bool(level.pvalue < alpha)
+    far = int(np.sum(d2 > chi2.ppf(TAIL_QUANTILE, dof)))
+    tails = binomtest(far, len(d2), 1.0 - TAIL_QUANTILE, alternative="greater")
+    sig_tails = bool(tails.pvalue < alpha)
+    # with heavy tails the median-based σ (robust) and the σ the inliers want disagree: no σ to advise
+    advice = (" The noise level is part of the misfit, but the innovations are heavy-tailed (below): the robust σ and "
+              "the σ of the inliers disagree, so no single σ is advised; find the outliers first." if sig_level and sig_tails
+              else f" The noise level is part of the misfit (refit with --pixel-noise {sigma_wanted:.2g} to see how much)."
+              if sig_level else " Consistent with the model's level.")
     out = [NoiseTest("pixel_noise", float(above / len(d2)), float(level.pvalue),
                      math.log10(max(level.pvalue, 1e-300)), sigma_wanted, float(pixel_noise), sig_level,
                      (f"{100 * above / len(d2):.0f} % of the landmark innovations exceed the median of their χ² "
                       f"(50 % under the model): the innovations want a pixel σ of {sigma_wanted:.3g} px, the model "
-                      f"has {pixel_noise:.3g} px." + (f" The noise level is part of the misfit (refit with --pixel-noise "
-                                                        f"{sigma_wanted:.2g} to see how much)." if sig_level else
-                                                        " Consistent with the model's level.")))]
-    far = int(np.sum(d2 > chi2.ppf(TAIL_QUANTILE, dof)))
-    tails = binomtest(far, len(d2), 1.0 - TAIL_QUANTILE, alternative="greater")
-    sig_tails = bool(tails.pvalue < alpha)
+                      f"has {pixel_noise:.3g} px." + advice))]
     out.append(NoiseTest("heavy_tails", float(far), float(tails.pvalue), math.log10(max(tails.pvalue, 1e-300)),
                          float(far / len(d2)), 1.0 - TAIL_QUANTILE, sig_tails,
                          f"{100 * far / len(d2):.1f} % of the landmarks lie beyond the {100 * TAIL_QUANTILE:g} % "
@@ -743,7 +749,7 @@ def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: l
 
     camera = model.nominal.camera if dataset.images is not None else None
     t_img = np.asarray(dataset.images.t_ns, dtype=float) * 1e-9 if dataset.images is not None else np.zeros(0)
-    t0 = float(dataset.imu.t_ns[0]) * 1e-9
+    t0 = float(t_img[0]) if len(t_img) else float(dataset.imu.t_ns[0]) * 1e-9  # CONVENTIONS §6: since the first image
     location = locate(base, camera, t_img, t0, alpha)
     for t in tests:
         if t.error is None and t.name in refits:

@@ -11,19 +11,19 @@ effect is none of the candidates.
 
 Coordinates (``COORDINATES``; each observation's value, or its landmark's):
 
-========== ========== ============================================================================
-name       unit       value
-========== ========== ============================================================================
-time       s          the observation's image time, from the data set's first IMU sample
-radius     px         distance of the measured pixel from the principal point
-row        px         the measured pixel's image row
-field      px         the cell of a ``FIELD_GRID`` grid over the image (``where`` = [u lo, u hi, v lo, v hi])
-speed      px/s       the track's measured image speed at the observation
-rate       rad/s      the IMU's mean angular rate over the interval that ends at the image
-age        images     images since the track's first observation in this landmark
-parallax   px         the landmark's image travel: first to last observation of its track
-SENSOR     s          each aiding sensor's measurement time, from the same origin (its innovations' excess only)
-========== ========== ============================================================================
+============ ======== ==========================================================================
+name         unit     value
+============ ======== ==========================================================================
+time         s        the observation's image time, from the first image (no camera: the first IMU sample)
+radius       px       distance of the measured pixel from the principal point
+row          px       the measured pixel's image row
+field        px       the cell of a ``FIELD_GRID`` grid over the image (``where`` = [u lo, u hi, v lo, v hi])
+speed        px/s     the track's image speed at the observation (from its other observations)
+angular_rate rad/s    the IMU's mean angular rate over the interval that ends at the image
+track_age    images   images since the track's first observation in this landmark
+parallax     px       the landmark's image travel: first to last observation of its track
+SENSOR       s        each aiding sensor's measurement time, same origin (its innovations' excess only)
+============ ======== ==========================================================================
 
 Two statistics per bin, both **self-normalized over landmarks** (the observations of one track are
 correlated; a landmark is the independent unit), so that no noise level is assumed and one outlier
@@ -65,13 +65,13 @@ TIME_BIN_S = 1.0  # the shortest window of time tested [s]
 
 # name -> (unit, components of the mean statistic, what kind of physics lives there: docs/diagnosis.md)
 COORDINATES = {
-    "time": ("s", ("u", "v"), "clock drift, a transient (takeoff, a bump), initialization, a time-varying calibration"),
+    "time": ("s", ("u", "v", "along"), "clock drift, a transient (takeoff, a bump), initialization, a time-varying calibration"),
     "radius": ("px", ("radial", "tangential"), "the lens: a distortion term or model beyond the candidates, the focal length"),
     "row": ("px", ("along", "across"), "the readout: a rolling shutter, a row-dependent timing"),
     "field": ("px", ("u", "v"), "a local lens defect, a decentred lens, the principal point"),
     "speed": ("px/s", ("along", "across"), "timing (an offset, a drifting clock, the readout) and motion blur"),
-    "rate": ("rad/s", ("along", "across"), "gyroscope scale or misalignment, timing under rotation"),
-    "age": ("images", ("along", "across"), "tracker drift along a track (feature template updates)"),
+    "angular_rate": ("rad/s", ("along", "across"), "gyroscope scale or misalignment, timing under rotation"),
+    "track_age": ("images", ("along", "across"), "tracker drift along a track (feature template updates)"),
     "parallax": ("px", (), "scale, the extrinsic translation, depth-dependent errors"),
 }
 AIDING_PHYSICS = "the aiding sensor: its bias, lever arm, clock or a dropout"
@@ -104,6 +104,7 @@ class Location:
     observations: int
     landmarks: int
     physics: str  # what kind of effect lives there (COORDINATES)
+    size: float = float("nan")  # the span's mean component (an excess: mean capped excess per observation), for removed_share
 
     def words(self) -> str:
         """The location in words: "image radius 412–520 px: radial residual +0.35 px, 8 % of the excess χ²"."""
@@ -113,7 +114,7 @@ class Location:
         else:
             lo, hi = self.where
             name = {"time": "time", "radius": "image radius", "row": "image row", "speed": "image speed",
-                    "rate": "angular rate", "age": "track age", "parallax": "track parallax"}.get(
+                    "angular_rate": "angular rate", "track_age": "track age", "parallax": "track parallax"}.get(
                         self.coordinate, f"{self.coordinate} time")
             span = f"{name} {_num(lo)}–{_num(hi)} {self.unit}"
         if self.component == "excess":
@@ -184,10 +185,10 @@ def _observations(fit: FitRecord, camera, image_t_s: np.ndarray, t0_s: float):
         table = np.full(int(max(img.max(initial=0), np.max(fit.imu.step)) + 1), np.nan)
         table[np.asarray(fit.imu.step, dtype=int)] = w
         rate = table[img]
-    coords["rate"] = rate
+    coords["angular_rate"] = rate
     first = np.full(int(lm.max(initial=-1)) + 1, np.iinfo(np.int64).max, dtype=np.int64)
     np.minimum.at(first, lm, img)
-    coords["age"] = (img - first[lm]).astype(float)
+    coords["track_age"] = (img - first[lm]).astype(float)
     # parallax: image travel of the landmark's track, first to last observation (rows of a track contiguous)
     n_lm = len(first)
     lo_i = np.full(n_lm, -1)
@@ -395,14 +396,15 @@ def _aiding_groups(fit: FitRecord, t0_s: float, time_bin_s: float):
 
 
 def _time_edges(t: np.ndarray, time_bin_s: float) -> np.ndarray:
-    """Windows of time of at least ``time_bin_s`` (at most 30 over the run)."""
+    """Windows of time of at least ``time_bin_s``, at most 30 over the run and with ``2 MIN_OBSERVATIONS`` units
+    each on average (an aiding sensor at 20 Hz: windows of 3 s)."""
     t = t[np.isfinite(t)]
     if len(t) < MIN_OBSERVATIONS:
         return np.zeros(0)
     span = float(t.max() - t.min())
     if span <= 0:
         return np.zeros(0)
-    nb = max(1, min(int(span // time_bin_s), 30))
+    nb = max(1, min(int(span // time_bin_s), 30, len(t) // (2 * MIN_OBSERVATIONS)))
     return np.linspace(t.min(), t.max(), nb + 1)
 
 
@@ -410,7 +412,7 @@ def locate(fit: FitRecord, camera, image_t_s, t0_s: float, alpha: float = ALPHA,
            time_bin_s: float = TIME_BIN_S) -> MisfitLocation:
     """The significant locations of ``fit``'s misfit (module docstring), most significant first.
     ``image_t_s``: every image's time [s] (the data set's, indexed as the record's ``image``; empty without a
-    camera); ``t0_s``: the origin of the time coordinate (the data set's first IMU sample)."""
+    camera); ``t0_s``: the origin of the time coordinate (the first image; without a camera the first IMU sample)."""
     image_t_s = np.asarray(image_t_s, dtype=float)
     groups, (excess, dof) = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \
         if camera is not None and len(fit.landmarks.d2) else ([], (0.0, 0.0))
@@ -459,13 +461,15 @@ def _location(g: _Group, run: list[int], total_excess: float) -> Location:
     share = float(np.sum(g.excess[inside]) / total_excess) if total_excess > 0 else float("nan")  # NaN: no excess
     mean = g.level(inside) if g.component == "excess" else float(np.mean(g.y[inside]))
     return Location(g.coordinate, [float(w) for w in where], g.unit, g.component, zz * zz, zz, p, lp, share, mean,
-                    int(n[0]), int(ng[0]), f"{COMPONENT_PHYSICS[g.component]}; along this coordinate: {g.physics}")
+                    int(n[0]), int(ng[0]), f"{COMPONENT_PHYSICS[g.component]}; along this coordinate: {g.physics}",
+                    float(np.mean(g.y[inside])))
 
 
 def statistic_at(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float,
-                 time_bin_s: float = TIME_BIN_S) -> float:
-    """``z`` of ``location``'s coordinate, component and span recomputed on another fit's residuals (a
-    refit's): what is left there. NaN when that fit has no data in the span."""
+                 time_bin_s: float = TIME_BIN_S) -> tuple[float, float]:
+    """``(z, mean)`` of ``location``'s coordinate, component and span recomputed on another fit's residuals
+    (a refit's): what is left there; ``mean`` the component's mean [px] (an excess: the mean capped excess per
+    observation). NaNs when that fit has no data in the span."""
     image_t_s = np.asarray(image_t_s, dtype=float)
     if location.coordinate in COORDINATES:
         groups, _ = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \
@@ -474,7 +478,7 @@ def statistic_at(fit: FitRecord, location: Location, camera, image_t_s, t0_s: fl
         groups, _ = _aiding_groups(fit, t0_s, time_bin_s)
     g = next((g for g in groups if g.coordinate == location.coordinate and g.component == location.component), None)
     if g is None:
-        return float("nan")
+        return float("nan"), float("nan")
     if location.coordinate == "field":
         x = _observations(fit, camera, image_t_s, t0_s)[3]["field"]
         u0, u1, v0, v1 = location.where
@@ -484,8 +488,11 @@ def statistic_at(fit: FitRecord, location: Location, camera, image_t_s, t0_s: fl
         x = _coordinate_values(fit, camera, image_t_s, t0_s, location.coordinate)
         inside = (x >= lo) & (x <= hi) & (g.bins >= 0)
     n_cl = int(g.cluster.max(initial=-1)) + 1
+    inside &= np.isfinite(g.y)
     z, n, ng, _ = _self_normalized(g.y, g.cluster, np.where(inside, 0, -1), 1, max(n_cl, 1))
-    return float(z[0]) if n[0] >= MIN_OBSERVATIONS and ng[0] >= MIN_LANDMARKS else float("nan")
+    if n[0] < MIN_OBSERVATIONS or ng[0] < MIN_LANDMARKS:
+        return float("nan"), float("nan")
+    return float(z[0]), float(np.mean(g.y[inside]))
 
 
 def _coordinate_values(fit, camera, image_t_s, t0_s: float, name: str) -> np.ndarray:
@@ -498,20 +505,21 @@ def _coordinate_values(fit, camera, image_t_s, t0_s: float, name: str) -> np.nda
     return a[good, 0] * 1e-9 - t0_s
 
 
-def removed_share(z_base: float, z_refit: float) -> float:
-    """How much of a location's structure a refit removes: ``1 − z_refit² / z_base²`` with the refit's
-    structure of either sign counted (a refit that over-corrects to the opposite residual of the same size
+def removed_share(mean_base: float, mean_refit: float) -> float:
+    """How much of a location's structure a refit removes: ``1 − m_refit² / m_base²`` with ``m`` the span's mean
+    component (its size; ``z`` would not do: self-normalized, it saturates near √landmarks for a strong
+    structure), either sign counted (a refit that over-corrects to the opposite residual of the same size
     removes none of it), clipped to [0, 1]; NaN when the refit has no data there."""
-    if not (np.isfinite(z_base) and np.isfinite(z_refit)) or z_base == 0:
+    if not (np.isfinite(mean_base) and np.isfinite(mean_refit)) or mean_base == 0:
         return float("nan")
-    return float(np.clip(1.0 - (z_refit / z_base) ** 2, 0.0, 1.0))
+    return float(np.clip(1.0 - (mean_refit / mean_base) ** 2, 0.0, 1.0))
 
 
 def removes(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float, threshold: float) -> tuple[bool, float]:
     """``(removed, share)``: whether ``location`` (the base fit's) is no longer significant at ``threshold`` in
     ``fit`` (a refit), and :func:`removed_share` of it."""
-    z = statistic_at(fit, location, camera, image_t_s, t0_s)
+    z, mean = statistic_at(fit, location, camera, image_t_s, t0_s)
     if not np.isfinite(z):
         return False, float("nan")
     p = _p(z, location.component == "excess")[0]
-    return bool(p >= threshold), removed_share(location.z, z)
+    return bool(p >= threshold), removed_share(location.size, mean)

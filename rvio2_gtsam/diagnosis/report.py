@@ -67,6 +67,8 @@ class Diagnosis:
     data: dict = field(default_factory=dict)  # data_summary(dataset): span, images, IMU samples, ...
     run: dict = field(default_factory=dict)  # estimator settings of the fits (window, init, options)
     drift: list = field(default_factory=list)  # [drift.DriftTest]: constant or drifting, per held / added effect
+    after_fit: FitRecord | None = None  # the after when the verdict's effect drifts (its drifting fit), else its refit
+    after_location: object = None  # misfit_location.MisfitLocation of after_fit
 
     @property
     def model(self) -> Model:
@@ -78,7 +80,9 @@ class Diagnosis:
 
     @property
     def after(self) -> FitRecord | None:
-        return None if self.after_name is None else self.candidates.refits[self.after_name]
+        if self.after_name is None:
+            return None
+        return self.after_fit if self.after_fit is not None else self.candidates.refits[self.after_name]
 
     @property
     def first(self):
@@ -173,22 +177,48 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress, speculation=walks)
     if truth is None:
         truth = read_truth(dataset.root)
-    first = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
-    if cand.verdict.startswith("no candidate"):  # a recommended refit that leaves the localized misfit is not the after
-        first = None
+    head = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
+    # a recommended refit that leaves the localized misfit is not the after, unless held drifting it removes it
+    after = None if head is None or cand.verdict.startswith("no candidate") else head.name
     a0 = ate_against_groundtruth(cand.base.result, dataset)
-    after = None if first is None else first.name
-    a1 = None if after is None else ate_against_groundtruth(cand.refits[after].result, dataset)
     run = {"estimator": "filter", "window": int(window), "init": init, "workers": workers, "options": dict(options or {})}
-    drifts = []
+    drifts, after_fit, after_location = [], None, None
     if drift:
-        items = [(n, "held", model, cand.base) for n in model.effects if n not in model.walks]
-        if after is not None:
-            items.append((after, "added", model.with_effect(after), cand.refits[after]))
+        items = [(n, "held", model, cand.base) for n in model.effects if n not in model.walks and n not in model.drifts]
+        if head is not None:
+            items.append((head.name, "added", model.with_effect(head.name), cand.refits[head.name]))
         drifts = drift_tests(dataset, items, window, init, workers, options, progress=progress, band=cand.band,
                              precomputed=walks.results)
+        if after is None and head is not None:
+            t = next((t for t in drifts if t.name == head.name and t.held == "added"), None)
+            removed, after_location = drift_removes_misfit(dataset, model, cand, t) if t is not None else (False, None)
+            if removed:
+                after, after_fit = head.name, t.fit
+                cand.unexplained = []
+                cand.verdict = f"add {head.name}"
+    a1 = None if after is None else ate_against_groundtruth((after_fit or cand.refits[after]).result, dataset)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
-                     None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts)
+                     None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts, after_fit,
+                     after_location)
+
+
+def drift_removes_misfit(dataset, model, cand: Candidates, t) -> tuple[bool, object]:
+    """Whether the verdict's effect held drifting as the drift test chose (``t.fit``: linear or a walk) removes
+    every location of the misfit its constant refit leaves (``cand.unexplained``) and brings the data inside the
+    band: then the verdict is that effect, drifting (a camera clock 200 ppm fast: a constant time offset leaves
+    an along-motion residual that changes sign over the run). Returns ``(removed, the drifting fit's location)``."""
+    from .misfit_location import locate, removes
+
+    if t.kind == "constant" or t.fit is None or not cand.unexplained or cand.location is None:
+        return False, None
+    camera = model.nominal.camera if dataset.images is not None else None
+    t_img = np.asarray(dataset.images.t_ns, dtype=float) * 1e-9 if dataset.images is not None else np.zeros(0)
+    t0 = float(t_img[0]) if len(t_img) else float(dataset.imu.t_ns[0]) * 1e-9
+    location = locate(t.fit, camera, t_img, t0, cand.alpha)
+    if not t.fit.chi2_per_dof_ungated <= cand.band[1]:
+        return False, location
+    return all(removes(t.fit, loc, camera, t_img, t0, cand.location.threshold)[0]
+               for loc, _, _ in cand.unexplained), location
 
 
 def _f(x):
@@ -316,7 +346,9 @@ def headline(d: Diagnosis, js: dict) -> str:
     band = f"the band {lo:.2f}–{hi:.2f} a correct model gives"
     v = js["verdict"]
     if v == "consistent":
-        return f"Consistent: no candidate effect is recommended and χ²/dof {chi:.3f} is inside {band}."
+        tests = (js.get("misfit_location_tests") or {}).get("tests")
+        where = f", and the residuals show no structure in any of {tests} bins along time and the image" if tests else ""
+        return f"Consistent: no candidate effect is recommended, χ²/dof {chi:.3f} is inside {band}{where}."
     if v.startswith("add ") and "after" in js:
         name, a = js["after"]["added"], js["after"]
         absorbed = [e["name"] for e in js["effects"] if e.get("absorbed_by") == name]
@@ -328,14 +360,23 @@ def headline(d: Diagnosis, js: dict) -> str:
         if others:
             also += (f" Also recommended, for a different part of the misfit: {', '.join(others)} (diagnose again "
                      f"after adding {name}).")
+        dr = a.get("drifting")
+        if dr:
+            from .drift import rate_words
+
+            how = (f"drifting linearly at {rate_words(name, dr['rate'], dr['rate_sigma'])}" if dr["kind"] == "linear"
+                   else f"drifting as a random walk of {dr['density']:.2g} per √s")
+            also = (f" Held constant, its refit leaves a structure in the residuals; held {how} "
+                    f"({dr['option']}), it removes it." if d.after_fit is not None else
+                    f" It is not constant: {how} ({dr['option']}).") + also
         if v == f"add {name}":
             if a["chi2_per_dof"] < lo:  # below the band: the misfit is gone; the σ was measured with it in
                 return (f"Add {name}: its refit explains the data (χ²/dof {chi:.3f} → {a['chi2_per_dof']:.3f}, "
                         f"below {band}: the pixel σ of {js.get('pixel_noise_px') or float('nan'):.3g} px was "
                         f"measured while the misfit was in the residuals; with {name} added, --pixel-noise "
                         f"measure gives the smaller σ) and predicts the measurements better.{also}")
-            return (f"Add {name}: its refit explains the data (χ²/dof {chi:.3f} → {a['chi2_per_dof']:.3f}, inside "
-                    f"{band}) and predicts the measurements better.{also}")
+            return (f"Add {name}{', drifting' if dr else ''}: its refit explains the data (χ²/dof {chi:.3f} → "
+                    f"{a['chi2_per_dof']:.3f}, inside {band}) and predicts the measurements better.{also}")
         return (f"No candidate explains the misfit: χ²/dof is {chi:.3f}, and no refit brings it inside {band}. "
                 f"The best, {name}, predicts the measurements better (χ²/dof → {a['chi2_per_dof']:.3f}): a step, "
                 f"not the explanation. Add it and diagnose again; what remains is a second effect or something no "
@@ -349,15 +390,20 @@ def headline(d: Diagnosis, js: dict) -> str:
             + ". Look at the noise tests and the figures.")
 
 
+NEAREST_SHARE = 0.5  # the headline names the nearest candidate of an unexplained location only when it removes this much of it
+
+
 def unexplained_headline(js: dict, band: str) -> str:
     """The headline when the base fit's misfit is localized where no recommended refit removes it."""
     u = js["unexplained"][0]
     rec = [g["head"] for g in js.get("groups", []) if g["recommended"]]
     words = f"No candidate explains the misfit at {u['words']}. What lives there: {u['physics']}."
-    if u.get("nearest") is not None:
-        pct = u.get("removed_share")
-        words += (f" The nearest candidate, {u['nearest']}, removes "
-                  f"{'–' if pct is None else f'{100 * pct:.0f} %'} of it.")
+    pct = u.get("removed_share")
+    if u.get("nearest") is not None and pct is not None and pct >= NEAREST_SHARE:
+        words += f" The nearest candidate, {u['nearest']}, removes {100 * pct:.0f} % of it."
+    elif pct is not None:
+        words += f" No candidate's refit removes as much as {100 * NEAREST_SHARE:.0f} % of it (at most {100 * pct:.0f} %)."
+
     if rec:
         chi = {e["name"]: (e.get("refit") or {}).get("chi2_per_dof") for e in js["effects"]}
         what = ", ".join(f"{n} (refit χ²/dof {chi[n]:.3f})" if chi.get(n) is not None else n for n in rec)
@@ -474,9 +520,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
            "chi2_per_dof": _f(b.chi2_per_dof_ungated),
            "consistent": bool(c.consistent), "pixel_noise_px": float(d.model.pixel_noise),
            "effects": effects, "groups": groups(c.tests),
-           "noise_tests": [{"name": n.name, "statistic": _f(n.statistic), "p_value": _f(n.p_value),
-                            "log10_p": _f(n.log10_p), "estimate": _f(n.estimate), "expected": _f(n.expected),
-                            "significant": n.significant, "explanation": n.explanation} for n in c.noise_tests],
+           "noise_tests": [_noise_json(n) for n in c.noise_tests],
            "chi2_per_dof_gated": _f(b.result.chi2_per_dof), "dof": int(b.chi2_ungated[1]),
            "gated_fraction": _f(b.gated_fraction), "ate_m": _f(d.ate_base), "alpha": c.alpha,
            "per_test_threshold": c.threshold, "chi2_band": list(c.band), "observable_ratio": OBSERVABLE_RATIO,
@@ -500,22 +544,59 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                         "sigma": a.result.effect_sigmas[name][-1].tolist()}
         if camera is not None:
             out["after"]["signature"] = signature(a, camera)
+        from .effect_tests import noise_tests
+
+        out["after"]["noise_tests"] = [_noise_json(n) for n in noise_tests(a, d.model.pixel_noise, c.alpha)]
+        loc = d.after_location if d.after_fit is not None else \
+            next((t.misfit_location for t in c.tests if t.name == name), None)
+        out["after"]["misfit_location"] = [x.as_json() for x in loc.locations] if loc is not None else []
         if d.truth is not None and name in d.truth:
             out["after"]["truth"] = np.asarray(d.truth[name], dtype=float).reshape(-1).tolist()
     out["drift_tests"] = [{"name": t.name, "held": t.held, "drifting": t.drifting, "conclusive": t.conclusive,
-                           "density": _f(t.density),
+                           "kind": t.kind, "rate": t.rate, "rate_sigma": t.rate_sigma,
+                           "linear_gain": _f(t.linear_gain), "linear_threshold": _f(t.linear_threshold),
+                           "option": t.option, "density": _f(t.density),
                            "units_per_sqrt_s": get_effect(t.name).units, "densities": [_f(q) for q in t.densities],
                            "gains": [_f(g) for g in t.gains], "threshold": _f(t.threshold),
                            "chi2_per_dof_constant": _f(t.constant_chi2_per_dof), "chi2_per_dof_walk": _f(t.walk_chi2_per_dof),
                            "explanation": t.words} for t in d.drift]
     if d.after is not None and any(t.drifting and t.name == d.after_name for t in d.drift):
-        q = next(t.density for t in d.drift if t.name == d.after_name)
-        out["after"]["drifting"] = {"density": q, "option": f"--walk {d.after_name}={q:.2g}"}
+        t = next(t for t in d.drift if t.name == d.after_name)
+        out["after"]["drifting"] = {"kind": t.kind, "density": _f(t.density), "rate": t.rate, "rate_sigma": t.rate_sigma,
+                                    "option": t.option}
     out["headline"] = headline(d, out)
     if figures:
         out["figures"] = figures
         out["captions"] = {k: v for k, v in captions(d, out).items() if k in figures}
     return out
+
+
+def model_options(d: Diagnosis, pixel_measured: bool) -> list[str]:
+    """The options of ``rvio2 run`` that hold the model the report's "after" shows (the model itself when
+    there is no verdict's effect): every effect as the drift test chose (``--drift``, ``--walk``, else as the
+    model holds it), and the pixel σ the fits used when it was measured (``pixel_measured``), to full
+    precision, so that the run reproduces the report's fit instead of measuring σ again with another model."""
+    chosen = {t.name: t.option for t in d.drift if t.option is not None}
+    out = []
+    for n in [*d.model.effects, *([d.after_name] if d.after_name else [])]:
+        kind = d.model.time_variation(n)
+        if n in chosen:
+            out.append(chosen[n])
+        elif kind == "walk":
+            out.append(f"--walk {n}={d.model.walks[n]!r}")
+        elif kind == "linear":
+            out.append(f"--drift {n}")
+        else:
+            out.append(f"--with {n}")
+    if pixel_measured:
+        out.append(f"--pixel-noise {float(d.model.pixel_noise)!r}")
+    return out
+
+
+def _noise_json(n) -> dict:
+    return {"name": n.name, "statistic": _f(n.statistic), "p_value": _f(n.p_value), "log10_p": _f(n.log10_p),
+            "estimate": _f(n.estimate), "expected": _f(n.expected), "significant": n.significant,
+            "explanation": n.explanation}
 
 
 def held_effects(d) -> list[dict]:
@@ -1092,6 +1173,16 @@ def location_words(loc: dict) -> str:
     return Location(**fields).words()
 
 
+def noise_change(before: dict, after: dict) -> str:
+    """A noise test before → after adding the verdict's effect, in words."""
+    if before["name"] == "pixel_noise":
+        return (f"the innovations want {before['estimate']:.3g} → {after['estimate']:.3g} px "
+                f"(the model has {after['expected']:.3g} px); {'still part of the misfit' if after['significant'] else 'consistent'}")
+    return (f"{100 * before['estimate']:.1f} % → {100 * after['estimate']:.1f} % of the landmarks beyond the "
+            f"{100 * (1 - after['expected']):g} % quantile ({100 * after['expected']:.1f} % expected); "
+            f"{'still heavy-tailed' if after['significant'] else 'no heavy tails'}")
+
+
 def summary_lines(js: dict) -> list[str]:
     """A short text summary for the terminal."""
     lines = [f"verdict: {js['verdict']}"]
@@ -1099,8 +1190,12 @@ def summary_lines(js: dict) -> list[str]:
         lines.append(f"  {js['headline']}")
     for loc in js.get("misfit_location", [])[:WHERE_LINES]:
         lines.append(f"  where: {location_words(loc)} (log10 p {loc['log10_p']:.3g})")
+    after_noise = {n["name"]: n for n in (js.get("after") or {}).get("noise_tests", [])}
     for n in js.get("noise_tests", []):
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
+        if n["name"] in after_noise:
+            a = after_noise[n["name"]]
+            lines.append(f"  noise: {n['name']} after adding {js['after']['added']}: {noise_change(n, a)}")
     lines += [f"model {model_words(js['model'])}: χ²/dof {js['chi2_per_dof']:.3g} (gated {js['chi2_per_dof_gated']:.3g}), "
               f"{100 * (js['gated_fraction'] or 0.0):.0f} % of landmarks gated, consistent: {'yes' if js['consistent'] else 'no'}"]
     for h in js.get("held", []):
@@ -1131,7 +1226,9 @@ def summary_lines(js: dict) -> list[str]:
         unit = get_effect(a["added"]).units
         est = ", ".join(fmt_pm(v, s) for v, s in zip(a["estimate"], a["sigma"]))
         ate = "" if js.get("ate_m") is None or a.get("ate_m") is None else f", ATE {js['ate_m']:.3g} → {a['ate_m']:.3g} m"
-        lines.append(f"after adding {a['added']}: χ²/dof {a['chi2_per_dof']:.3g} (gated {a['chi2_per_dof_gated']:.3g})"
-                     f"{ate}, estimate {est} {unit} (±1σ)"
-                     + (f" (truth {', '.join(f'{v:g}' for v in a['truth'])})" if 'truth' in a else ""))
+        dr = a.get("drifting")
+        at = " at the end of the run" if dr else ""
+        truth = "" if "truth" not in a else f" (truth{' at the start' if dr else ''} {', '.join(f'{v:g}' for v in a['truth'])})"
+        lines.append(f"after adding {a['added']}{' ' + dr['option'] if dr else ''}: χ²/dof {a['chi2_per_dof']:.3g} "
+                     f"(gated {a['chi2_per_dof_gated']:.3g}){ate}, estimate{at} {est} {unit} (±1σ){truth}")
     return lines

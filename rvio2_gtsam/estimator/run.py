@@ -69,7 +69,10 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         "ate_m": None if a is None else float(a.rmse_m),
         "ate_deg": None if a is None else float(a.rmse_deg),
         "ms_per_step": finite(result.ms_per_step),
-        "effects": {n: {"value": result.effects[n][-1].tolist(), "sigma": result.effect_sigmas[n][-1].tolist()}
+        "effects": {n: {"value": result.effects[n][-1].tolist(), "sigma": result.effect_sigmas[n][-1].tolist(),
+                        **({"rate": result.extra["effect_rates"][n]["rate"],
+                            "rate_sigma": result.extra["effect_rates"][n]["sigma"]}
+                           if n in result.extra.get("effect_rates", {}) else {})}
                     for n in result.model_effects},
         "dof": int(result.dof),
         "chi2_by_term": {k: {"chi2": float(c), "dim": int(d)} for k, (c, d) in result.chi2_by_term.items()},
