@@ -216,3 +216,28 @@ def test_recommended_heads_are_ordered_by_predictive_gain_not_the_third_decimal_
     assert [t.name for t in rank([rs2, to])] == ["time_offset", "rolling_shutter"]
     rs3 = _rec("rolling_shutter", [], predictive_gain=9000.0, log10_p=-100.0, lr_common_fraction=0.02)
     assert [t.name for t in rank([to, rs3])] == ["rolling_shutter", "time_offset"]
+
+
+# ------------------------------------------------------------------------------ the shape of what is missing
+def test_the_shape_of_a_sixth_order_radial_term_is_recovered_with_its_power():
+    """A radial residual −0.6 (r/400)⁶ px (a lens term beyond the model's): the fitted correction follows it
+    within 3σ where the data are, removes the structure of the location, and its power law over the span
+    where it is clear of 2σ is 6 within 3σ (and within ±1.5)."""
+    from rvio2_gtsam.diagnosis.shape import missing_shape, shape_words
+
+    rng = np.random.default_rng(11)
+    lm, img, uv_true, uv = _tracks(rng, n_lm=3000)
+    r = _triangulated_residual(lm, uv_true, uv)
+    d = uv - [CAM.cu, CAM.cv]
+    rad = np.linalg.norm(d, axis=1)
+    true = lambda x: -0.6 * (x / 400.0) ** 6  # noqa: E731
+    r += true(rad)[:, None] * d / rad[:, None]
+    fit = _fit(lm, img, uv, r)
+    loc = next(x for x in _locate(fit).locations if x.coordinate == "radius" and x.component == "radial")
+    t = np.arange(N_IMG) / RATE
+    s = missing_shape(fit, loc, CAM, t, t[0])
+    inside = (s["x"] > 50) & (s["x"] < np.quantile(rad, 0.99))
+    assert np.all(np.abs(s["delta"][inside] - true(s["x"][inside])) < 3 * s["sigma"][inside] + 0.02)
+    assert s["removes"] > 0.9
+    assert abs(s["power"] - 6.0) < max(3 * s["power_sigma"], 0.3) and abs(s["power"] - 6.0) < 1.5, (s["power"], s["power_sigma"])
+    assert "radial correction" in shape_words(s) and "r^" in shape_words(s)

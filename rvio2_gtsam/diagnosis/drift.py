@@ -250,7 +250,8 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
     for ax, t in zip(axes[0], tests):
         unit = get_effect(t.name).units
         lo, hi = [], []  # the axis: the converged part (σ within 4× its final value), as in estimate.png
-        for series, label, col in ((t.constant, "held constant", "C0"), (t.walk, "held as a random walk", "C1")):
+        for series, label, col in ((t.constant, "held constant", "C0"), (t.linear, "held as a linear drift", "C2"),
+                                   (t.walk, "held as a random walk", "C1")):
             if not series:
                 continue
             ts = np.asarray(series["t_s"])
@@ -273,12 +274,14 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
         ax.set_ylabel(f"{t.name} [{unit}]" if unit else t.name)
         if t.conclusive:
             best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
-            verdict = "drifts" if t.drifting else "constant"
-            ax.set_title(f"{t.name}: {verdict} (gain {best:.1f}, threshold {t.threshold:.1f})", fontsize=9)
+            verdict = {"linear": "drifts linearly", "walk": "drifts (a random walk)"}.get(t.kind, "constant")
+            ax.set_title(f"{t.name}: {verdict} (gain: linear {t.linear_gain:.1f} / {t.linear_threshold:.1f}, "
+                         f"walk {best:.1f} / {t.threshold:.1f})", fontsize=9)
         else:
             ax.set_title(f"{t.name}: inconclusive (the model holding it constant does not fit): no walk fitted", fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle("Constant or drifting? Estimate ±1σ over time, held constant and as a random walk", fontsize=10)
+    fig.suptitle("Constant or drifting? Estimate ±1σ over time, held constant, as a linear drift and as a random walk",
+                 fontsize=10)
     save_figure(fig, path)
     return Path(path).name

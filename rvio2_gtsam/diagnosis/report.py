@@ -69,6 +69,7 @@ class Diagnosis:
     drift: list = field(default_factory=list)  # [drift.DriftTest]: constant or drifting, per held / added effect
     after_fit: FitRecord | None = None  # the after when the verdict's effect drifts (its drifting fit), else its refit
     after_location: object = None  # misfit_location.MisfitLocation of after_fit
+    shape: dict | None = None  # shape.missing_shape of the first unexplained (else the first) location
 
     @property
     def model(self) -> Model:
@@ -199,7 +200,23 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     a1 = None if after is None else ate_against_groundtruth((after_fit or cand.refits[after]).result, dataset)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
                      None if a1 is None else float(a1.rmse_m), data_summary(dataset), run, drifts, after_fit,
-                     after_location)
+                     after_location, shape_of_misfit(dataset, model, cand))
+
+
+def shape_of_misfit(dataset, model, cand: Candidates) -> dict | None:
+    """The shape of what is missing (shape.missing_shape) along the first unexplained location of a residual
+    component (else the base fit's first such location); None when the misfit is not localized."""
+    from .shape import missing_shape
+
+    if cand.location is None or not cand.location.localized or dataset.images is None:
+        return None
+    pool = [loc for loc, _, _ in cand.unexplained] + list(cand.location.locations)
+    loc = next((x for x in pool if x.component != "excess" and x.coordinate not in ("field",)
+                and x.coordinate in ("time", "radius", "row", "speed", "angular_rate", "track_age")), None)
+    if loc is None:
+        return None
+    t_img = np.asarray(dataset.images.t_ns, dtype=float) * 1e-9
+    return missing_shape(cand.base, loc, model.nominal.camera, t_img, float(t_img[0]))
 
 
 def drift_removes_misfit(dataset, model, cand: Candidates, t) -> tuple[bool, object]:
@@ -414,6 +431,9 @@ def unexplained_headline(js: dict, band: str) -> str:
     more = len(js["unexplained"]) - 1
     if more > 0:
         words += f" {more} more location{'s' if more > 1 else ''} unexplained (misfit_location)."
+    shape = js.get("missing_shape")
+    if shape and shape.get("coordinate") == u.get("coordinate"):
+        words += f" Its shape: {shape['words'][0].upper() + shape['words'][1:]}."
     return words + " Model the effect that lives there (docs/effects.md, Adding an effect) and diagnose again."
 
 
@@ -564,6 +584,10 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
         t = next(t for t in d.drift if t.name == d.after_name)
         out["after"]["drifting"] = {"kind": t.kind, "density": _f(t.density), "rate": t.rate, "rate_sigma": t.rate_sigma,
                                     "option": t.option}
+    if d.shape is not None:
+        from .shape import as_json as shape_json
+
+        out["missing_shape"] = shape_json(d.shape)
     out["headline"] = headline(d, out)
     if figures:
         out["figures"] = figures
@@ -833,12 +857,20 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
                      "±3σ (light) bands" + (", truth dashed" if d.truth and after in d.truth else "")
                      + "; the axis is scaled to the converged estimate and its band, the early part where σ is still "
                      "more than 4× its final value is shaded and clipped.") if after else "",
-        "drift": ("Constant or drifting? Each tested effect's estimate ±1σ over time, held as a constant (blue) and "
-                  "as the best random walk (orange)" + (", truth dashed" if read_variations(d.dataset_root) else "")
-                  + "; the title gives the walk's predictive gain (constant minus walk −2 log-likelihood of the "
-                  "innovations) against its threshold. A constant effect's walk wanders inside the constant's band; "
-                  "a drifting one leaves it (docs/effects.md). An inconclusive test (the constant fit outside the "
-                  "consistency band) has no walk: its gain could not be read."),
+        "drift": ("Constant or drifting? Each tested effect's estimate ±1σ over time, held as a constant (blue), "
+                  "as a linear drift (green) and as the best random walk (orange)"
+                  + (", truth dashed" if read_variations(d.dataset_root) else "")
+                  + "; the title gives the kind the data choose and the predictive gains (constant minus drifting "
+                  "−2 log-likelihood of the innovations) against their thresholds. A constant effect's drifting fits "
+                  "stay inside the constant's band; a drifting one leaves it (docs/effects.md). An inconclusive test "
+                  "(the constant fit outside the consistency band) fits no drift: its gain could not be read."),
+        "misfit_shape": ("What shape has what is missing? Where the base fit's misfit lives (shaded: "
+                         + (f"{d.shape['coordinate'].replace('_', ' ')} {d.shape['where'][0]:.3g}–{d.shape['where'][1]:.3g} "
+                            f"{d.shape['unit']}, the {d.shape['component']} residual" if d.shape else "")
+                         + "), the residual's binned mean ±1 standard error (clustered by landmark) along the whole "
+                         "coordinate, and a smooth correction fitted to it (a cubic B-spline, ±1σ band). The form of "
+                         "the effect to model, not a calibration: the landmarks' triangulation attenuates every "
+                         "residual, so its size is a lower bound (docs/diagnosis.md)."),
         "residual_field": (f"Where in the image is the camera residual systematic? The mean residual ẑ − z per image "
                            f"cell (16 × 10; cells with fewer than 5 observations left out) for {fits}; arrows on one "
                            "scale, colour = the mean vector's length [px] (colour bar). A rotation-like field: "
@@ -1115,7 +1147,7 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
             drawn = {k: v for f in parts for k, v in f.result().items()}
         else:
             drawn = figure_part(d, fits, row, camera, tmp, [n for part in FIGURE_PARTS for n in part])
-        order = ["effect_tests", "refits", "estimate", "drift", *RESIDUAL_FIGURES]  # the report's order
+        order = ["effect_tests", "refits", "estimate", "misfit_shape", "drift", *RESIDUAL_FIGURES]  # the report's order
         figs = {n: drawn[n] for n in order if drawn.get(n)}
         for sensor in AIDING_SENSORS:  # each plugin sensor's figures
             figs.update(sensor.figures(fits, tmp))
@@ -1134,7 +1166,7 @@ def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
 # residual_vs_radius 0.55, residual_vs_speed 0.64, imu_residuals 0.93, innovations 0.72, chi2_per_term
 # 0.30, effect_tests 0.66, refits 0.47, estimate 0.24, drift 0.21)
 FIGURE_PARTS = (("effect_tests", "refits", "drift", "residual_field", "residual_vs_row", "residual_vs_radius"),
-                ("estimate", "residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
+                ("estimate", "misfit_shape", "residual_vs_speed", "imu_residuals", "innovations", "chi2_per_term"))
 
 
 def figure_part(d: Diagnosis, fits: dict, row_fits: dict | None, camera, out_dir: Path, names) -> dict[str, str]:
@@ -1152,6 +1184,10 @@ def figure_part(d: Diagnosis, fits: dict, row_fits: dict | None, camera, out_dir
     if d.after is not None and "estimate" in names:
         estimate_figure(d, out_dir / "estimate.png")
         out["estimate"] = "estimate.png"
+    if d.shape is not None and "misfit_shape" in names:
+        from .shape import shape_figure
+
+        out["misfit_shape"] = shape_figure(d.shape, out_dir / "misfit_shape.png")
     if d.drift and "drift" in names:
         from .drift import drift_figure
 
@@ -1190,6 +1226,8 @@ def summary_lines(js: dict) -> list[str]:
         lines.append(f"  {js['headline']}")
     for loc in js.get("misfit_location", [])[:WHERE_LINES]:
         lines.append(f"  where: {location_words(loc)} (log10 p {loc['log10_p']:.3g})")
+    if js.get("missing_shape"):
+        lines.append(f"  shape: {js['missing_shape']['words']}")
     after_noise = {n["name"]: n for n in (js.get("after") or {}).get("noise_tests", [])}
     for n in js.get("noise_tests", []):
         lines.append(f"  noise: {n['name']}: {n['explanation']}")
