@@ -583,7 +583,7 @@ def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> li
     # with heavy tails the median-based σ (robust) and the σ the inliers want disagree: no σ to advise
     advice = (" The noise level is part of the misfit, but the innovations are heavy-tailed (below): the robust σ and "
               "the σ of the inliers disagree, so no single σ is advised; find the outliers first." if sig_level and sig_tails
-              else f" The noise level is part of the misfit (refit with --pixel-noise {sigma_wanted:.2g} to see how much)."
+              else f" The noise level is part of the misfit (refit with --pixel-noise {sigma_wanted:.3g} to see how much)."
               if sig_level else " Consistent with the model's level.")
     out = [NoiseTest("pixel_noise", float(above / len(d2)), float(level.pvalue),
                      math.log10(max(level.pvalue, 1e-300)), sigma_wanted, float(pixel_noise), sig_level,

@@ -1064,6 +1064,35 @@ def _before_after_html(js: dict) -> str:
             + f"<tr><td>{esc(name)} (estimate ±1σ)</td><td>{nom}</td><td>{est}</td></tr>{truth}</table>")
 
 
+def _where_html(js: dict) -> str:
+    """The report's section "Where the misfit lives": the base fit's locations, what each refit removes of the
+    first, the shape of what is missing."""
+    esc = html.escape
+    locs = js.get("misfit_location", [])
+    fam = js.get("misfit_location_tests") or {}
+    head = ("<h2>Where the misfit lives</h2><p>The base fit's residuals tested bin by bin along time, the image "
+            "radius, row and field, the image speed, the angular rate, the track age, the parallax and each aiding "
+            f"sensor's time: {fam.get('tests', 0)} bins, one family (a bin is significant below p = "
+            f"{fam.get('per_test_threshold', float('nan')):.2g}, α = {ALPHA:g}). A candidate explains a localized "
+            "misfit only if its refit removes the structure there (docs/diagnosis.md).</p>")
+    if not locs:
+        return head + "<p>No bin has a significant structure: the misfit, if any, is not localized.</p>"
+    rows = "".join(
+        f"<tr><td>{i}</td><td>{esc(location_words(x))}</td><td class='n'>{x['log10_p']:.3g}</td>"
+        f"<td>{esc(x['physics'])}</td></tr>" for i, x in enumerate(locs[:10], 1))
+    more = f"<p>{len(locs) - 10} more in diagnosis.json.</p>" if len(locs) > 10 else ""
+    rem = [(e["name"], e["removes"][0]) for e in js["effects"] if e.get("removes")]
+    rem.sort(key=lambda x: -(x[1]["share"] if x[1]["share"] is not None else -1))
+    def pct(r):
+        return "–" if r["share"] is None else f"{100 * r['share']:.0f} %"
+
+    removes = ", ".join(f"{esc(n)} {pct(r)}{' (removed)' if r['removed'] else ''}" for n, r in rem[:6])
+    shape = js.get("missing_shape")
+    shape_html = f"<p><b>The shape of what is missing</b> (misfit_shape.png): {esc(shape['words'])}.</p>" if shape else ""
+    return (head + "<table><tr><th>#</th><th>where</th><th>log10 p</th><th>what lives there</th></tr>" + rows + "</table>"
+            + more + (f"<p>Share of the first location each refit removes: {removes}.</p>" if removes else "") + shape_html)
+
+
 def _html(d: Diagnosis, js: dict, figs: dict) -> str:
     esc = html.escape
     c = d.candidates
@@ -1087,9 +1116,10 @@ def _html(d: Diagnosis, js: dict, figs: dict) -> str:
     held = held + "<br>" if held else ""
     drift = "".join(f"<li><b>{esc(t['name'])}</b> ({'held by the model' if t['held'] == 'held' else 'the verdict' + chr(39) + 's effect'}): "
                     f"{esc(t['explanation'])}</li>" for t in js.get("drift_tests", []))
-    drift = ("<h2>Constant or drifting?</h2><p>Each effect the model holds and the verdict's effect, refitted as a random "
-             "walk (docs/effects.md): drifting when a walk predicts the innovations better than the constant beyond the "
-             f"threshold (α = {ALPHA:g}, Bonferroni over the densities tried).</p><ul>{drift}</ul>") if drift else ""
+    drift = ("<h2>Constant or drifting?</h2><p>Each effect the model holds and the best recommended effect, refitted as "
+             "a linear drift and as random walks (docs/effects.md): drifting when one predicts the innovations better "
+             f"than the constant beyond its threshold (α = {ALPHA:g}, Bonferroni over the alternatives tried).</p>"
+             f"<ul>{drift}</ul>") if drift else ""
     return f"""<!doctype html><html><head><meta charset='utf-8'><title>Diagnosis of {esc(name)}</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:auto;font-size:14px;line-height:1.35}}
 table{{border-collapse:collapse;margin:6px 0}}td,th{{border:1px solid #ccc;padding:3px 6px;font-size:12px;vertical-align:top}}
@@ -1123,7 +1153,7 @@ value the test compares against{'; truth from truth.json next to the data set' i
 <table><tr><th>effect</th><th>parameter</th><th>unit</th><th>nominal</th><th>estimate ±1σ</th>{truth_head}
 <th>σ_post/σ_prior</th></tr>{_estimate_rows(js, has_truth)}</table>
 {('<p>Not tested (not applicable to this data set):</p><ul>' + skipped + '</ul>') if skipped else ''}
-{_before_after_html(js)}{drift}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
+{_where_html(js)}{_before_after_html(js)}{drift}<h2>Figures</h2>{fig_html}<h2>What each effect looks like</h2><ul>{expl}</ul></body></html>"""
 
 
 def write_diagnosis(out_dir, d: Diagnosis, camera, command=None) -> dict:
