@@ -241,3 +241,28 @@ def test_the_shape_of_a_sixth_order_radial_term_is_recovered_with_its_power():
     assert s["removes"] > 0.9
     assert abs(s["power"] - 6.0) < max(3 * s["power_sigma"], 0.3) and abs(s["power"] - 6.0) < 1.5, (s["power"], s["power_sigma"])
     assert "radial correction" in shape_words(s) and "r^" in shape_words(s)
+
+
+def test_excess_peak_tells_many_bad_landmarks_from_one_enormous_one():
+    """One landmark with a χ² of 10⁵ carries most of the excess wherever it is: its window is the peak, but the
+    permutation p is not small (any window could have held it). Two hundred landmarks at 3× their χ² in 8–10 s
+    are a concentration no shuffle reproduces."""
+    rng = np.random.default_rng(12)
+    lm, img, uv_true, uv = _tracks(rng)
+    r = _triangulated_residual(lm, uv_true, uv)
+    m = np.bincount(lm)
+    d2 = chi2.rvs(2 * m - 3, random_state=rng)
+    step = np.array([img[lm == k].max() for k in range(len(m))])
+    one = d2.copy()
+    one[np.argmin(np.abs(step / RATE - 9.0))] = 1e5
+    t = np.arange(N_IMG) / RATE
+    p1 = ml.excess_peak(_fit(lm, img, uv, r, d2=one), t, t[0])
+    assert p1["where"][0] <= 9.0 <= p1["where"][1] and p1["share"] > 0.5 and p1["half_carried_by"] == 1
+    assert p1["p_permutation"] > 0.01
+    many = d2.copy()
+    burst = (step / RATE >= 8.0) & (step / RATE < 10.0)
+    many[burst] *= 3.0
+    p2 = ml.excess_peak(_fit(lm, img, uv, r, d2=many), t, t[0])
+    assert 7.0 <= p2["where"][0] <= 8.0 and 10.0 <= p2["where"][1] <= 11.0
+    assert p2["p_permutation"] < 2.0 / p2["permutations"] and p2["half_carried_by"] > 20
+    assert "not significant" in ml.peak_words(p1, 1e-5) and "not significant" not in ml.peak_words(p2, 1e-3)

@@ -225,6 +225,7 @@ class EffectTest:
     absorbed_share: float = float("nan")  # share(self | absorbed_by), else the largest under any head
     misfit_location: object = None  # the refit's misfit_location.MisfitLocation (what structure it leaves)
     removes: list = field(default_factory=list)  # per base location: (no longer significant, share removed)
+    leaves_misfit: bool = False  # passed every test of a recommendation, but its refit leaves the localized misfit
 
 
 @dataclass
@@ -726,6 +727,7 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
     consistent = is_consistent(base, tests, band, location)
     ranked = rank(tests)
     left = unexplained_locations(location, ranked)
+    demote_leaving(ranked, left)
     return Candidates(model, base, refits, ranked, alpha, threshold, band, consistent, skipped,
                       time.perf_counter() - t0, noise_tests(base, model.pixel_noise, alpha),
                       verdict(ranked, consistent, left), location, left)
@@ -751,12 +753,27 @@ def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: l
     t_img = np.asarray(dataset.images.t_ns, dtype=float) * 1e-9 if dataset.images is not None else np.zeros(0)
     t0 = float(t_img[0]) if len(t_img) else float(dataset.imu.t_ns[0]) * 1e-9  # CONVENTIONS §6: since the first image
     location = locate(base, camera, t_img, t0, alpha)
+    if camera is not None:
+        from .misfit_location import excess_peak
+
+        location.peak = excess_peak(base, t_img, t0)
     for t in tests:
         if t.error is None and t.name in refits:
             t.misfit_location = locate(refits[t.name], camera, t_img, t0, alpha)
             t.removes = [removes(refits[t.name], loc, camera, t_img, t0, location.threshold)
                          for loc in location.locations]
     return location
+
+
+def demote_leaving(tests: list, unexplained: list) -> None:
+    """A recommended head whose refit leaves an unexplained location is not recommended (``leaves_misfit``):
+    a χ²/dof inside the band is not an explanation when the structure is still there (a lens beyond the model's:
+    gyro_intrinsics recommended for χ²/dof 1.002 → 1.001 while the radial residual at the corners stayed)."""
+    if not unexplained:
+        return
+    for t in tests:
+        if t.recommended and getattr(t, "absorbed_by", None) is None:
+            t.recommended, t.leaves_misfit = False, True
 
 
 def unexplained_locations(location, tests: list) -> list:

@@ -33,10 +33,10 @@ track cannot make a bin significant (its sum dominates the numerator and the den
   bin's observations and, inside the root, per landmark ``l``; ``z ~ N(0, 1)`` when the residual has no
   systematic part there. Components: image ``u``/``v`` (time, field), ``radial``/``tangential``
   (radius), ``along``/``across`` the track's image motion (row, speed, rate, age);
-- **excess** (one-sided: only where the model fits worse) of the χ² over its level in the run: each landmark's innovation
-  ``d²`` (capped at its χ²(dof) ``CAP_QUANTILE``, so outliers count once, not a thousand times) minus
-  ``ρ dof`` with ``ρ`` the fit's own capped χ²/dof, shared out over its observations in proportion to
-  their squared pixel residual; the same self-normalized sum. It finds a span where the model fits
+- **excess** (one-sided: only where the model fits worse) of the χ² over its level in the run: each landmark's
+  innovation ``d²`` as a normal score (``wilson_hilferty``: N(0, 1) under the model for every dof, a cube root
+  so that one landmark 200× its χ² counts like ~20 σ, not 200), less the run's mean score, given to each of its
+  observations; the same self-normalized sum. It finds a span where the model fits
   worse than elsewhere (a takeoff, a corner of the image), not a level: the level is the χ² band's.
 
 All bins of all coordinates and components are one family: a bin is significant when its two-sided
@@ -60,7 +60,6 @@ BINS = 12  # bins along each coordinate (equal width between its 0.1 % and 99.9 
 FIELD_GRID = (4, 3)  # cells of the image field: columns, rows
 MIN_OBSERVATIONS = 30  # a bin needs this many observations ...
 MIN_LANDMARKS = 10  # ... of this many landmarks to be tested
-CAP_QUANTILE = 0.999  # each landmark's d² capped at this χ²(dof) quantile for the excess statistic
 TIME_BIN_S = 1.0  # the shortest window of time tested [s]
 
 # name -> (unit, components of the mean statistic, what kind of physics lives there: docs/diagnosis.md)
@@ -140,7 +139,8 @@ class MisfitLocation:
     locations: list  # [Location]
     tests: int  # bins tested, all coordinates and components (the Bonferroni family)
     alpha: float
-    excess_chi2: float  # Σ (d² − dof) of the fit's landmarks (uncapped)
+    excess_chi2: float  # Σ (d² − dof) of the fit's landmarks
+    peak: dict | None = None  # excess_peak: where in time the excess is most concentrated (a description)
 
     @property
     def threshold(self) -> float:
@@ -152,7 +152,8 @@ class MisfitLocation:
 
     def as_json(self) -> dict:
         return {"locations": [x.as_json() for x in self.locations], "tests": int(self.tests), "alpha": self.alpha,
-                "per_test_threshold": self.threshold, "excess_chi2": float(self.excess_chi2)}
+                "per_test_threshold": self.threshold, "excess_chi2": float(self.excess_chi2),
+                "excess_peak": None if self.peak is None else dict(self.peak, words=peak_words(self.peak, self.threshold))}
 
 
 def _num(x: float) -> str:
@@ -238,24 +239,32 @@ def _velocity_without_own_noise(track_of: np.ndarray, t: np.ndarray, uv: np.ndar
     return vel
 
 
-def _excess_per_observation(fit: FitRecord, lm: np.ndarray, r: np.ndarray, ok: np.ndarray):
-    """``(e, x, total)``: per observation its share of its landmark's capped χ² excess ``d² − ρ dof`` (the
-    statistic), of its uncapped excess ``d² − dof`` (for ``excess_share``), and the fit's total excess."""
-    from .recording import _chi2_quantiles
+def wilson_hilferty(d2: np.ndarray, dof: np.ndarray) -> np.ndarray:
+    """The normal score of ``d² ~ χ²(dof)`` (Wilson–Hilferty): ``((d²/k)^⅓ − (1 − 2/9k)) / √(2/9k)``, N(0, 1) for
+    every dof under the model; a cube root, so a landmark 200× its χ² counts ~20 σ, not 200."""
+    k = np.maximum(np.asarray(dof, dtype=float), 1.0)
+    v = 2.0 / (9.0 * k)
+    return (np.cbrt(np.maximum(np.asarray(d2, dtype=float), 0.0) / k) - (1.0 - v)) / np.sqrt(v)
 
+
+def _excess_per_observation(fit: FitRecord, lm: np.ndarray, r: np.ndarray, ok: np.ndarray):
+    """``(e, x, (total, dof), score)``: per observation its landmark's normal score (``wilson_hilferty``) less
+    the run's mean score over the observations (the statistic: where the fit is worse than in the rest of the
+    run), its share of the landmark's excess ``d² − dof`` in proportion to its squared pixel residual (for
+    ``excess_share``), the fit's total excess and dof, and each landmark's score."""
     L = fit.landmarks
     d2 = np.asarray(L.d2, dtype=float)
     dof = np.asarray(L.dof, dtype=float)
     good = np.isfinite(d2) & (dof > 0)
-    cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, np.asarray(L.dof, dtype=int)))
-    rho = float(cap[good].sum() / dof[good].sum()) if good.any() else 1.0
-    w2 = np.where(ok, np.sum(r * r, axis=1), 0.0)
-    w2 = np.nan_to_num(w2)
+    score = np.where(good, wilson_hilferty(np.nan_to_num(d2), dof), np.nan)
+    use = ok & good[lm]
+    mean = float(np.mean(score[lm][use])) if use.any() else 0.0
+    e = np.where(use, score[lm] - mean, np.nan)
+    w2 = np.nan_to_num(np.where(ok, np.sum(r * r, axis=1), 0.0))
     tot = np.bincount(lm, weights=w2, minlength=len(d2))
     share = np.where(tot[lm] > 0, w2 / np.where(tot[lm] > 0, tot[lm], 1.0), 0.0)
-    e = np.where(good[lm], (cap - rho * dof)[lm] * share, 0.0)
-    x = np.where(good[lm], (d2 - dof)[lm] * share, 0.0)
-    return e, x, (float(np.sum((d2 - dof)[good])), float(dof[good].sum())), rho
+    x = np.where(good[lm], np.nan_to_num(d2 - dof)[lm] * share, 0.0)
+    return e, x, (float(np.sum((d2 - dof)[good])), float(dof[good].sum())), score
 
 
 def _self_normalized(y: np.ndarray, lm: np.ndarray, bins: np.ndarray, n_bins: int, n_lm: int):
@@ -326,18 +335,18 @@ class _Group:
 
 
 def _camera_groups(fit: FitRecord, camera, image_t_s, t0_s: float, time_bin_s: float):
-    """Every camera group, and the landmarks' total uncapped excess χ²."""
-    from .recording import _chi2_quantiles
-
+    """Every camera group, and the landmarks' total excess χ² and dof."""
     ok, lm, r, coords, comp = _observations(fit, camera, image_t_s, t0_s)
     L = fit.landmarks
-    excess, excess_raw, total, rho = _excess_per_observation(fit, lm, r, ok)
+    excess, excess_raw, total, _ = _excess_per_observation(fit, lm, r, ok)
     d2, dof = np.asarray(L.d2, float), np.asarray(L.dof, float)
-    cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, np.asarray(L.dof, dtype=int))) if len(d2) else d2
+    good = np.isfinite(d2) & (dof > 0)
+    rho = float(d2[good].sum() / dof[good].sum()) if good.any() else float("nan")
 
-    def level(mask):
+    def level(mask):  # the span's χ²/dof over the run's
         lms = np.unique(lm[mask])
-        return float(cap[lms].sum() / max(dof[lms].sum(), 1) / rho) if rho > 0 else float("nan")
+        lms = lms[good[lms]]
+        return float(d2[lms].sum() / max(dof[lms].sum(), 1) / rho) if rho > 0 else float("nan")
 
     out = []
     for name, (unit, comps, physics) in COORDINATES.items():
@@ -362,10 +371,8 @@ def _camera_groups(fit: FitRecord, camera, image_t_s, t0_s: float, time_bin_s: f
 
 
 def _aiding_groups(fit: FitRecord, t0_s: float, time_bin_s: float):
-    """Each aiding sensor's innovations along its measurement time: the capped excess over the sensor's own
-    level (each innovation its own cluster), and the sensor's total uncapped excess χ²."""
-    from .recording import _chi2_quantiles
-
+    """Each aiding sensor's innovations along its measurement time: the normal score (``wilson_hilferty``) over the
+    sensor's mean (each innovation its own cluster), and the sensors' total excess χ² and dof."""
     out, total = [], [0.0, 0.0]
     by_sensor: dict = {}
     for (sensor, stamp), (d2, dof, _) in fit.aiding_nll.items():
@@ -377,8 +384,8 @@ def _aiding_groups(fit: FitRecord, t0_s: float, time_bin_s: float):
         t, d2, dof = t[good], d2[good], dof[good]
         if len(t) < MIN_OBSERVATIONS:
             continue
-        cap = np.minimum(d2, _chi2_quantiles(CAP_QUANTILE, dof.astype(int)))
-        rho = float(cap.sum() / dof.sum())
+        score = wilson_hilferty(d2, dof)
+        rho = float(d2.sum() / dof.sum())
         edges = _time_edges(t, time_bin_s)
         if len(edges) < 2:
             continue
@@ -387,10 +394,10 @@ def _aiding_groups(fit: FitRecord, t0_s: float, time_bin_s: float):
         total[0] += float(raw.sum())
         total[1] += float(dof.sum())
 
-        def level(mask, cap=cap, dof=dof, rho=rho):
-            return float(cap[mask].sum() / max(dof[mask].sum(), 1) / rho) if rho > 0 else float("nan")
+        def level(mask, d2=d2, dof=dof, rho=rho):  # the span's χ²/dof over the sensor's
+            return float(d2[mask].sum() / max(dof[mask].sum(), 1) / rho) if rho > 0 else float("nan")
 
-        out.append(_Group(sensor, "s", "excess", cap - rho * dof, b, [[edges[k], edges[k + 1]] for k in range(len(edges) - 1)],
+        out.append(_Group(sensor, "s", "excess", score - score.mean(), b, [[edges[k], edges[k + 1]] for k in range(len(edges) - 1)],
                           np.arange(len(t)), raw, AIDING_PHYSICS, True, level))
     return out, total
 
@@ -523,3 +530,64 @@ def removes(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float, 
         return False, float("nan")
     p = _p(z, location.component == "excess")[0]
     return bool(p >= threshold), removed_share(location.size, mean)
+
+
+PEAK_WINDOWS_S = (1.0, 2.0, 3.0)  # window widths of excess_peak [s]
+PEAK_PERMUTATIONS = 2000  # excess_peak's permutations (seeded: the same answer every run)
+
+
+def excess_peak(fit: FitRecord, image_t_s, t0_s: float) -> dict | None:
+    """Where in time the fit's excess χ² (``Σ (d² − dof)`` over the landmarks, by the time each was processed)
+    is most concentrated: the window of ``PEAK_WINDOWS_S`` holding the largest share of it, how many of its
+    landmarks carry half of that, and the permutation p of so large a share anywhere (the landmarks' excesses
+    shuffled over their times: exact under exchangeability, whatever the tails). A description, not a
+    location: on real data a few landmarks with an enormous χ² can carry most of the excess (real V1_01: 78 %
+    in 3 s of the takeoff, half of it in 3 landmarks, permutation p ≈ 0.04), which no test calibrated for the
+    whole family can call a structure. None without an excess beyond chance."""
+    L = fit.landmarks
+    d2, dof = np.asarray(L.d2, float), np.asarray(L.dof, float)
+    good = np.isfinite(d2) & (dof > 0)
+    t_img = np.asarray(image_t_s, float)
+    if good.sum() < MIN_LANDMARKS or not len(t_img):
+        return None
+    x = (d2 - dof)[good]
+    total = float(x.sum())
+    if not total > 4.0 * math.sqrt(2.0 * float(dof[good].sum())):
+        return None
+    t = t_img[np.asarray(L.step, int)[good]] - t0_s
+    layouts = []
+    for w in PEAK_WINDOWS_S:
+        edges = np.arange(np.floor(t.min()), t.max() + w, w)
+        if len(edges) < 3:
+            continue
+        layouts.append((w, edges, np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 2)))
+    if not layouts:
+        return None
+
+    def best(values):
+        out = (-math.inf, None)
+        for w, edges, b in layouts:
+            s = np.bincount(b, weights=values, minlength=len(edges) - 1) / total
+            k = int(np.argmax(s))
+            if s[k] > out[0]:
+                out = (float(s[k]), (w, edges, b, k))
+        return out
+
+    share, (w, edges, b, k) = best(x)
+    rng = np.random.default_rng(0)
+    exceed = sum(best(rng.permutation(x))[0] >= share for _ in range(PEAK_PERMUTATIONS))
+    inside = np.sort(x[b == k])[::-1]
+    carried = int(np.searchsorted(np.cumsum(inside), 0.5 * inside.sum()) + 1) if inside.sum() > 0 else 0
+    return {"where": [float(edges[k]), float(edges[k + 1])], "unit": "s", "share": share,
+            "landmarks": int((b == k).sum()), "of": int(len(x)), "half_carried_by": carried,
+            "p_permutation": float((exceed + 1) / (PEAK_PERMUTATIONS + 1)), "permutations": PEAK_PERMUTATIONS}
+
+
+def peak_words(peak: dict, threshold: float) -> str:
+    """``excess_peak`` in words, saying whether it is a structure (its permutation p below ``threshold``)."""
+    lo, hi = peak["where"]
+    sig = peak["p_permutation"] < threshold
+    n = peak["half_carried_by"]
+    return (f"the excess χ² peaks at {lo:.3g}–{hi:.3g} s ({100 * peak['share']:.0f} % of it in {peak['landmarks']} of "
+            f"{peak['of']} landmarks, half of that in {n} landmark{'s' if n != 1 else ''}; permutation p = "
+            f"{peak['p_permutation']:.2g}" + (")" if sig else ": not significant at the diagnosis's level)"))

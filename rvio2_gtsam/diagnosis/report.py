@@ -178,7 +178,8 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
     cand = run_effect_tests(dataset, model, window, init, workers, options, progress=progress, speculation=walks)
     if truth is None:
         truth = read_truth(dataset.root)
-    head = next((t for t in cand.tests if t.recommended and getattr(t, "absorbed_by", None) is None), None)
+    head = next((t for t in cand.tests if (t.recommended or t.leaves_misfit) and getattr(t, "absorbed_by", None) is None),
+                None)
     # a recommended refit that leaves the localized misfit is not the after, unless held drifting it removes it
     after = None if head is None or cand.verdict.startswith("no candidate") else head.name
     a0 = ate_against_groundtruth(cand.base.result, dataset)
@@ -196,6 +197,9 @@ def _diagnose(dataset, model, window, init, workers, options, truth, progress, d
             if removed:
                 after, after_fit = head.name, t.fit
                 cand.unexplained = []
+                for x in cand.tests:  # the heads the structure had demoted are recommended again
+                    if x.leaves_misfit:
+                        x.recommended, x.leaves_misfit = True, False
                 cand.verdict = f"add {head.name}"
     a1 = None if after is None else ate_against_groundtruth((after_fit or cand.refits[after]).result, dataset)
     return Diagnosis(str(dataset.root), cand, after, truth, None if a0 is None else float(a0.rmse_m),
@@ -337,6 +341,12 @@ def status_words(t, c: Candidates) -> str:
         pct = ("" if not np.isfinite(share) else f" ({t.absorbed_by}'s refit removes all it explains)" if share >= 1
                else f" ({t.absorbed_by}'s refit removes {100 * share:.0f} % of what it explains)")
         return f"absorbs the same misfit as {t.absorbed_by}{pct}"
+    if getattr(t, "leaves_misfit", False):
+        u = c.unexplained[0][0] if getattr(c, "unexplained", None) else None
+        share = t.removes[c.location.locations.index(u)][1] if u is not None and t.removes else float("nan")
+        where = "" if u is None else f" at {u.words().split(':')[0]}"
+        pct = "" if not np.isfinite(share) else f", removing {100 * share:.0f} % of it"
+        return f"significant and predicts better, but its refit leaves the misfit{where}{pct}: not the explanation"
     if t.recommended:
         return "recommended: explains the data" if t.explains_data else "recommended: explains part of the misfit"
     if t.finding:
@@ -356,7 +366,16 @@ def status_words(t, c: Candidates) -> str:
 
 def headline(d: Diagnosis, js: dict) -> str:
     """The report's first sentence: the verdict in words, naming an effect only when its refit explains
-    the data (or, said so, part of the misfit)."""
+    the data (or, said so, part of the misfit); then where the misfit lives when it is not localized and the
+    data are not consistent (misfit_location.excess_peak: a description)."""
+    words = _verdict_words(d, js)
+    peak = (js.get("misfit_location_tests") or {}).get("excess_peak")
+    if js["verdict"] != "consistent" and not js.get("misfit_location") and peak:
+        words += f" Where: no significant structure along any coordinate; {peak['words']}."
+    return words
+
+
+def _verdict_words(d: Diagnosis, js: dict) -> str:
     c = d.candidates
     lo, hi = c.band
     chi = js["chi2_per_dof"]
@@ -413,7 +432,7 @@ NEAREST_SHARE = 0.5  # the headline names the nearest candidate of an unexplaine
 def unexplained_headline(js: dict, band: str) -> str:
     """The headline when the base fit's misfit is localized where no recommended refit removes it."""
     u = js["unexplained"][0]
-    rec = [g["head"] for g in js.get("groups", []) if g["recommended"]]
+    rec = [e["name"] for e in js["effects"] if e.get("leaves_misfit")]
     words = f"No candidate explains the misfit at {u['words']}. What lives there: {u['physics']}."
     pct = u.get("removed_share")
     if u.get("nearest") is not None and pct is not None and pct >= NEAREST_SHARE:
@@ -515,6 +534,7 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                  "predictive_gain": {"all": _f(t.predictive_gain), "second_half": _f(t.predictive_gain_late),
                                      "ate_ratio": _f(t.ate_ratio), "ate_p": _f(getattr(t, "ate_p", None))},
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
+                 "leaves_misfit": bool(getattr(t, "leaves_misfit", False)),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
                                       "common_fraction": _f(t.lr_common_fraction)},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
@@ -932,7 +952,7 @@ def _row_class(e: dict) -> str:
         return "absorbed"
     if e.get("recommended"):
         return "recommended"
-    if e["finding"]:
+    if e["finding"] or e.get("leaves_misfit"):
         return "finding"
     if not e["observable"] or e["diverged"] or e.get("error"):
         return "weak"
@@ -1256,6 +1276,9 @@ def summary_lines(js: dict) -> list[str]:
         lines.append(f"  {js['headline']}")
     for loc in js.get("misfit_location", [])[:WHERE_LINES]:
         lines.append(f"  where: {location_words(loc)} (log10 p {loc['log10_p']:.3g})")
+    peak = (js.get("misfit_location_tests") or {}).get("excess_peak")
+    if not js.get("misfit_location") and peak:
+        lines.append(f"  where: no significant structure along any coordinate; {peak['words']}")
     if js.get("missing_shape"):
         lines.append(f"  shape: {js['missing_shape']['words']}")
     after_noise = {n["name"]: n for n in (js.get("after") or {}).get("noise_tests", [])}
