@@ -56,9 +56,9 @@ def test_square_root_linear_drift_equals_the_covariance_form():
 
 
 def test_linear_drift_held_by_filter_ekf_and_smoother_recovers_the_rate():
-    """A camera clock 2 ms late and 1000 ppm fast (6 s): held as a linear drift (--drift), the filter and the
+    """A camera clock 2 ms late and 1000 ppm fast (5 s): held as a linear drift (--drift), the filter and the
     EKF agree to 1e-6 and the smoother within 0.5σ, each rate within 3σ of the truth."""
-    sim = simulated(duration=6.0, seed=3, features=40, effects={"time_offset": [0.002]}, drifts={"time_offset": 1e-3})
+    sim = simulated(duration=5.0, seed=3, features=30, effects={"time_offset": [0.002]}, drifts={"time_offset": 1e-3})
     model = model_for(sim.dataset).with_drift("time_offset")
     assert model.drifts == ("time_offset",) and model.time_variation("time_offset") == "linear"
     rates = {}

@@ -111,13 +111,15 @@ def test_the_drift_test_takes_the_speculated_walks_and_they_equal_fresh_ones(mon
         # on 4 s the rolling-shutter refit gets inside the band too: both are guessed (MAX_SPECULATED)
         speculated = {k[0] for k in walks.results}
         assert "time_offset" in speculated and len(speculated) <= MAX_SPECULATED, walks.results
-        assert all(k[1] == "added" for k in walks.results) and len(walks.results) == 2 * len(speculated)
+        # per guessed effect: its walks and its linear drift (drift.DENSITY_FACTORS, Model.with_drift)
+        assert all(k[1] == "added" for k in walks.results) and len(walks.results) == 3 * len(speculated)
         item = [("time_offset", "added", model.with_effect("time_offset"), refit)]
         fresh = drift_tests(ds, item, 15, "rest", workers=2, band=cand.band)
         real = effect_tests.run_fits
         monkeypatch.setattr(effect_tests, "run_fits", lambda *a, **k: pytest.fail("fitted again") if a[1] else real(*a, **k))
         reused = drift_tests(ds, item, 15, "rest", workers=2, band=cand.band, precomputed=walks.results)
     assert reused[0].gains == fresh[0].gains and reused[0].densities == fresh[0].densities
+    assert reused[0].linear_gain == fresh[0].linear_gain and reused[0].kind == fresh[0].kind
 
 
 def test_a_worker_and_the_program_start_light():

@@ -266,3 +266,33 @@ def test_excess_peak_tells_many_bad_landmarks_from_one_enormous_one():
     assert 7.0 <= p2["where"][0] <= 8.0 and 10.0 <= p2["where"][1] <= 11.0
     assert p2["p_permutation"] < 2.0 / p2["permutations"] and p2["half_carried_by"] > 20
     assert "not significant" in ml.peak_words(p1, 1e-5) and "not significant" not in ml.peak_words(p2, 1e-3)
+
+
+# ------------------------------------------------------------------------------ the next command
+def test_the_next_command_holds_the_model_of_the_after_as_the_drift_test_chose_and_the_measured_sigma():
+    """`next:` reproduces the reported fit: every effect as the drift test chose it (--drift, --walk, else
+    --with), the pixel σ the fits used to full precision when it was measured (on the real V1_01 a re-measured
+    σ with the added effect was 0.261 px, not the diagnosis's 0.272), and the data set options given."""
+    from argparse import Namespace
+
+    from rvio2_gtsam.cli.diagnose_cmd import next_command
+    from rvio2_gtsam.cli.run_cmd import dataset_options, pixel_noise_measured
+    from rvio2_gtsam.diagnosis.report import model_options
+
+    model = SimpleNamespace(effects=("radial_distortion", "altimeter_bias"), walks={"altimeter_bias": 0.05}, drifts=(),
+                            pixel_noise=0.2717287545762496,
+                            time_variation=lambda n: "walk" if n == "altimeter_bias" else "constant")
+    drift = [SimpleNamespace(name="time_offset", option="--drift time_offset"), SimpleNamespace(name="radial_distortion", option=None)]
+    d = SimpleNamespace(model=model, after_name="time_offset", drift=drift)
+    assert model_options(d, True) == ["--with radial_distortion", "--walk altimeter_bias=0.05", "--drift time_offset",
+                                      "--pixel-noise 0.2717287545762496"]
+    assert model_options(d, False)[-1] == "--drift time_offset"
+    args = Namespace(dataset="my data", out="diag", window=20, init="rest", start=2.5, end=None, calib=None,
+                     imu_calib=None, groundtruth=None, position_noise=None, imu_noise_scale=None, imu_noise="auto",
+                     sensor_noise=[], position_lever_arm_from_yaml=False,
+                     noise_report={"pixel": {"sigma_px": 0.27, "source": "measured"}})
+    assert dataset_options(args) == ["--window 20", "--start 2.5"] and pixel_noise_measured(args)
+    assert not pixel_noise_measured(Namespace(noise_report={"pixel": {"source": "declared (cam0/sensor.yaml pixel_noise)"}}))
+    assert next_command(args, d) == ("rvio2 run 'my data' --estimator filter --with radial_distortion --walk "
+                                     "altimeter_bias=0.05 --drift time_offset --pixel-noise 0.2717287545762496 "
+                                     "--window 20 --start 2.5 --out diag_run")

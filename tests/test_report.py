@@ -384,7 +384,7 @@ def test_the_figures_render_on_the_diagnosis_workers_as_in_one_process(tmp_path,
     assert list(one["figures"].items()) == list(two["figures"].items())
     assert set(RESIDUAL_FIGURES) <= set(one["figures"])
     names = [n for part in FIGURE_PARTS for n in part]
-    assert sorted(names) == sorted({"effect_tests", "refits", "estimate", "drift", *RESIDUAL_FIGURES})
+    assert sorted(names) == sorted({"effect_tests", "refits", "estimate", "misfit_shape", "drift", *RESIDUAL_FIGURES})
     assert {"effect_tests", "refits", "estimate"} <= set(one["figures"])
     for name in one["figures"].values():
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name

@@ -204,7 +204,8 @@ def _observations(fit: FitRecord, camera, image_t_s: np.ndarray, t0_s: float):
     coords["parallax"] = travel[lm]
     # components
     e_rad = d / np.maximum(rad, 1e-9)[:, None]
-    e_vel = vel / np.maximum(speed, 1e-9)[:, None]
+    with np.errstate(invalid="ignore"):
+        e_vel = vel / np.maximum(speed, 1e-9)[:, None]
     moving = np.nan_to_num(speed) > 1e-6
     comp = {"u": r[:, 0], "v": r[:, 1], "radial": np.sum(r * e_rad, axis=1),
             "tangential": r[:, 1] * e_rad[:, 0] - r[:, 0] * e_rad[:, 1],
@@ -224,6 +225,12 @@ def _velocity_without_own_noise(track_of: np.ndarray, t: np.ndarray, uv: np.ndar
     vel = np.full((n, 2), np.nan)
     if n < 3:
         return vel
+    with np.errstate(divide="ignore", invalid="ignore"):  # two observations at one time: no velocity (NaN)
+        return _neighbour_differences(track_of, t, uv, vel)
+
+
+def _neighbour_differences(track_of, t, uv, vel):
+    n = len(t)
     same = np.r_[track_of[1:] == track_of[:-1], False]  # i and i + 1 are one track
     prev_same = np.r_[False, same[:-1]]
     i = np.flatnonzero(same & prev_same)  # interior
@@ -236,6 +243,7 @@ def _velocity_without_own_noise(track_of: np.ndarray, t: np.ndarray, uv: np.ndar
     last = last[last >= 2]
     last = last[prev_same[last - 1]]
     vel[last] = (uv[last - 1] - uv[last - 2]) / (t[last - 1] - t[last - 2])[:, None]
+    vel[~np.all(np.isfinite(vel), axis=1)] = np.nan
     return vel
 
 
