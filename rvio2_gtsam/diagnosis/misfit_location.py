@@ -76,13 +76,13 @@ COORDINATES = {
 AIDING_PHYSICS = "the aiding sensor: its bias, lever arm, clock or a dropout"
 # what a residual component says, before where it is (the physics of a location: component, then coordinate)
 COMPONENT_PHYSICS = {
-    "along": "a residual along the image motion is timing (a clock offset or drift, the readout) or motion blur",
-    "across": "a residual across the image motion is a rotation (the extrinsic rotation, the gyroscope) or the lens",
-    "radial": "a radial residual is the lens (distortion, focal length)",
-    "tangential": "a tangential residual is a decentred lens or a rotation about the optical axis",
-    "u": "a residual in one image direction is the principal point, the extrinsics or the lens",
-    "v": "a residual in one image direction is the principal point, the extrinsics or the lens",
-    "excess": "where the model fits worse than elsewhere",
+    "along": "the residual runs along the image motion: timing or blur",
+    "across": "the residual runs across the image motion: a rotation or the lens",
+    "radial": "the residual is radial: the lens",
+    "tangential": "the residual is tangential: a decentred lens or a roll about the optical axis",
+    "u": "the residual has one image direction: the principal point, the extrinsics or the lens",
+    "v": "the residual has one image direction: the principal point, the extrinsics or the lens",
+    "excess": "the model fits worse there than in the rest of the run",
 }
 
 
@@ -476,7 +476,7 @@ def _location(g: _Group, run: list[int], total_excess: float) -> Location:
     share = float(np.sum(g.excess[inside]) / total_excess) if total_excess > 0 else float("nan")  # NaN: no excess
     mean = g.level(inside) if g.component == "excess" else float(np.mean(g.y[inside]))
     return Location(g.coordinate, [float(w) for w in where], g.unit, g.component, zz * zz, zz, p, lp, share, mean,
-                    int(n[0]), int(ng[0]), f"{COMPONENT_PHYSICS[g.component]}; along this coordinate: {g.physics}",
+                    int(n[0]), int(ng[0]), f"{g.physics} ({COMPONENT_PHYSICS[g.component]})",
                     float(np.mean(g.y[inside])))
 
 
