@@ -136,6 +136,27 @@ CATALOGUE = [
            ("tests/test_diagnosis.py",)),
     Mutant("mad_constant", "rvio2_gtsam/estimator/noise.py", "MAD_TO_SIGMA = 1.4826",
            "MAD_TO_SIGMA = 1.0", "pixel σ measured as the raw MAD (no Gaussian factor)", ("tests/test_noise.py",)),
+    # --- where the misfit lives and time variation
+    Mutant("unexplained_ignored", "rvio2_gtsam/diagnosis/effect_tests.py", "    if rec and unexplained:\n",
+           "    if False and unexplained:\n", "the verdict names a recommended refit that leaves the localized misfit",
+           ("tests/test_misfit_location.py",)),
+    Mutant("velocity_own_noise", "rvio2_gtsam/diagnosis/misfit_location.py",
+           "    vel = _velocity_without_own_noise(lm, np.asarray(image_t_s, dtype=float)[img], uv)\n",
+           "    vel = np.asarray(L.velocity_px_s, dtype=float).reshape(-1, 2)\n",
+           "the along-motion residual projected on a velocity holding the observation's own noise",
+           ("tests/test_misfit_location.py",)),
+    Mutant("evidence_by_chi2", "rvio2_gtsam/diagnosis/effect_tests.py",
+           "    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
+           "    if a.chi2_per_dof_ungated != b.chi2_per_dof_ungated:\n        return -1 if a.chi2_per_dof_ungated < b.chi2_per_dof_ungated else 1\n"
+           "    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
+           "recommended effects ordered by their refits' χ²/dof, not by the evidence",
+           ("tests/test_misfit_location.py", "tests/test_report.py")),
+    Mutant("linear_drift_sign", "rvio2_gtsam/filter/srf.py", "        R[:, rate_columns] -= dt * R[:, effect_columns]\n",
+           "        R[:, rate_columns] += dt * R[:, effect_columns]\n", "the square-root filter's linear drift step with F instead of F⁻¹",
+           ("tests/test_drift.py",)),
+    Mutant("consistent_ignores_location", "rvio2_gtsam/diagnosis/effect_tests.py",
+           "        and not (location is not None and location.localized)\n", "        and True\n",
+           "data called consistent although their residuals have a significant structure", ("tests/test_misfit_location.py",)),
 ]
 
 
