@@ -156,10 +156,15 @@ def test_statistic_at_a_base_location_on_a_refit_says_what_it_removes():
     base, t = _fit(lm, img, uv, r0 + lens), np.arange(N_IMG) / RATE
     loc = _locate(base)
     top = loc.locations[0]
-    removed, share = ml.removes(_fit(lm, img, uv, r0), top, CAM, t, t[0], loc.threshold)
+    fixed = _fit(lm, img, uv, r0)
+    removed, share = ml.removes(fixed, top, CAM, t, t[0], _locate(fixed))
     assert removed and share > 0.9
-    removed, share = ml.removes(_fit(lm, img, uv, r0 + 0.8 * lens), top, CAM, t, t[0], loc.threshold)
+    part = _fit(lm, img, uv, r0 + 0.8 * lens)
+    removed, share = ml.removes(part, top, CAM, t, t[0], _locate(part))
     assert not removed and share == pytest.approx(1 - 0.8 ** 2, abs=0.08)  # 80 % of the size left
+    # removed means: a diagnosis of the refit's model finds nothing there (its own locations), the same answer
+    assert any(ml.overlaps(x, top) for x in _locate(part).locations)
+    assert not any(ml.overlaps(x, top) for x in _locate(fixed).locations)
 
 
 # ------------------------------------------------------------------------------ the verdict's rules

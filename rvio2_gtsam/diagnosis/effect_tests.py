@@ -760,7 +760,7 @@ def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: l
     for t in tests:
         if t.error is None and t.name in refits:
             t.misfit_location = locate(refits[t.name], camera, t_img, t0, alpha)
-            t.removes = [removes(refits[t.name], loc, camera, t_img, t0, location.threshold)
+            t.removes = [removes(refits[t.name], loc, camera, t_img, t0, t.misfit_location)
                          for loc in location.locations]
     return location
 

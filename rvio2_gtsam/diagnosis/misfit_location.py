@@ -530,14 +530,26 @@ def removed_share(mean_base: float, mean_refit: float) -> float:
     return float(np.clip(1.0 - (mean_refit / mean_base) ** 2, 0.0, 1.0))
 
 
-def removes(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float, threshold: float) -> tuple[bool, float]:
-    """``(removed, share)``: whether ``location`` (the base fit's) is no longer significant at ``threshold`` in
-    ``fit`` (a refit), and :func:`removed_share` of it."""
+def removes(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float,
+            left: "MisfitLocation") -> tuple[bool, float]:
+    """``(removed, share)``: whether ``fit`` (a refit) removes ``location`` (the base fit's): none of the refit's
+    own locations (``left``, :func:`locate` of the refit) lies on the same coordinate and component overlapping
+    its span with the same sign — so that a refit "removes" a structure exactly when a diagnosis of the model
+    holding that effect would no longer find it — and :func:`removed_share` of it (the size left at the base's
+    span). ``(False, NaN)`` when the refit has no data there."""
     z, mean = statistic_at(fit, location, camera, image_t_s, t0_s)
     if not np.isfinite(z):
         return False, float("nan")
-    p = _p(z, location.component == "excess")[0]
-    return bool(p >= threshold), removed_share(location.size, mean)
+    return not any(overlaps(x, location) for x in left.locations), removed_share(location.size, mean)
+
+
+def overlaps(a: Location, b: Location) -> bool:
+    """Two locations of one coordinate and component whose spans overlap, with the same sign."""
+    if a.coordinate != b.coordinate or a.component != b.component or np.sign(a.z) != np.sign(b.z):
+        return False
+    if a.coordinate == "field":
+        return a.where == b.where
+    return a.where[0] <= b.where[1] and b.where[0] <= a.where[1]
 
 
 PEAK_WINDOWS_S = (1.0, 2.0, 3.0)  # window widths of excess_peak [s]

@@ -238,8 +238,7 @@ def drift_removes_misfit(dataset, model, cand: Candidates, t) -> tuple[bool, obj
     location = locate(t.fit, camera, t_img, t0, cand.alpha)
     if not t.fit.chi2_per_dof_ungated <= cand.band[1]:
         return False, location
-    return all(removes(t.fit, loc, camera, t_img, t0, cand.location.threshold)[0]
-               for loc, _, _ in cand.unexplained), location
+    return all(removes(t.fit, loc, camera, t_img, t0, location)[0] for loc, _, _ in cand.unexplained), location
 
 
 def _f(x):
