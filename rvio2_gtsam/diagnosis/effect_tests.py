@@ -82,9 +82,9 @@ and the share of it that ``X``'s refit removes as well is
 ``share(Y|X) = Σ_o Δ_Y·Δ_X / Σ_o Δ_Y·r`` (``absorbed_share``): ≈ 1 when whatever ``Y`` explains
 ``X`` explains too, ≈ 0 when ``X`` leaves it (a distinct misfit). The noise in a refit's correction
 (landmarks re-triangulated at other poses) is uncorrelated with ``r`` and ``Δ_X`` and cancels from
-both sums. The findings are taken in the order of how well their refit explains the data
-(recommended first, then inside the band; inside it the smaller ungated χ²/dof of the refit, outside
-it the stronger Wald test: ``_explains_order``); a finding
+both sums. The findings are taken in the order of the evidence that their refit explains the data
+(recommended first, by ``evidence_order``: inside the band first, then the larger predictive gain where
+two refits' gains compare, else the stronger Wald test); a finding
 ``Y`` whose share under an earlier head ``X`` is at least ``ABSORB_SHARE`` *absorbs the same misfit
 as X*: ``absorbed_by = X``, ranked under ``X``, never the verdict (its own ``recommended`` is kept:
 it passes the test, but what it explains ``X`` explains better). Only recommended findings head a
@@ -112,7 +112,7 @@ expected ``1 − TAIL_QUANTILE`` (binomial, one-sided). They are not §5 effects
 say whether the misfit lives in the noise model.
 
 Ranking (most evident first): groups (a head, then the findings it absorbs); recommended heads first
-(inside the band first, then ``_explains_order``: the one that explains the data), then
+(``evidence_order``), then
 observable effects before unobservable ones, healthy refits before diverged ones, plausible
 estimates before implausible ones, then by p-value
 (``log10_p``), ties (p-values equal in floating point, both far below any threshold) broken by the
@@ -634,7 +634,7 @@ def diverged(base: FitRecord, refit: FitRecord) -> bool:
 
 def rank(tests: list[EffectTest]) -> list[EffectTest]:
     """Groups (a head, then the findings it absorbs, ``absorbed_by``); between heads: recommended first
-    (the refit inside the band first, then ``_explains_order``), then observable, then healthy
+    (``evidence_order``), then observable, then healthy
     refits before diverged ones, then plausible estimates before implausible ones, then smallest p
     (log10_p), then the best refit (ungated χ²/dof)."""
     def key(t):
