@@ -301,3 +301,13 @@ def test_the_next_command_holds_the_model_of_the_after_as_the_drift_test_chose_a
     assert next_command(args, d) == ("rvio2 run 'my data' --estimator filter --with radial_distortion --walk "
                                      "altimeter_bias=0.05 --drift time_offset --pixel-noise 0.2717287545762496 "
                                      "--window 20 --start 2.5 --out diag_run")
+
+
+def test_outside_the_band_the_wald_test_orders_the_recommended_heads_even_when_gains_compare():
+    """Both refits outside the band (real data): the gain follows what each absorbs of a gross misfit, so the
+    Wald test orders them, as it did before the gain was used inside the band."""
+    a = _rec("principal_point", [], explains_data=False, predictive_gain=40.0, log10_p=-300.0)
+    b = _rec("tangential_distortion", [], explains_data=False, predictive_gain=90.0, log10_p=-60.0)
+    assert [t.name for t in rank([b, a])] == ["principal_point", "tangential_distortion"]
+    a.explains_data = b.explains_data = True  # inside the band the gain decides
+    assert [t.name for t in rank([a, b])] == ["tangential_distortion", "principal_point"]

@@ -514,16 +514,19 @@ def comparable_gain(t: EffectTest) -> bool:
 
 def evidence_order(a: EffectTest, b: EffectTest) -> int:
     """Which of two recommended refits explains the data with the stronger evidence (< 0: ``a``): a refit that
-    brings χ²/dof inside the band (``explains_data``) before one that does not; then the larger out-of-sample
-    predictive gain when both are comparable (``comparable_gain``), else the stronger Wald test (the smaller
-    log10 p); never the refits' χ²/dof, whose third decimal is noise between two refits that reach the band
+    brings χ²/dof inside the band (``explains_data``) before one that does not; between two inside it the
+    larger out-of-sample predictive gain when both are comparable (``comparable_gain``), else the stronger
+    Wald test (the smaller log10 p); between two outside it the Wald test: there the model misfits grossly
+    and the gain follows what each refit absorbs of it (real V1_01 with a hidden principal point or gyro
+    scale: ordered by the gain, tangential_distortion and extrinsic_rotation headed; by the Wald test, the
+    hidden effects). Never the refits' χ²/dof, whose third decimal is noise between two refits that reach the band
     (a clock drifting 200 ppm: time_offset 0.998 against rolling_shutter 0.999, gains +386 against +9.9) and
     which, outside the band, leaves out log det S (a refit whose extra parameter only widens S lowers it
     without explaining anything: real V1_01, a rolling shutter estimating t_r = 0.00001 ± 0.00012 s took
     χ²/dof 22.98 → 16.1)."""
     if bool(a.explains_data) != bool(b.explains_data):
         return -1 if a.explains_data else 1
-    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:
+    if a.explains_data and comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:
         return -1 if a.predictive_gain > b.predictive_gain else 1
     la = a.log10_p if np.isfinite(a.log10_p) else 0.0
     lb = b.log10_p if np.isfinite(b.log10_p) else 0.0
