@@ -146,9 +146,9 @@ CATALOGUE = [
            "the along-motion residual projected on a velocity holding the observation's own noise",
            ("tests/test_misfit_location.py",)),
     Mutant("evidence_by_chi2", "rvio2_gtsam/diagnosis/effect_tests.py",
-           "    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
+           "    if a.explains_data and comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
            "    if a.chi2_per_dof_ungated != b.chi2_per_dof_ungated:\n        return -1 if a.chi2_per_dof_ungated < b.chi2_per_dof_ungated else 1\n"
-           "    if comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
+           "    if a.explains_data and comparable_gain(a) and comparable_gain(b) and a.predictive_gain != b.predictive_gain:\n",
            "recommended effects ordered by their refits' χ²/dof, not by the evidence",
            ("tests/test_misfit_location.py", "tests/test_report.py")),
     Mutant("linear_drift_sign", "rvio2_gtsam/filter/srf.py", "        R[:, rate_columns] -= dt * R[:, effect_columns]\n",
