@@ -281,7 +281,6 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
             ax.set_title(f"{t.name}: inconclusive (the model holding it constant does not fit): no walk fitted", fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle("Constant or drifting? Estimate ±1σ over time, held constant, as a linear drift and as a random walk",
-                 fontsize=10)
+    fig.suptitle("Constant or drifting? Estimate ±1σ: held constant, linear, a random walk", fontsize=10)
     save_figure(fig, path)
     return Path(path).name
