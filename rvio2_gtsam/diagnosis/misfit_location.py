@@ -120,7 +120,9 @@ class Location:
             what = f"χ²/dof {self.mean:.2g}× the run's"
         else:
             what = f"{self.component} residual {self.mean:+.2g} px"
-        share = "" if not np.isfinite(self.excess_share) else f", {100 * self.excess_share:.0f} % of the excess χ²"
+        share = ("" if not np.isfinite(self.excess_share) else
+                 f", {100 * self.excess_share:.0f} % of the excess χ²" if self.excess_share <= 1.0 else
+                 ", more than all of the excess χ² (the rest of the run fits better than its noise model)")
         return f"{span}: {what}{share}"
 
     def as_json(self) -> dict:
