@@ -269,7 +269,7 @@ def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, fr
             raise ValueError(f"effect {name} does not enter the camera term (camera effects: "
                              f"{', '.join(CAMERA_EFFECTS)})")
         if name in _RADTAN_ONLY and calib.camera.distortion_model != RADTAN:
-            raise ValueError(f"effect {name} is defined for the radial-tangential model only, "
+            raise EffectError(f"effect {name} is defined for the radial-tangential model only, "
                              f"the camera is {calib.camera.distortion_model}")
     sigma = float(sigma_px)
     if not sigma > 0:

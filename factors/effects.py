@@ -33,7 +33,12 @@ def upper_triangular_to_vector(M: np.ndarray) -> np.ndarray:
     return np.array([M[i, j] for i, j in _UPPER_TRI])
 
 
-class UnknownEffect(ValueError):
+class EffectError(ValueError):
+    """An effect asked for that cannot be held: an unknown name, values of the wrong count, an effect of
+    another camera model. A user's mistake, not a bug (the command line reports it as bad input)."""
+
+
+class UnknownEffect(EffectError):
     """An effect name that is not in CONVENTIONS §5."""
 
 
@@ -76,11 +81,11 @@ class Effect:
         """A copy of ``calib`` with this effect's parameters set to ``value``."""
         value = np.asarray(value, dtype=float).reshape(-1)
         if value.size != self.dim:
-            raise ValueError(
+            raise EffectError(
                 f"effect {self.name} takes {self.dim} value(s) ({', '.join(self.params)}), got {value.size}"
             )
         if not np.all(np.isfinite(value)):
-            raise ValueError(f"effect {self.name}: values must be finite, got {value.tolist()}")
+            raise EffectError(f"effect {self.name}: values must be finite, got {value.tolist()}")
         out = calib.copy()
         self.set(out, nominal, value)
         return out
@@ -104,7 +109,7 @@ def _set_param(name):
 def _set_cam(*names, radtan_only=False, effect=""):
     def setter(c, n, v):
         if radtan_only and c.camera.distortion_model != RADTAN:
-            raise ValueError(f"effect {effect} is defined for the radial-tangential model only, "
+            raise EffectError(f"effect {effect} is defined for the radial-tangential model only, "
                              f"the camera is {c.camera.distortion_model}")
         for name, x in zip(names, v):
             if name.startswith("dist"):

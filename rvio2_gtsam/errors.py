@@ -19,3 +19,10 @@ class DataError(Exception):
         if line is not None:
             where = f"{where}:{line}"
         super().__init__(f"{where}: {problem}")
+
+
+class UsageError(ValueError):
+    """A bad option or argument (a value out of range, options that exclude each other, an effect a data
+    set cannot hold): the command line prints ``str(err)`` as one line and exits with code 2. A
+    ValueError, so that library callers that catch ValueError keep working; any other ValueError is a
+    bug and is reported as an internal error."""

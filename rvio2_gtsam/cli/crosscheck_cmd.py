@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DataError
 from .run_cmd import add_dataset_arguments, load
 from .help import HelpFormatter, plain
 
@@ -39,7 +40,7 @@ def run(args) -> int:
     if args.covariance is not None:
         t_c, cov_t, cov_p = read_covariance_csv(args.covariance)
         if len(t_c) != len(estimate.t_ns) or np.any(t_c != estimate.t_ns):
-            raise ValueError(f"{args.covariance}: its stamps are not those of {args.estimate}")
+            raise DataError(args.covariance, f"its stamps are not those of {args.estimate}")
     ds, model = load(args)
     oracle = run_estimator("smoother", ds, model, window=args.window, init=args.init, progress=True)
     cc = crosscheck(oracle, estimate, cov_t, cov_p)

@@ -9,22 +9,25 @@ imported as ``rvio2 import eqvio`` does), with the hidden effect put into the re
 exactly (``rvio2 hide``); noise measured from the data (docs/real_data.md)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 import json
 import time
 from pathlib import Path
 
 from .help import HelpFormatter, effects_help, plain
+from .options import add_out_argument, count, number, seed
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="simulate a hidden effect, diagnose it, add it, refit", description=plain(__doc__), epilog=effects_help(),
                        formatter_class=HelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("rvio2_demo"), help="output folder (default ./rvio2_demo)")
-    p.add_argument("--duration", type=float, default=15.0, help="seconds of data, rest included (default 15)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
+    add_out_argument(p, "output folder (default ./rvio2_demo)", required=False, default=Path("rvio2_demo"))
+    p.add_argument("--duration", type=number(float, 8.0, what="[s]"), default=15.0, help="seconds of data, rest included (default 15)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed of the simulation")
     p.add_argument("--effect", default="time_offset=0.01", metavar="NAME=VALUE[,VALUE...]",
                    help="the hidden effect (default time_offset=0.01)")
-    p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
+    p.add_argument("--workers", type=count, default=None, help="parallel fits (default: every core)")
     p.add_argument("--real", action="store_true",
                    help="real EuRoC V1_01 data (30 s, gtsam's example file) with the effect hidden in them")
 
@@ -44,9 +47,9 @@ def run(args) -> int:
     if args.real:
         return _run_real(args, name, value)
     if args.duration < 8.0:
-        raise ValueError(f"--duration {args.duration}: the demo needs at least 8 s (2.5 s of rest and ramp)")
+        raise UsageError(f"--duration {args.duration}: the demo needs at least 8 s (2.5 s of rest and ramp)")
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers {args.workers}: must be at least 1")
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
     t0 = time.perf_counter()
     with shared_pool(args.workers), atomic_output_dir(args.out) as tmp:  # the workers start during the simulation
         print(f"1. simulate {args.duration:g} s of handheld motion, hidden: {name} = {value}")

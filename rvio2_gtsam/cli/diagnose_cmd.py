@@ -2,18 +2,21 @@
 square-root filter, refit it with every effect of docs/effects.md it does not hold (in parallel on the local
 cores), test each (Wald test, observability, Bonferroni-corrected decision) and write
 ``DIR/diagnosis.json``, the figures (PNG) and ``DIR/report.html`` with the before/after of adding
-the first-ranked finding. See rvio2_gtsam/diagnosis/ for the statistics."""
+the first-ranked finding. The statistics and how to read the report: docs/diagnosis.md."""
 from __future__ import annotations
+
+from ..errors import UsageError
 
 
 from .run_cmd import add_dataset_arguments, load
 from .help import HelpFormatter, effects_help, plain
+from .options import count
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("diagnose", help="name the physical effect a model is missing", description=plain(__doc__), epilog=effects_help(),
+    p = sub.add_parser("diagnose", help="name the physical effect a model is missing", description=plain(__doc__), epilog=effects_help(values=False),
                        formatter_class=HelpFormatter)
-    p.add_argument("--workers", type=int, default=None, help="parallel fits (default: every core)")
+    p.add_argument("--workers", type=count, default=None, help="parallel fits (default: every core)")
     add_dataset_arguments(p)
 
 
@@ -21,7 +24,7 @@ def run(args) -> int:
     from ..diagnosis.pool import shared_pool
 
     if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers {args.workers}: must be at least 1")
+        raise UsageError(f"--workers {args.workers}: must be at least 1")
     # the workers start first, and warm up while this process imports the diagnosis, reads the data
     # and measures the noise; they also render figures of the report
     with shared_pool(args.workers):

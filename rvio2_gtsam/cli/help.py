@@ -26,13 +26,15 @@ def plain(doc: str | None) -> str:
     conventions file point to the repository's own docs."""
     text = (doc or "").replace("``", "")
     text = re.sub(r"`([^`]+)`", r"\1", text)
-    text = re.sub(r"\(?CONVENTIONS (§\d+)\)?", r"(docs/conventions.md \1)", text)
+    text = re.sub(r"\(?CONVENTIONS §\d+\)?", "(docs/conventions.md)", text)
     return text.replace("../shared/CONVENTIONS.md", "docs/conventions.md")
 
 
-def effects_help() -> str:
-    """One line per effect: NAME=values (count, units): meaning — for --effect/--with help epilogs."""
-    lines = ["effects (NAME=VALUE[,VALUE...]; values as docs/effects.md defines them):"]
+def effects_help(values: bool = True) -> str:
+    """One line per effect: NAME: its parameters and units, for help epilogs. ``values``: the command takes
+    ``--effect NAME=VALUE[,VALUE...]`` (simulate, hide, demo); else it names effects (``--with NAME``)."""
+    lines = ["effects (NAME=VALUE[,VALUE...]; values as docs/effects.md defines them):" if values else
+             "effects (--with NAME; what each parameter means: docs/effects.md):"]
     for name, e in EFFECTS.items():
         units = f" [{e.units}]" if e.units else ""
         lines.append(f"  {name}: {e.dim} value{'s' if e.dim > 1 else ''} ({', '.join(e.params)}){units}")

@@ -9,14 +9,17 @@ declared calibration, camera intrinsics absolute, gyro/accel_intrinsics the abso
 D (nominal identity), gyro_g_sensitivity T_g column-major. Hidable: time_offset, extrinsic_rotation,
 focal_length, principal_point, radial_distortion, tangential_distortion, gyro_intrinsics,
 accel_intrinsics, gyro_g_sensitivity (rolling_shutter and extrinsic_translation need the scene depth).
-Formulas, signs and exactness: rvio2_gtsam/sim/hide_real.py."""
+Formulas, signs and exactness: docs/effects.md."""
 from __future__ import annotations
+
+from ..errors import UsageError
 
 import json
 from pathlib import Path
 
 from .simulate_cmd import parse_effect
 from .help import HelpFormatter, effects_help, plain
+from .options import add_out_argument
 
 
 def add_parser(sub) -> None:
@@ -24,10 +27,10 @@ def add_parser(sub) -> None:
 
     p = sub.add_parser("hide", help="hide a known effect in a data set's real measurements",
                        description=plain(__doc__), epilog=effects_help(), formatter_class=HelpFormatter)
-    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout, docs/conventions.md §4)")
+    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout + cam0/tracks.csv; docs/data_format.md)")
     p.add_argument("--effect", action="append", required=True, metavar="NAME=VALUE[,VALUE...]",
                    help=f"an effect to hide: {', '.join(HIDABLE_IN_REAL)}")
-    p.add_argument("--out", required=True, type=Path, help="output data set folder")
+    add_out_argument(p, "output data set folder")
 
 
 def run(args) -> int:
@@ -39,11 +42,11 @@ def run(args) -> int:
     for text in args.effect:
         name, values = parse_effect(text)
         if name in effects:
-            raise ValueError(f"--effect {text!r}: {name} given twice")
+            raise UsageError(f"--effect {text!r}: {name} given twice")
         effects[name] = values
     src, out = Path(args.dataset).resolve(), Path(args.out).resolve()
     if out == src or src in out.parents:
-        raise ValueError(f"--out {args.out}: must not be the source data set {args.dataset} or inside it")
+        raise UsageError(f"--out {args.out}: must not be the source data set {args.dataset} or inside it")
     ds = read_dataset(args.dataset)
     hidden, info = hide_effects(ds, effects)
     with atomic_output_dir(args.out) as tmp:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from .help import HelpFormatter, plain
+from .options import add_out_argument
 
 
 def add_parser(sub) -> None:
@@ -18,7 +19,7 @@ def add_parser(sub) -> None:
                          description=plain(__doc__), formatter_class=HelpFormatter)
     e.add_argument("csv", nargs="?", type=Path, default=None,
                    help="the EqVIO replay CSV (default: gtsam.findExampleDataFile('eqvio_processed_30s.csv'))")
-    e.add_argument("--out", required=True, type=Path, help="output data set folder")
+    add_out_argument(e, "output data set folder")
     b = kinds.add_parser("bag", help="a ROS 1 .bag file or ROS 2 bag folder (images + IMU [+ CameraInfo])",
                          description=plain(BAG_DOC), formatter_class=HelpFormatter)
     b.add_argument("bag", type=Path, help="ROS 1 .bag file, or ROS 2 bag folder (metadata.yaml) or its .db3/.mcap")
@@ -37,7 +38,7 @@ def add_parser(sub) -> None:
                    help="write only the data.csv files and the images (no sensor.yaml: not yet a usable data set)")
     b.add_argument("--mono16-bits", type=int, default=16, choices=range(8, 17), metavar="N",
                    help="significant bits of mono16 images, scaled to 8 bit (default 16)")
-    b.add_argument("--out", required=True, type=Path, help="output data set folder")
+    add_out_argument(b, "output data set folder")
 
 
 BAG_DOC = """``rvio2 import bag BAG --out DIR [--image-topic T] [--imu-topic T] [--camera-info-topic T]

@@ -1,9 +1,12 @@
 """The ``rvio2`` command line (CONVENTIONS §6). Thin: parse, call the library, report.
 
-Every failure on bad input is one line on stderr, ``rvio2 CMD: error: FILE[:LINE]: PROBLEM``,
-and a non-zero exit code (2); nothing partial is left in the output folder. A bug (any other
-exception) is one line too, ``rvio2 CMD: internal error: …``, exit code 3 (``RVIO2_TRACEBACK=1``
-re-raises it with the traceback); Ctrl-C exits 130.
+Every failure on bad input (a file: rvio2_gtsam.errors.DataError; an option: UsageError, the effect and
+sensor registries' UnknownEffect/EffectError/UnknownSensor, argparse's own) is one line on stderr,
+``rvio2 CMD: error: FILE[:LINE]: PROBLEM``, and exit code 2; the output folder is checked before any
+work and nothing partial is left in it (rvio2_gtsam.outputs). A bug (any other exception, ValueError
+included) is one line too, ``rvio2 CMD: internal error: TYPE: … (at FILE:LINE)``, exit code 3
+(``RVIO2_TRACEBACK=1`` re-raises it with the traceback). Ctrl-C at any moment is one line and exit
+code 130; SIGTERM one line and 143.
 """
 from __future__ import annotations
 
@@ -14,8 +17,31 @@ import sys
 import traceback
 from pathlib import Path
 
-from ..errors import DataError
+from ..errors import DataError, UsageError
 from .help import HelpFormatter
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: ``rvio2 run: error: argument --window: must be … (rvio2 run --help)``."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help)\n")
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``finally`` (the output folder's clean-up) runs."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _bad_input_types() -> tuple[type, ...]:
+    from factors.effects import EffectError
+
+    from ..sensors import UnknownSensor
+
+    return DataError, UsageError, EffectError, UnknownSensor
 
 
 class _Commands(dict):
@@ -40,7 +66,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``rvio2`` parser. ``command``: the command of this run; only its module is imported and
     only its options are declared (the other commands by name), so that a run imports what it uses.
     None: every command, in full (``rvio2 --help``)."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="rvio2", formatter_class=HelpFormatter,
         description="rvio2-gtsam: square-root robocentric visual-inertial odometry (R-VIO2) on GTSAM, with a\n"
                     "simulator and a diagnosis that names the physical effect a model is missing.",
@@ -63,27 +89,48 @@ def _command_of(argv: list[str]) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(_command_of(argv))
-    args = parser.parse_args(argv)
+    name = _command_of(argv) or "rvio2"
+    prog = "rvio2" if name == "rvio2" else f"rvio2 {name}"
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
+    else:  # only the main thread can take signals (an API user calling main from a thread)
+        old_term = None
     try:
+        parser = build_parser(None if name == "rvio2" else name)
+        args = parser.parse_args(argv)
+        if getattr(args, "out_is_folder", False) and args.out is not None:  # before any work
+            from ..outputs import check_output_dir
+
+            check_output_dir(args.out, force=args.force)
         return int(COMMANDS[args.command].run(args) or 0)
-    except DataError as err:
-        print(f"rvio2 {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except (ValueError, FileNotFoundError) as err:  # bad arguments (effect names, values, paths)
-        print(f"rvio2 {args.command}: error: {err}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"rvio2 {args.command}: interrupted (nothing partial is left in the output folder)", file=sys.stderr)
+        print(f"{prog}: interrupted (nothing partial is left in the output folder)", file=sys.stderr)
         return 130
-    except Exception as err:  # a bug, not bad input: one line, and the traceback on request
-        if os.environ.get("RVIO2_TRACEBACK"):
+    except Terminated:
+        print(f"{prog}: terminated (nothing partial is left in the output folder)", file=sys.stderr)
+        return 143
+    except SystemExit:  # argparse: --help (0) and its one-line usage errors (2)
+        raise
+    except (FileNotFoundError, NotADirectoryError, PermissionError, IsADirectoryError) as err:
+        print(f"{prog}: error: {err.filename or ''}{': ' if err.filename else ''}{err.strerror or err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        if isinstance(err, _bad_input_types()):
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            return 2
+        if os.environ.get("RVIO2_TRACEBACK"):  # a bug, not bad input: one line, and the traceback on request
             raise
         where = traceback.extract_tb(err.__traceback__)[-1]
-        print(f"rvio2 {args.command}: internal error: {type(err).__name__}: {err} "
+        print(f"{prog}: internal error: {type(err).__name__}: {err} "
               f"(at {Path(where.filename).name}:{where.lineno}; RVIO2_TRACEBACK=1 shows the traceback; please report it)",
               file=sys.stderr)
         return 3
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 def entry() -> None:

@@ -1,8 +1,10 @@
 """``rvio2 run DATASET [--estimator smoother|filter|ekf] [--with NAME]... [--calib KALIBR_CAMCHAIN]
 --out DIR`` (CONVENTIONS §6): ``trajectory.tum``, ``summary.json`` and ``covariance.csv``
 (per image: the 3×3 covariances of orientation and position, the error conventions of
-rvio2_gtsam.evaluation)."""
+docs/outputs.md)."""
 from __future__ import annotations
+
+from ..errors import UsageError
 
 import json
 import shlex
@@ -12,13 +14,14 @@ from pathlib import Path
 from factors.effects import get_effect
 
 from .help import HelpFormatter, effects_help, plain
+from .options import add_out_argument, nonnegative, number, positive
 
 # the estimators, the readers and the model are imported where used: this module (its arguments and
 # `load`) is also `rvio2 diagnose`'s, which starts its worker processes before those imports
 
 
 def add_dataset_arguments(p) -> None:
-    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout, docs/conventions.md §4)")
+    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout + cam0/tracks.csv; docs/data_format.md)")
     p.add_argument("--with", dest="effects", action="append", default=[], metavar="NAME",
                    help="add an effect to the model (repeatable; the list below)")
     p.add_argument("--walk", action="append", default=[], metavar="NAME=DENSITY",
@@ -29,15 +32,15 @@ def add_dataset_arguments(p) -> None:
                         "bias ramp; adds the effect if --with does not; repeatable; docs/effects.md)")
     p.add_argument("--calib", type=Path, metavar="CAMCHAIN", help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
-    p.add_argument("--window", type=int, default=15, metavar="N", help="image steps in the window (default 15)")
+    p.add_argument("--window", type=number(int, 2), default=15, metavar="N", help="image steps in the window (default 15)")
     p.add_argument("--init", choices=["rest", "groundtruth", "sampled"], default="rest",
-                   help="rest: R-VIO §II-F; groundtruth: the true state; sampled: truth + a draw from the prior")
+                   help="rest: from a period at rest found at the start (gravity, gyro bias; R-VIO's static start); groundtruth: the true state of the ground truth; sampled: the truth plus a draw from the prior")
     p.add_argument("--groundtruth", type=Path, metavar="FILE.tum",
                    help="ground truth as a TUM trajectory (IMU poses, IMU clock), replacing state_groundtruth_estimate0")
-    p.add_argument("--start", type=float, default=None, metavar="S",
+    p.add_argument("--start", type=nonnegative, default=None, metavar="S",
                    help="use the data from S seconds after the first IMU sample (e.g. a rest period)")
-    p.add_argument("--end", type=float, default=None, metavar="S", help="... up to S seconds after it")
-    p.add_argument("--position-noise", type=float, default=None, metavar="M",
+    p.add_argument("--end", type=positive, default=None, metavar="S", help="... up to S seconds after it")
+    p.add_argument("--position-noise", type=positive, default=None, metavar="M",
                    help="σ per axis of the position sensor [m] (default: leica0/sensor.yaml position_noise, else 0.005)")
     p.add_argument("--sensor-noise", action="append", default=[], metavar="NAME=SIGMA",
                    help="σ of a plugin sensor (by name or folder: altimeter=0.2, baro0=0.2) in its units, replacing "
@@ -52,9 +55,12 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--imu-noise", choices=["auto", "declared"], default="auto",
                    help="auto: white-noise densities measured at the rest the initialization finds (gyro scale "
                         "applied, docs/real_data.md); declared: imu0/sensor.yaml as is (default auto)")
+    p.add_argument("--imu-only", action="store_true",
+                   help="leave the camera out (IMU and the aiding sensors only); without it a data set whose "
+                        "camera gives no usable measurement is refused")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
-    p.add_argument("--out", required=True, type=Path, help="output folder (written whole or not at all)")
+    add_out_argument(p, "output folder (written whole or not at all; only rvio2's own files in it are replaced)")
 
 
 def load(args):
@@ -69,7 +75,7 @@ def load(args):
     walks = dict(parse_walk(w, "--walk") for w in getattr(args, "walk", []))
     for name, density in walks.items():
         if not density > 0:
-            raise ValueError(f"--walk {name}={density}: the density must be > 0 (a constant effect is --with {name})")
+            raise UsageError(f"--walk {name}={density}: the density must be > 0 (a constant effect is --with {name})")
     ds = read_dataset(args.dataset)
     if ds.camera_sensor is not None and ds.tracks is None:
         ds.tracks = tracks_from_images(ds, args.dataset)
@@ -85,9 +91,18 @@ def load(args):
         from ..estimator.steps import slice_dataset
 
         ds = slice_dataset(ds, args.start, args.end)
+    from ..estimator import coverage
+
+    if getattr(args, "imu_only", False):
+        from dataclasses import replace
+
+        ds = replace(ds, camera_sensor=None, images=None, tracks=None)
+    args.data_use = coverage.before_run(ds)  # DataError: nothing to use
+    for line in coverage.warnings(args.data_use):
+        print(f"warning: {line}", file=sys.stderr)
     noise = getattr(args, "position_noise", None)
     if noise is not None and not noise > 0:
-        raise ValueError(f"--position-noise {noise}: must be positive")
+        raise UsageError(f"--position-noise {noise}: must be positive")
     sensor_noise = dict(_sensor_noise(text) for text in getattr(args, "sensor_noise", []))
     model = model_for(ds, args.effects, position_lever_arm_from_yaml=getattr(args, "position_lever_arm_from_yaml", False),
                       position_noise=noise, imu_noise_scale=getattr(args, "imu_noise_scale", None),
@@ -101,9 +116,9 @@ def load(args):
         try:
             pixel = float(pixel)
         except ValueError:
-            raise ValueError(f"--pixel-noise {pixel!r}: auto, measure or a number of pixels") from None
+            raise UsageError(f"--pixel-noise {pixel!r}: auto, measure or a number of pixels") from None
         if not pixel > 0:
-            raise ValueError(f"--pixel-noise {pixel}: must be positive")
+            raise UsageError(f"--pixel-noise {pixel}: must be positive")
     from ..estimator.noise import noise_model
 
     model, args.noise_report = noise_model(ds, model, pixel, getattr(args, "imu_noise", "auto"),
@@ -144,13 +159,13 @@ def _sensor_noise(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     sensor = get_sensor(name.strip())  # UnknownSensor naming the known ones
     if not sep or not isinstance(sensor, AidingSensor):
-        raise ValueError(f"--sensor-noise {text!r}: expected NAME=SIGMA with NAME a plugin sensor (position, altimeter, …)")
+        raise UsageError(f"--sensor-noise {text!r}: expected NAME=SIGMA with NAME a plugin sensor (position, altimeter, …)")
     try:
         sigma = float(value)
     except ValueError:
-        raise ValueError(f"--sensor-noise {text!r}: SIGMA must be a number [{sensor.units}]") from None
+        raise UsageError(f"--sensor-noise {text!r}: SIGMA must be a number [{sensor.units}]") from None
     if not (sigma > 0 and sigma < float("inf")):
-        raise ValueError(f"--sensor-noise {text!r}: SIGMA must be positive and finite")
+        raise UsageError(f"--sensor-noise {text!r}: SIGMA must be positive and finite")
     return sensor.name, sigma
 
 
@@ -200,20 +215,20 @@ def noise_lines(report: dict) -> list[str]:
 def add_parser(sub) -> None:
     from ..estimator.run import ESTIMATORS
 
-    p = sub.add_parser("run", help="run an estimator on a data set", description=plain(__doc__), epilog=effects_help(),
+    p = sub.add_parser("run", help="run an estimator on a data set", description=plain(__doc__), epilog=effects_help(values=False),
                        formatter_class=HelpFormatter)
     p.add_argument("--estimator", choices=ESTIMATORS, default="smoother",
                    help="smoother: GTSAM fixed-lag smoother (the information-form oracle); filter: R-VIO2's "
                         "square-root filter; ekf: R-VIO's covariance EKF")
-    p.add_argument("--iterations", type=int, default=0, metavar="N",
+    p.add_argument("--iterations", type=number(int, 0), default=0, metavar="N",
                    help="filter/ekf: re-linearizations of every update (default 0)")
     p.add_argument("--no-adaptive", action="store_true",
                    help="filter/ekf: never iterate large updates (with --iterations 0: exactly the papers' filters; "
-                        "docs/estimators.md 'Adaptive relinearization')")
-    p.add_argument("--relinearize-relative", type=float, default=None, metavar="C",
+                        "docs/estimators.md)")
+    p.add_argument("--relinearize-relative", type=nonnegative, default=None, metavar="C",
                    help="filter/ekf: iterate a large update only when its correction also exceeds C times its "
                         "expectation under the linear model (default: off, the absolute threshold alone; "
-                        "docs/estimators.md 'Is the trigger right for real data?')")
+                        "docs/estimators.md)")
     p.add_argument("--float32", action="store_true", help="filter/ekf: float32 linear algebra (as R-VIO2 runs)")
     add_dataset_arguments(p)
 
@@ -228,10 +243,10 @@ def run(args) -> int:
             options["relinearize_above"] = None
         if args.relinearize_relative is not None:
             if not args.relinearize_relative >= 0:
-                raise ValueError(f"--relinearize-relative {args.relinearize_relative:g}: must be ≥ 0")
+                raise UsageError(f"--relinearize-relative {args.relinearize_relative:g}: must be ≥ 0")
             options["relinearize_relative"] = args.relinearize_relative
     elif args.iterations or args.float32 or args.no_adaptive or args.relinearize_relative is not None:
-        raise ValueError("--iterations, --no-adaptive, --relinearize-relative and --float32 apply to "
+        raise UsageError("--iterations, --no-adaptive, --relinearize-relative and --float32 apply to "
                          "--estimator filter|ekf only")
     from ..estimator.run import run_estimator, write_run
 
@@ -240,5 +255,35 @@ def run(args) -> int:
     for note in result.extra.get("init_notes", []):
         print(f"init: {note}", file=sys.stderr)
     summary = write_run(args.out, result, ds, noise=getattr(args, "noise_report", None))
-    print(json.dumps({k: summary[k] for k in ("estimator", "model", "chi2_per_dof", "ate_m", "ate_deg", "ms_per_step")}))
+    from ..estimator import coverage
+
+    before = set(coverage.warnings(args.data_use))
+    for line in coverage.warnings(summary["data_use"]):
+        if line not in before:  # said before the run already
+            print(f"warning: {line}", file=sys.stderr)
+    print("\n".join(run_lines(summary)))
+    print(f"wrote {args.out}/trajectory.tum, summary.json and covariance.csv")
     return 0
+
+
+def run_lines(summary: dict) -> list[str]:
+    """What ``rvio2 run`` prints: the fit's χ²/dof (gated, and ungated where the filter recorded every
+    landmark), the ATE, the time per step and each estimated effect ±1σ (and its rate, when drifting)."""
+    from ..diagnosis.report import fmt_pm
+
+    chi2 = summary.get("chi2_per_dof")
+    line = f"{summary['estimator']}: χ²/dof {'n/a' if chi2 is None else f'{chi2:.3f}'}"
+    if summary.get("chi2_per_dof_ungated") is not None:
+        line += (f" over the landmarks the gate accepted; {summary['chi2_per_dof_ungated']:.3f} over all "
+                 f"({100 * summary['gated_fraction']:.1f} % gated out)")
+    lines = [line]
+    if summary.get("ate_m") is not None:
+        lines.append(f"ATE {100 * summary['ate_m']:.2f} cm, {summary['ate_deg']:.2f}° (aligned in position and yaw)")
+    if summary.get("ms_per_step") is not None:
+        lines.append(f"{summary['steps']} steps, {summary['ms_per_step']:.1f} ms/step")
+    for name, e in summary.get("effects", {}).items():
+        unit = get_effect(name).units
+        lines.append(f"{name} = {', '.join(fmt_pm(v, s) for v, s in zip(e['value'], e['sigma']))} {unit} (±1σ)"
+                     + (f", drifting {', '.join(fmt_pm(v, s) for v, s in zip(e['rate'], e['rate_sigma']))} {unit}/s"
+                        if "rate" in e else ""))
+    return lines

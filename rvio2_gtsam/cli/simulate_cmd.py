@@ -11,6 +11,8 @@ sensor besides IMU and camera (``baro0``: an altimeter; ``leica0``: a position s
 ``--effect`` value (e.g. an altimeter bias drifting with the weather)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from pathlib import Path
 
 from factors.effects import get_effect
@@ -20,6 +22,7 @@ from ..sim.simulate import SimConfig, simulate, write_simulation
 from ..sim.trajectory import MOTIONS
 from ..sensors import AIDING_SENSORS
 from .help import HelpFormatter, effects_help, plain
+from .options import add_out_argument, count, nonnegative, number, positive, seed
 
 
 def parse_effect(text: str) -> tuple[str, list[float]]:
@@ -27,25 +30,26 @@ def parse_effect(text: str) -> tuple[str, list[float]]:
     name, sep, values = text.partition("=")
     name = name.strip()
     if not sep or not values.strip():
-        raise ValueError(f"--effect {text!r}: expected NAME=VALUE[,VALUE...]")
+        raise UsageError(f"--effect {text!r}: expected NAME=VALUE[,VALUE...]")
     effect = get_effect(name)
     try:
         parsed = [float(v) for v in values.split(",")]
     except ValueError:
-        raise ValueError(f"--effect {text!r}: values must be numbers") from None
+        raise UsageError(f"--effect {text!r}: values must be numbers") from None
     if len(parsed) != effect.dim:
-        raise ValueError(f"--effect {text!r}: {name} takes {effect.dim} value(s) ({', '.join(effect.params)})")
+        raise UsageError(f"--effect {text!r}: {name} takes {effect.dim} value(s) ({', '.join(effect.params)})")
     return name, parsed
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="simulate a data set with hidden physical effects",
                        description=plain(__doc__), epilog=effects_help(), formatter_class=HelpFormatter)
-    p.add_argument("--out", required=True, type=Path, help="output data set folder")
+    add_out_argument(p, "output data set folder")
     p.add_argument("--trajectory", default="handheld",
                    help=f"one of {', '.join(MOTIONS)}, or a TUM trajectory file (default handheld)")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds, rest included (default 60)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
+    p.add_argument("--duration", type=number(float, 3.0, low_open=True, what="[s]"), default=60.0,
+                   help="seconds, the 2.5 s of rest and ramp included (default 60)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed of the simulation")
     p.add_argument("--effect", action="append", default=[], metavar="NAME=VALUE[,VALUE...]",
                    help="hide an effect (repeatable; NAME and value counts below)")
     p.add_argument("--effect-walk", action="append", default=[], metavar="NAME=DENSITY",
@@ -58,21 +62,23 @@ def add_parser(sub) -> None:
     p.add_argument("--sensor", action="append", default=[], metavar="NAME",
                    help="simulate a plugin sensor besides IMU and camera, by folder or name: "
                         + ", ".join(f"{s.folder} ({s.name})" for s in AIDING_SENSORS) + "; repeatable")
-    p.add_argument("--features", type=int, default=150, help="tracked features per image (default 150)")
-    p.add_argument("--pixel-noise", type=float, default=1.0, help="σ of each pixel coordinate [px]")
-    p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"])
+    p.add_argument("--features", type=count, default=150, help="tracked features per image (default 150)")
+    p.add_argument("--pixel-noise", type=positive, default=1.0, metavar="PX",
+                   help="σ of each pixel coordinate [px] (default 1)")
+    p.add_argument("--distortion", default="radial-tangential", choices=["radial-tangential", "equidistant"],
+                   help="the lens model of the simulated camera and of its cam0/sensor.yaml (default radial-tangential)")
     g = p.add_argument_group("images (--images)")
     g.add_argument("--images", action="store_true",
                    help="render PNG images of a textured room instead of writing feature tracks")
-    g.add_argument("--image-scale", type=float, default=1.0,
+    g.add_argument("--image-scale", type=positive, default=1.0,
                    help="resolution and intrinsics × this (default 1: 752×480)")
-    g.add_argument("--exposure", type=float, default=0.0, metavar="S",
+    g.add_argument("--exposure", type=nonnegative, default=0.0, metavar="S",
                    help="exposure time for motion blur [s] (default 0: no blur)")
-    g.add_argument("--image-noise", type=float, default=1.0, metavar="GREY",
+    g.add_argument("--image-noise", type=nonnegative, default=1.0, metavar="GREY",
                    help="σ of the sensor noise [grey levels of 255] (default 1)")
-    g.add_argument("--gain-jitter", type=float, default=0.0, metavar="SIGMA",
+    g.add_argument("--gain-jitter", type=nonnegative, default=0.0, metavar="SIGMA",
                    help="σ of a per-image exposure gain, relative (default 0)")
-    g.add_argument("--supersample", type=int, default=2, metavar="N",
+    g.add_argument("--supersample", type=count, default=2, metavar="N",
                    help="N×N rays per pixel (anti-aliasing; default 2)")
 
 
@@ -82,14 +88,14 @@ def parse_walk(text: str, option: str = "--effect-walk", what: str = "DENSITY", 
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep:
-        raise ValueError(f"{option} {text!r}: expected NAME={what}")
+        raise UsageError(f"{option} {text!r}: expected NAME={what}")
     effect = get_effect(name)
     try:
         number = float(value)
     except ValueError:
-        raise ValueError(f"{option} {text!r}: the {what.lower()} must be a number [{effect.units}{unit}]") from None
+        raise UsageError(f"{option} {text!r}: the {what.lower()} must be a number [{effect.units}{unit}]") from None
     if not (abs(number) < float("inf")) or (not negative and number < 0):
-        raise ValueError(f"{option} {text!r}: the {what.lower()} must be finite{'' if negative else ' and ≥ 0'}")
+        raise UsageError(f"{option} {text!r}: the {what.lower()} must be finite{'' if negative else ' and ≥ 0'}")
     return name, number
 
 
@@ -101,11 +107,11 @@ def run(args) -> int:
 
     sensors = tuple(get_sensor(s).name for s in args.sensor)  # UnknownSensor before any work
     if args.duration <= 3.0:
-        raise ValueError(f"--duration {args.duration}: must exceed the 2.5 s rest and ramp")
+        raise UsageError(f"--duration {args.duration}: must exceed the 2.5 s rest and ramp")
     render = None
     if args.images:
         if args.exposure < 0 or args.image_noise < 0 or args.gain_jitter < 0 or args.supersample < 1:
-            raise ValueError("--exposure, --image-noise and --gain-jitter must be ≥ 0, --supersample ≥ 1")
+            raise UsageError("--exposure, --image-noise and --gain-jitter must be ≥ 0, --supersample ≥ 1")
         render = RenderParams(supersample=args.supersample, exposure_s=args.exposure,
                               noise_grey=args.image_noise, gain_sigma=args.gain_jitter)
     config = SimConfig(trajectory=args.trajectory, duration=args.duration, seed=args.seed, effects=effects,

@@ -1,4 +1,4 @@
-"""``rvio2 track DATASET [--out DIR] [--gyro]``: the visual front end (rvio2_gtsam.frontend, an OpenCV KLT
+"""``rvio2 track DATASET [--out DIR] [--gyro]``: the visual front end (an OpenCV KLT
 tracker in the style of R-VIO2's) on the images of cam0/data.csv (files under mav0/cam0/data/); writes
 cam0/tracks.csv (CONVENTIONS §4: raw distorted pixels, ids never reused). Without ``--out`` into the data
 set itself; with ``--out DIR`` a new data set: the mav0 text files (imu0, cam0/data.csv, sensor.yaml files,
@@ -13,14 +13,15 @@ import numpy as np
 
 from ..errors import DataError
 from .help import HelpFormatter, plain
+from .options import add_out_argument
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("track", help="track features on a data set's images (writes cam0/tracks.csv)",
                        description=plain(__doc__), formatter_class=HelpFormatter)
     p.add_argument("dataset", type=Path)
-    p.add_argument("--out", type=Path, default=None,
-                   help="write a copy of the data set (text files + tracks, no images) here instead")
+    add_out_argument(p, "write a copy of the data set (text files + tracks, no images) here instead of "
+                        "cam0/tracks.csv in the data set itself", required=False)
     p.add_argument("--gyro", action="store_true", help="predict the flow from the gyro (KLT initial guess)")
 
 
@@ -51,6 +52,10 @@ def run(args) -> int:
     if ds.images is None or ds.camera_sensor is None:
         raise DataError(mav0 / "cam0" / "data.csv", "file not found (no camera in this data set)")
     paths = image_paths(ds, mav0)
+    own = mav0 / "cam0" / "tracks.csv"
+    if args.out is None and own.exists() and not args.force:  # before the tracking
+        raise DataError(own, "exists: not replaced (add --force to replace it, or --out DIR to write a copy "
+                             "of the data set with the new tracks)")
     t0 = time.perf_counter()
     tracks = track_images(list(zip(ds.images.t_ns.tolist(), paths)), ds.camera_sensor,
                           gyro=ds.imu if args.gyro else None)

@@ -40,6 +40,8 @@ rotor vibration, more seconds average it down: V1_01's b_g is 2.0 mrad/s off wit
 """
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -375,7 +377,7 @@ def initialize(mode: str, dataset: Dataset, calib: Calibration, seed: int = 0) -
     if mode == "rest":
         return initialize_from_rest(dataset, calib)
     if mode not in INIT_MODES:
-        raise ValueError(f"unknown initialization {mode!r} (known: {', '.join(INIT_MODES)})")
+        raise UsageError(f"unknown initialization {mode!r} (known: {', '.join(INIT_MODES)})")
     state = initialize_from_groundtruth(dataset, calib)
     if mode == "sampled":
         from factors.so3 import exp

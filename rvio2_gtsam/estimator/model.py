@@ -2,6 +2,8 @@
 noise, and exactly the effects of CONVENTIONS §5 it holds as variables (``with_effect``)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -55,7 +57,7 @@ class Model:
         variable if it is not held yet); ValueError unless the density is finite and positive."""
         density = float(density)
         if not (np.isfinite(density) and density > 0):
-            raise ValueError(f"random-walk density of {name} must be finite and > 0, got {density}")
+            raise UsageError(f"random-walk density of {name} must be finite and > 0, got {density}")
         model = self.with_effect(name)
         return replace(model, walks={**model.walks, name: density})
 
@@ -63,7 +65,7 @@ class Model:
         """This model with effect ``name`` drifting linearly at an estimated rate (added as a variable if it
         is not held yet); ValueError if it is a random walk already (one kind of time variation per effect)."""
         if name in self.walks:
-            raise ValueError(f"{name} is held as a random walk (--walk); a linear drift (--drift) replaces it, not both")
+            raise UsageError(f"{name} is held as a random walk (--walk); a linear drift (--drift) replaces it, not both")
         model = self.with_effect(name)
         if name in model.drifts:
             return model
@@ -109,7 +111,7 @@ def imu_noise_scales(scale) -> tuple[float, float]:
     if len(vals) == 1:
         vals = vals * 2
     if len(vals) != 2 or not all(np.isfinite(v) and v > 0 for v in vals):
-        raise ValueError(f"IMU noise scale {scale!r}: one positive number (gyro and accel) or two (gyro, accel)")
+        raise UsageError(f"IMU noise scale {scale!r}: one positive number (gyro and accel) or two (gyro, accel)")
     return (vals[0], vals[1])
 
 

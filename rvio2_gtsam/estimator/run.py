@@ -1,6 +1,8 @@
 """Run an estimator on a data set and summarize it against ground truth (CONVENTIONS §6)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 import json
 from pathlib import Path
 
@@ -26,9 +28,9 @@ def run_estimator(name: str, dataset: Dataset, model: Model, window: int = 15, i
         try:
             from ..filter import run_filter
         except ImportError:
-            raise ValueError(f"estimator {name!r} is not available yet (issue 4); use --estimator smoother") from None
+            raise UsageError(f"estimator {name!r} is not available yet (issue 4); use --estimator smoother") from None
         return run_filter(name, dataset, model, window=window, init=init, progress=progress, **options)
-    raise ValueError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
+    raise UsageError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
 
 
 def ate_against_groundtruth(result: EstimatorResult, dataset: Dataset, frame: str = "world"):
@@ -60,12 +62,16 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
 
     blocks = {f"{s.name}_{b}": result.extra[f"{s.name}_{b}"] for s in AIDING_SENSORS for b, _, _ in s.blocks
               if f"{s.name}_{b}" in result.extra}
+    from . import coverage
+
     a = ate_against_groundtruth(result, dataset)
+    cam = extra_camera_chi2(result)
     finite = lambda x: None if x is None or not np.isfinite(x) else float(x)  # noqa: E731
     return {
         "estimator": result.estimator,
         "model": list(result.model_effects),
         "chi2_per_dof": finite(result.chi2_per_dof),
+        **({"chi2_per_dof_ungated": cam["ungated"], "gated_fraction": cam["gated_fraction"]} if cam else {}),
         "ate_m": None if a is None else float(a.rmse_m),
         "ate_deg": None if a is None else float(a.rmse_deg),
         "ms_per_step": finite(result.ms_per_step),
@@ -88,7 +94,24 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         **({"zero_velocity_steps": result.extra["zero_velocity_steps"]} if "zero_velocity_steps" in result.extra else {}),
         **({"initialization": result.extra["init_notes"]} if result.extra.get("init_notes") else {}),
         **({"noise": noise} if noise else {}),
+        "data_use": coverage.after_run(coverage.before_run(dataset, strict=False), dataset, result.t_ns),
     }
+
+
+def extra_camera_chi2(result: EstimatorResult) -> dict | None:
+    """The filters' χ²/dof over every landmark that reached the gate (ungated: the accepted and the gated
+    out, the camera's ``camera_innovations``) with the other terms as they are, and the fraction of
+    those landmarks the gate rejected; None when the run recorded no innovations (the smoother)."""
+    inn = result.extra.get("camera_innovations")
+    if not inn or "camera" not in result.chi2_by_term:
+        return None
+    w = np.asarray(inn["whitened"], dtype=float)
+    cam_chi2, cam_dof = result.chi2_by_term["camera"]
+    dof = result.dof - cam_dof + w.size
+    chi2 = result.chi2 - cam_chi2 + float(np.sum(w ** 2))
+    accepted = np.asarray(inn["accepted"], dtype=bool)
+    return {"ungated": float(chi2 / dof) if dof else None,
+            "gated_fraction": float(1.0 - accepted.mean()) if accepted.size else 0.0}
 
 
 def write_run(out_dir: Path, result: EstimatorResult, dataset: Dataset, noise: dict | None = None) -> dict:

@@ -9,6 +9,8 @@
 """
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from dataclasses import replace
 
 import numpy as np
@@ -47,12 +49,15 @@ def slice_dataset(dataset: Dataset, start_s: float | None = None, end_s: float |
     lo = t0 + int(round((start_s or 0.0) * 1e9))
     hi = t0 + int(round(end_s * 1e9)) if end_s is not None else np.iinfo(np.int64).max
     if hi <= lo:
-        raise ValueError(f"--end {end_s} must be after --start {start_s}")
+        raise UsageError(f"--end {end_s} must be after --start {start_s}")
     sel = lambda t: (t >= lo) & (t <= hi)  # noqa: E731
     imu = dataset.imu
     m = sel(imu.t_ns)
     if m.sum() < 2:
-        raise ValueError(f"{dataset.root}: no IMU data between {start_s} s and {end_s} s")
+        span = (int(imu.t_ns[-1]) - t0) * 1e-9
+        wanted = f"from {start_s or 0.0:g} s" + (f" to {end_s:g} s" if end_s is not None else " on")
+        raise UsageError(f"{dataset.root}: no IMU data {wanted} (--start/--end count from the first IMU sample; "
+                         f"the IMU runs 0 to {span:.1f} s)")
     out = replace(dataset, imu=ImuSamples(imu.t_ns[m], imu.gyro[m], imu.accel[m]))
     if dataset.images is not None:
         mi = sel(dataset.images.t_ns)

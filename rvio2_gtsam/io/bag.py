@@ -14,6 +14,8 @@ inverse (a data set folder to a bag), with :class:`BagWriter` for hand-made bags
 """
 from __future__ import annotations
 
+from ..errors import UsageError
+
 import dataclasses
 import os
 import shutil
@@ -453,9 +455,9 @@ def import_bag(bag_path: str | Path, out_dir: str | Path, *, image_topic: str | 
 
     bag_path = Path(bag_path)
     if no_calib and (calib or imu_yaml or like):
-        raise ValueError("--no-calib excludes --calib, --imu-yaml and --like")
+        raise UsageError("--no-calib excludes --calib, --imu-yaml and --like")
     if imu_yaml and not (calib or like):
-        raise ValueError("--imu-yaml needs --calib (or --like) for the camera")
+        raise UsageError("--imu-yaml needs --calib (or --like) for the camera")
     notes: list[str] = []
     # calibration files first: their errors need no pass over the bag
     like_cam = like_imu = like_cam_path = like_imu_path = None
@@ -605,12 +607,12 @@ class BagWriter:
 
             plugins = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
             if storage not in plugins:
-                raise ValueError(f"ROS 2 storage must be one of {', '.join(plugins)}, got {storage!r}")
+                raise UsageError(f"ROS 2 storage must be one of {', '.join(plugins)}, got {storage!r}")
             self.typestore = get_typestore(Stores.ROS2_HUMBLE)
             self.writer = Writer(self.path, version=9, storage_plugin=plugins[storage])
             self._serialize = self.typestore.serialize_cdr
         else:
-            raise ValueError(f"ros_version must be 1 or 2, got {ros_version!r}")
+            raise UsageError(f"ros_version must be 1 or 2, got {ros_version!r}")
         self._seq: dict[int, int] = {}
 
     def __enter__(self) -> "BagWriter":
@@ -722,13 +724,13 @@ def write_bag(dataset_dir: str | Path, bag_path: str | Path, image_topic: str = 
     from .euroc import mav0_folder, read_camera_sensor, read_image_stamps, read_imu
 
     if encoding is not None and encoding not in _ENCODINGS:
-        raise ValueError(f"unsupported image encoding {encoding!r} (supported: {', '.join(ENCODINGS)})")
+        raise UsageError(f"unsupported image encoding {encoding!r} (supported: {', '.join(ENCODINGS)})")
     mav0 = mav0_folder(dataset_dir)
     bag_path = Path(bag_path)
     if bag_path.exists() or bag_path.is_symlink():
         raise DataError(bag_path, "exists already (a bag is never overwritten)")
     if int(ros_version) == 1 and bag_path.suffix != ".bag":
-        raise ValueError(f"a ROS 1 bag file name must end in .bag (rosbags reads by suffix): {bag_path}")
+        raise UsageError(f"a ROS 1 bag file name must end in .bag (rosbags reads by suffix): {bag_path}")
     imu = read_imu(mav0 / "imu0" / "data.csv")
     images = read_image_stamps(mav0 / "cam0" / "data.csv")
     camera = read_camera_sensor(mav0 / "cam0" / "sensor.yaml") if camera_info_topic else None

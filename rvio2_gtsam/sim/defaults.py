@@ -1,6 +1,8 @@
 """EuRoC-like defaults of the simulator (EuRoC MAV cam0 and ADIS16448 imu0 sensor.yaml)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 import dataclasses
 
 import numpy as np
@@ -50,7 +52,7 @@ def nominal_calibration(distortion_model: str = RADTAN) -> Calibration:
     """The EuRoC cam0 calibration (or the same camera with an equidistant lens)."""
     dist = EUROC_RADTAN if distortion_model == RADTAN else EQUIDISTANT_COEFFS
     if distortion_model not in (RADTAN, EQUIDISTANT):
-        raise ValueError(f"unknown distortion model {distortion_model!r}")
+        raise UsageError(f"unknown distortion model {distortion_model!r}")
     cam = CameraIntrinsics(RESOLUTION[0], RESOLUTION[1], *EUROC_INTRINSICS,
                            distortion_model=distortion_model, dist=np.array(dist))
     return Calibration(camera=cam, R_IC=EUROC_T_IC[:3, :3].copy(), p_I_C=EUROC_T_IC[:3, 3].copy())
@@ -63,7 +65,7 @@ def scaled_camera(calib: Calibration, scale: float) -> Calibration:
     if scale == 1.0:
         return calib
     if not scale > 0:
-        raise ValueError(f"image scale {scale}: must be positive")
+        raise UsageError(f"image scale {scale}: must be positive")
     cam = calib.camera
     width, height = int(round(cam.width * scale)), int(round(cam.height * scale))
     new = CameraIntrinsics(width, height, cam.fu * scale, cam.fv * scale, scale * (cam.cu + 0.5) - 0.5,

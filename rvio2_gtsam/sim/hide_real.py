@@ -67,6 +67,8 @@ the motion during readout, which real tracks do not carry), and the position eff
 """
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from dataclasses import replace
 
 import numpy as np
@@ -104,7 +106,7 @@ DROP_REASONS = ("images_outside_imu", "observations_outside_imu", "undistort_fai
 def _check_hidable(name: str) -> None:
     get_effect(name)  # UnknownEffect (a ValueError) naming the known effects
     if name in NOT_HIDABLE:
-        raise ValueError(f"effect {name} cannot be hidden exactly in real measurements: {NOT_HIDABLE[name]} "
+        raise UsageError(f"effect {name} cannot be hidden exactly in real measurements: {NOT_HIDABLE[name]} "
                          f"(hidable: {', '.join(HIDABLE_IN_REAL)})")
 
 
@@ -131,7 +133,7 @@ def hide_effects(dataset: Dataset, effects: dict) -> tuple[Dataset, dict]:
     nominal = declared_calibration(dataset)
     camera_names = [n for n in values if n in CAMERA_EFFECTS or n in TIME_EFFECTS]
     if camera_names and (dataset.camera_sensor is None or dataset.images is None):
-        raise ValueError(f"{dataset.root}: effect {camera_names[0]} needs a camera (cam0), the data set has none")
+        raise UsageError(f"{dataset.root}: effect {camera_names[0]} needs a camera (cam0), the data set has none")
     # every effect's calibration through the effect layer (validates sizes, finiteness, distortion model)
     # (time_offset's parameter is the absolute t_d, nominal the declared one: hiding v makes it t_d + v)
     hidden = nominal.copy()

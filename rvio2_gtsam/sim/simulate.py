@@ -3,6 +3,8 @@ effect of §5 hidden in it (the sensor.yaml files keep the nominal calibration; 
 holds every true value)."""
 from __future__ import annotations
 
+from ..errors import UsageError
+
 import dataclasses
 import json
 from dataclasses import dataclass, field
@@ -106,10 +108,10 @@ def simulate(config: SimConfig) -> Simulation:
     cam_t_ns = t0 + cam_rel_ns
     if run.drifts("time_offset"):  # a drifting camera clock: image k is exposed at IMU time stamp_k + t_d + δ(t)
         if config.render is not None:
-            raise ValueError("a drifting time_offset is simulated with feature tracks only (not with --images)")
+            raise UsageError("a drifting time_offset is simulated with feature tracks only (not with --images)")
         cam_t_ns = cam_t_ns - np.round(run.variation("time_offset", cam_rel_ns * 1e-9)[:, 0] * 1e9).astype(np.int64)
         if np.any(np.diff(cam_t_ns) <= 0):
-            raise ValueError("the drifting time_offset makes the image stamps non-increasing: lower its walk or drift")
+            raise UsageError("the drifting time_offset makes the image stamps non-increasing: lower its walk or drift")
 
     if config.render is not None:
         return _with_sensors(_rendered(config, nominal, truth, traj, imu, b_g, b_a, imu_sensor, imu_t_ns, cam_t_ns,
@@ -153,16 +155,16 @@ def _simulated_run(config: SimConfig, traj, t0: int, truth: Calibration):
     sensors = [get_sensor(name) for name in config.sensors]  # UnknownSensor naming the known ones
     for sensor, name in zip(sensors, config.sensors):
         if not isinstance(sensor, AidingSensor):
-            raise ValueError(f"--sensor {name}: the camera is always simulated; the other sensors: "
+            raise UsageError(f"--sensor {name}: the camera is always simulated; the other sensors: "
                              + ", ".join(f"{s.name} ({s.folder})" for s in AIDING_SENSORS))
     can_drift = {"time_offset"} | {e for s in sensors for e in s.drifting_in_simulator}
     for kind, table in (("random-walk density", config.walks), ("drift rate", config.drifts)):
         for name, value in table.items():
             get_effect(name)  # UnknownEffect on a bad name
             if not np.isfinite(value) or (kind.startswith("random") and value < 0):
-                raise ValueError(f"{kind} of {name} must be finite{' and ≥ 0' if kind.startswith('random') else ''}, got {value}")
+                raise UsageError(f"{kind} of {name} must be finite{' and ≥ 0' if kind.startswith('random') else ''}, got {value}")
             if name not in can_drift:
-                raise ValueError(f"the simulator makes these effects drift: {', '.join(sorted(can_drift))} "
+                raise UsageError(f"the simulator makes these effects drift: {', '.join(sorted(can_drift))} "
                                  f"(with the sensors asked for), not {name}")
     return SimulatedRun(traj, t0, truth, dict(config.walks), dict(config.drifts), config.seed)
 

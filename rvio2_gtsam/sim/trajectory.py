@@ -8,6 +8,8 @@ velocity, acceleration and angular rate all start from zero smoothly.
 """
 from __future__ import annotations
 
+from ..errors import UsageError
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -133,7 +135,7 @@ def _knot_times(duration, rate):
 def builtin_trajectory(name: str, duration: float, R_IC: np.ndarray) -> Trajectory:
     """One of ``MOTIONS`` for ``duration`` seconds (rest included)."""
     if name not in _BUILTIN:
-        raise ValueError(f"unknown motion {name!r} (known: {', '.join(MOTIONS)}, or a TUM file)")
+        raise UsageError(f"unknown motion {name!r} (known: {', '.join(MOTIONS)}, or a TUM file)")
     t = _knot_times(duration, KNOT_RATE_HZ)
     p, R = _BUILTIN[name](_time_warp(t), base_attitude(R_IC))
     return _fit(t, p, R, duration, name)
@@ -164,6 +166,6 @@ def load_trajectory(spec: str, duration: float | None, R_IC: np.ndarray) -> Traj
     from ..io.tum import read_tum  # local import: the simulator needs I/O only for files
 
     if not Path(spec).exists() and not Path(spec).suffix:
-        raise ValueError(f"unknown motion {spec!r} (known: {', '.join(MOTIONS)}, or a TUM file)")
+        raise UsageError(f"unknown motion {spec!r} (known: {', '.join(MOTIONS)}, or a TUM file)")
     gt = read_tum(Path(spec))
     return tum_trajectory((gt.t_ns - gt.t_ns[0]) * 1e-9, gt.p, gt.q_wxyz, duration, Path(spec).stem)
