@@ -26,3 +26,16 @@ class UsageError(ValueError):
     set cannot hold): the command line prints ``str(err)`` as one line and exits with code 2. A
     ValueError, so that library callers that catch ValueError keep working; any other ValueError is a
     bug and is reported as an internal error."""
+
+
+class DataWarning(UserWarning):
+    """Input that is used but may not be what its author meant (a file that ends inside its last line: it may
+    have been cut short). The command line prints it as one line, ``rvio2 CMD: warning: FILE:LINE: …``."""
+
+
+def warn_data(path, problem: str, line: int | None = None) -> None:
+    """Issue a :class:`DataWarning` worded like DataError: ``FILE[:LINE]: PROBLEM``."""
+    import warnings
+
+    where = str(path) + (f":{line}" if line is not None else "")
+    warnings.warn(DataWarning(f"{where}: {problem}"), stacklevel=2)

@@ -44,6 +44,12 @@ def _manifest(out_dir: Path) -> set[str] | None:
             if line.strip() and not line.startswith("#")}
 
 
+def earlier_output(out_dir: str | Path) -> int:
+    """How many files an earlier rvio2 run wrote in ``out_dir`` (its manifest), 0 when none."""
+    listed = _manifest(Path(out_dir)) if Path(out_dir).is_dir() else None
+    return len(listed or ())
+
+
 def _foreign_entries(out_dir: Path) -> list[str]:
     """Top-level entries of ``out_dir`` that are not rvio2's (no manifest, or not under a listed path)."""
     listed = _manifest(out_dir)

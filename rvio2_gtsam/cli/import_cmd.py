@@ -60,7 +60,8 @@ def run(args) -> int:
         print(f"wrote {args.out}: {span:.1f} s, {len(ds.imu)} IMU samples, {len(ds.images)} images, "
               f"{len(ds.tracks)} observations of {n_ids} tracks (undistorted pixels), ground truth "
               f"{len(ds.groundtruth)} poses")
-        print(f"next: rvio2 run {args.out} --out {args.out}_run")
+        print(f"next: rvio2 diagnose {args.out} --out {args.out}_diagnosis   (or: rvio2 run {args.out} --estimator "
+              f"filter --out {args.out}_run)")
     elif args.kind == "bag":
         import sys
 
@@ -81,5 +82,5 @@ def run(args) -> int:
             print(f"not yet a data set: add imu0/sensor.yaml and cam0/sensor.yaml (see {args.out}/SOURCE.md)")
         else:
             print(f"cam0/sensor.yaml: {res.camera_source}; imu0/sensor.yaml: {res.imu_source}")
-            print(f"next: rvio2 track {args.out}, then rvio2 run {args.out} --out {args.out}_run")
+            print(f"next: rvio2 track {args.out}, then rvio2 run {args.out} --estimator filter --out {args.out}_run")
     return 0

@@ -98,13 +98,29 @@ def main(argv: list[str] | None = None) -> int:
         old_term = signal.signal(signal.SIGTERM, _on_sigterm)
     else:  # only the main thread can take signals (an API user calling main from a thread)
         old_term = None
+    import warnings
+
+    from ..errors import DataWarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DataWarning):
+            print(f"{prog}: warning: {message}", file=sys.stderr)
+        else:
+            default_show(message, category, filename, lineno, file, line)
+
+    default_show = warnings.showwarning
+    warnings.showwarning = show
     try:
         parser = build_parser(None if name == "rvio2" else name)
         args = parser.parse_args(argv)
         if getattr(args, "out_is_folder", False) and args.out is not None:  # before any work
-            from ..outputs import check_output_dir
+            from ..outputs import check_output_dir, earlier_output
 
             check_output_dir(args.out, force=args.force)
+            n = earlier_output(args.out)
+            if n:
+                print(f"{prog}: note: {args.out} holds {n} files of an earlier rvio2 run: they are replaced when this "
+                      "run ends (other files there are kept)", file=sys.stderr)
         return int(COMMANDS[args.command].run(args) or 0)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted (nothing partial is left in the output folder)", file=sys.stderr)
@@ -129,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 3
     finally:
+        warnings.showwarning = default_show
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
 

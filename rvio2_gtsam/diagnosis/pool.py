@@ -21,6 +21,24 @@ def _pool(workers: int, figures: bool = False):
                                initializer=_warm_up_with_figures if figures else _warm_up)
 
 
+@contextmanager
+def sigint_held():
+    """Block Ctrl-C (SIGINT) in this thread for the block, then deliver it: a process started inside
+    inherits the block, so a Ctrl-C cannot reach a worker before it ignores SIGINT (the parent alone
+    answers Ctrl-C, in one line, and ends the workers)."""
+    import signal
+
+    try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    except (AttributeError, OSError, ValueError):  # no POSIX signal masks
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 _shared: tuple[int, ProcessPoolExecutor] | None = None  # (workers, pool) inside shared_pool()
 
 
@@ -37,16 +55,23 @@ def shared_pool(workers: int | None = None):
         yield
         return
     pool = _pool(workers, figures=True)
-    for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
-        pool.submit(time.sleep, 0.05)
+    with sigint_held():  # the workers are born with Ctrl-C blocked, and ignore it (worker._warm_up)
+        for _ in range(workers):  # spawn every worker now (a pool starts them on demand)
+            pool.submit(time.sleep, 0.05)
     _shared = (workers, pool)
     try:
         yield
     except BaseException:  # an error (bad input, Ctrl-C): do not wait for workers still warming up
         _shared = None
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # Python 3.14: pool.terminate_workers()
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for proc in procs:  # Python 3.14: pool.terminate_workers()
             proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.join(timeout=5)
+        # then wait for the pool's own thread, which sees its workers gone and releases the pool's
+        # semaphores (else the resource tracker warns of "leaked semaphore objects" at exit)
+        with sigint_held():
+            pool.shutdown(wait=True, cancel_futures=True)
         raise
     _shared = None
     pool.shutdown(wait=True)

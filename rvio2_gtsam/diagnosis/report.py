@@ -162,7 +162,11 @@ def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", worker
              drift: bool = True) -> Diagnosis:
     """Fit, test every candidate effect, pick the verdict's effect (the first recommended finding
     that no other absorbs) as the "after"; with ``drift``, test that effect and every effect the model
-    holds as a constant for drift (diagnosis/drift.py)."""
+    holds as a constant for drift (diagnosis/drift.py). ``dataset``: a Dataset or its folder."""
+    from ..io import as_dataset, check_model
+
+    dataset = as_dataset(dataset)
+    check_model(model)
     with shared_pool(workers):  # one pool for the effect tests and the drift test
         return _diagnose(dataset, model, window, init, workers, options, truth, progress, drift)
 

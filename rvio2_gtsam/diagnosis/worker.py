@@ -27,7 +27,20 @@ def _job(args):
 
 def _warm_up() -> None:
     """A worker's start: import the filter and load the compiled kernels (about 1.5 s a process),
-    so that its first fit does not pay them."""
+    so that its first fit does not pay them. Ctrl-C is the parent's to answer: a worker ignores it
+    (the parent ends its workers), so that no worker prints a traceback."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from tqdm import tqdm
+
+    # tqdm's default lock is a multiprocessing semaphore, registered with the parent's resource tracker;
+    # a worker ended by the parent (Ctrl-C, an error) could not unregister it ("leaked semaphore objects")
+    tqdm.set_lock(threading.RLock())
+    try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    except (AttributeError, OSError, ValueError):
+        pass
     from factors import camera_batch, imu_kernel
 
     from . import recording  # noqa: F401  (the import is the point: the filter, the results, scipy.spatial)

@@ -123,10 +123,15 @@ def model_for(dataset: Dataset, effects=(), initial_values=None, position_lever_
     Each plugin sensor's σ: ``sensor_noise[name]`` (``position_noise`` for the position sensor), else
     its sensor.yaml's, else the plugin's default. ``imu_noise_scale`` (a number, or ``(gyro, accel)``)
     multiplies imu0/sensor.yaml's white-noise densities (the random walks are kept): datasheet
-    densities understate a vibrating vehicle's."""
+    densities understate a vibrating vehicle's. ``dataset``: a Dataset or its folder; ``effects``: names."""
     from factors.calibration import Calibration
 
+    from ..io import as_dataset
     from ..sensors import get_sensor, no_sensor_error
+
+    dataset = as_dataset(dataset)
+    if isinstance(effects, str):
+        effects = (effects,)
 
     if dataset.camera_sensor is None and not dataset.aiding:
         raise no_sensor_error(dataset.root)

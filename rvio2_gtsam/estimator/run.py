@@ -17,9 +17,20 @@ from .result import EstimatorResult
 ESTIMATORS = ("smoother", "filter", "ekf")
 
 
-def run_estimator(name: str, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
+def run_estimator(name: str, dataset: Dataset | str | Path, model: Model | None = None, window: int = 15, init: str = "rest",
                   progress: bool = False, **options) -> EstimatorResult:
-    """Run ``smoother`` (the GTSAM oracle), ``filter`` (square-root R-VIO2) or ``ekf`` (R-VIO)."""
+    """Run ``smoother`` (the GTSAM oracle), ``filter`` (square-root R-VIO2) or ``ekf`` (R-VIO) on
+    ``dataset`` (a Dataset or its folder) with ``model`` (a Model; None: the data set's nominal model)."""
+    from ..io import as_dataset, check_model
+
+    dataset = as_dataset(dataset)
+    if model is None:
+        from .model import model_for
+
+        model = model_for(dataset)
+    check_model(model)
+    if not isinstance(window, int) or window < 2:
+        raise UsageError(f"window {window!r}: an integer ≥ 2 (image steps)")
     if name == "smoother":
         from ..smoother.oracle import OracleSmoother
 

@@ -1,6 +1,8 @@
 """Data I/O: the EuRoC layout with the tracks extension, sensor YAML, Kalibr and TUM files (CONVENTIONS §2–§4)."""
 from .csv_io import ns_to_seconds, read_table, seconds_to_ns  # noqa: F401
 from .euroc import (  # noqa: F401
+    as_dataset,
+    check_model,
     read_camera_sensor,
     read_dataset,
     read_groundtruth,

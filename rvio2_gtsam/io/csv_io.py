@@ -134,6 +134,11 @@ def read_table(path: str | Path, kinds: str, names: Sequence[str], *, delimiter:
             idx = idx[1:]
     rows = [raw[i].rstrip("\r") for i in idx]
     lines = np.asarray(idx, dtype=np.int64) + 1
+    if idx and idx[-1] == len(raw) - 1:  # the text does not end with a line end after its last row
+        from ..errors import warn_data
+
+        warn_data(path, "the file ends inside this line (no line end after it): it may have been cut short; "
+                        "the line is used as read", int(lines[-1]))
     fields = [r.split(delimiter) for r in rows]
     n = len(rows)
     allowed = sorted(set(ncols)) if ncols is not None else [len(kinds)]

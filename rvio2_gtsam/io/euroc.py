@@ -1,6 +1,7 @@
 """Reader and writer of the EuRoC ASL data set layout with the tracks extension (CONVENTIONS §4)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Iterable
 
@@ -248,8 +249,13 @@ def write_camera_sensor(path: str | Path, camera: CameraSensor, *, omit: Iterabl
 # ---------------------------------------------------------------- whole data set
 
 def mav0_folder(root: str | Path) -> Path:
-    """``root/mav0``, or ``root`` itself when it is the mav0 folder (§4)."""
+    """``root/mav0``, or ``root`` itself when it is the mav0 folder (§4). TypeError when ``root`` is not a
+    path (a str or os.PathLike); DataError when it names a file or nothing."""
+    if not isinstance(root, (str, os.PathLike)):
+        raise TypeError(f"a data set is given by its folder (a str or pathlib.Path), not a {type(root).__name__}")
     root = Path(root)
+    if root.is_file():
+        raise DataError(root, "is a file: a data set is a folder (holding mav0/, or mav0 itself)")
     if not root.is_dir():
         raise DataError(root, "data set folder not found")
     if (root / "mav0").is_dir():
@@ -257,6 +263,26 @@ def mav0_folder(root: str | Path) -> Path:
     if root.name == "mav0" or (root / "imu0").is_dir():
         return root
     raise DataError(root / "mav0" / "imu0" / "data.csv", "file not found (not a EuRoC data set folder)")
+
+
+def as_dataset(dataset, what: str = "dataset") -> Dataset:
+    """The library's entry points take a data set as a :class:`Dataset` or its folder (a str or
+    pathlib.Path, read with :func:`read_dataset`); TypeError naming ``what`` for anything else."""
+    if isinstance(dataset, Dataset):
+        return dataset
+    if isinstance(dataset, (str, os.PathLike)):
+        return read_dataset(dataset)
+    raise TypeError(f"{what}: a Dataset (rvio2_gtsam.io.read_dataset) or a data set folder (str or pathlib.Path), "
+                    f"not a {type(dataset).__name__}")
+
+
+def check_model(model, what: str = "model") -> None:
+    """TypeError unless ``model`` is an estimator Model (rvio2_gtsam.estimator.model.model_for)."""
+    from ..estimator.model import Model
+
+    if not isinstance(model, Model):
+        raise TypeError(f"{what}: a Model (rvio2_gtsam.estimator.model.model_for(dataset, effects)), "
+                        f"not a {type(model).__name__}")
 
 
 def read_dataset(root: str | Path, max_imu_gap_s: float | None = 0.02) -> Dataset:
