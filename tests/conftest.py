@@ -109,3 +109,14 @@ def noise_free_handheld(calib, tk: float = 6.0, duration: float = 12.0):
     R = traj.rotation(tk).as_matrix()[0]
     p, v = traj.position(tk)[0], traj.velocity(tk)[0]
     return traj, imu, t0, [R, -R.T @ p, R.T @ calib.gravity, R.T @ v, np.zeros(3), np.zeros(3)]
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory) -> Path:
+    """A 4 s simulated data set folder (handheld, feature tracks, no hidden effect), written once per
+    test session (per xdist worker). Tests that modify it copy it first."""
+    from rvio2_gtsam.sim.simulate import write_simulation
+
+    out = tmp_path_factory.mktemp("small") / "ds"
+    write_simulation(simulated(duration=4.0, seed=11), out)
+    return out

@@ -51,11 +51,11 @@ def run(args) -> int:
     mav0 = mav0_folder(args.dataset)
     if ds.images is None or ds.camera_sensor is None:
         raise DataError(mav0 / "cam0" / "data.csv", "file not found (no camera in this data set)")
-    paths = image_paths(ds, mav0)
     own = mav0 / "cam0" / "tracks.csv"
     if args.out is None and own.exists() and not args.force:  # before the tracking
         raise DataError(own, "exists: not replaced (add --force to replace it, or --out DIR to write a copy "
                              "of the data set with the new tracks)")
+    paths = image_paths(ds, mav0)
     t0 = time.perf_counter()
     tracks = track_images(list(zip(ds.images.t_ns.tolist(), paths)), ds.camera_sensor,
                           gyro=ds.imu if args.gyro else None)

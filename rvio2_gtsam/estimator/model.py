@@ -49,6 +49,8 @@ class Model:
         if initial is not None:
             effect.applied(self.nominal, self.nominal, initial)  # validates size
             values[name] = np.asarray(initial, dtype=float)
+        elif effect.sensor == "camera" and self.nominal.camera is not None:  # EffectError now, not in a fit:
+            effect.applied(self.nominal, self.nominal, effect.nominal_value(self.nominal))  # e.g. radtan-only
         ordered = tuple(n for n in EFFECT_NAMES if n in self.effects or n == name)
         return replace(self, effects=ordered, initial_values=values)
 

@@ -31,10 +31,12 @@ def get_sensor(name: str) -> Sensor:
     raise UnknownSensor(f"unknown sensor {name!r} (known: {known})")
 
 
-def no_sensor_error(root) -> ValueError:
-    """The error of a data set that holds the IMU and nothing to fuse it with."""
+def no_sensor_error(root):
+    """The error of a data set that holds the IMU and nothing to fuse it with (a DataError: bad input)."""
+    from ..errors import DataError
+
     folders = ", ".join(s.folder for s in SENSORS.values())
-    return ValueError(f"{root}: no sensor besides the IMU in this data set (none of {folders}; nothing to fuse)")
+    return DataError(root, f"no sensor besides the IMU in this data set (none of {folders} is used; nothing to fuse)")
 
 
 def sensor_parts(dataset, model, make) -> list:
