@@ -46,7 +46,7 @@ import numpy as np
 
 from . import camera_model, so3
 from .calibration import RADTAN, Calibration
-from .effects import get_effect
+from .effects import EffectError, get_effect
 
 __all__ = [
     "CAMERA_EFFECTS",

@@ -33,6 +33,7 @@ from .errors import DataError
 MANIFEST = ".rvio2-written"
 _PARTIAL = re.compile(r"^\.(?P<name>.+)\.partial-(?P<pid>\d+)-")
 _forced: set[Path] = set()  # folders a command was allowed (--force) to write beside foreign files
+_commits: dict[Path, dict] = {}  # folder -> what its last move into place did (replaced_words)
 
 
 def _manifest(out_dir: Path) -> set[str] | None:
@@ -42,12 +43,6 @@ def _manifest(out_dir: Path) -> set[str] | None:
         return None
     return {line.strip() for line in path.read_text(errors="replace").splitlines()
             if line.strip() and not line.startswith("#")}
-
-
-def earlier_output(out_dir: str | Path) -> int:
-    """How many files an earlier rvio2 run wrote in ``out_dir`` (its manifest), 0 when none."""
-    listed = _manifest(Path(out_dir)) if Path(out_dir).is_dir() else None
-    return len(listed or ())
 
 
 def _foreign_entries(out_dir: Path) -> list[str]:
@@ -143,6 +138,8 @@ def _commit(tmp: Path, out_dir: Path, force: bool) -> list[str]:
     """Move the files of ``tmp`` into ``out_dir`` (rules in the module docstring); return their paths."""
     listed = _manifest(out_dir) or set()
     new = [p for p in _files(tmp) if p != MANIFEST]
+    existing = {p for p in _files(out_dir) if p != MANIFEST and not _PARTIAL.match(p.split("/", 1)[0])} \
+        if out_dir.is_dir() else set()
     for rel in new:  # every refusal before the first move
         target = out_dir / rel
         blocking = next((a for a in [*reversed(Path(rel).parents[:-1]), Path(rel)]
@@ -175,7 +172,23 @@ def _commit(tmp: Path, out_dir: Path, force: bool) -> list[str]:
         manifest.write_text("# files written by rvio2 (replaced or deleted by its next run here; docs/outputs.md)\n"
                             + "".join(f"{p}\n" for p in new))
         os.replace(manifest, out_dir / MANIFEST)
+    _commits[out_dir.absolute()] = {"replaced": len(existing & set(new)), "deleted": len(listed - set(new)),
+                                    "kept": len(existing - listed - set(new))}
     return new
+
+
+def replaced_words(out_dir: str | Path) -> str | None:
+    """What the last write into ``out_dir`` replaced, in words, when it replaced or deleted an earlier run's
+    files (None otherwise): ``OUT: replaced 7 files of an earlier rvio2 run; kept 2 files it did not write``."""
+    c = _commits.get(Path(out_dir).absolute())
+    if not c or not (c["replaced"] or c["deleted"]):
+        return None
+    parts = [f"replaced {c['replaced']} files of an earlier rvio2 run"]
+    if c["deleted"]:
+        parts.append(f"deleted {c['deleted']} of its files this run does not write")
+    if c["kept"]:
+        parts.append(f"kept {c['kept']} files rvio2 did not write")
+    return f"{out_dir}: " + "; ".join(parts)
 
 
 @contextlib.contextmanager

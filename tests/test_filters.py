@@ -160,7 +160,7 @@ def test_cli_run_filter_ekf_and_crosscheck(short, tmp_path):
     assert not (tmp_path / "cc2").exists()
     # the trigger's option: a negative factor, or one given to the smoother, is refused before anything is written
     r = rvio2("run", tmp_path / "ds", "--estimator", "filter", "--relinearize-relative", "-1", "--out", tmp_path / "neg")
-    one_line_error(r, "--relinearize-relative -1", "must be ≥ 0")
+    one_line_error(r, "--relinearize-relative", "≥ 0", "-1")
     r = rvio2("run", tmp_path / "ds", "--relinearize-relative", "1", "--out", tmp_path / "sm")
     one_line_error(r, "--relinearize-relative", "filter|ekf only")
     assert not (tmp_path / "neg").exists() and not (tmp_path / "sm").exists()

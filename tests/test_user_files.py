@@ -32,7 +32,7 @@ def test_a_rerun_keeps_the_users_files_beside_and_inside(tmp_path):
     before = (out / "mav0" / "imu0" / "data.csv").read_text()
     r = rvio2("simulate", "--out", out, "--duration", 5, "--seed", 3)
     assert r.returncode == 0, r.stderr
-    assert "files of an earlier rvio2 run" in r.stderr
+    assert "replaced" in r.stderr and "files of an earlier rvio2 run" in r.stderr and "kept 3 files" in r.stderr
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "mav0" / "notes.txt").read_text() == "mine too"
     assert (out / "mav0" / "cam0" / "data" / "my.png").read_bytes() == b"\x89PNG mine"

@@ -48,18 +48,20 @@ def run(args) -> int:
                **cc.summary()}
     with atomic_output_dir(args.out) as tmp:
         (tmp / "crosscheck.json").write_text(json.dumps(summary, indent=1))
-        _figure(cc, tmp / "crosscheck.png")
+        _figure(cc, tmp / "crosscheck.png", oracle)
     print(json.dumps(summary))
     return 0
 
 
-def _figure(cc, path) -> None:
+def _figure(cc, path, oracle) -> None:
+    from .. import timebase
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = (cc.t_ns - cc.t_ns[0]) * 1e-9
+    t = timebase.seconds(cc.t_ns, oracle)
     fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     for a, d2, joint, name in ((ax[0], cc.d2_orientation, cc.d2_orientation_joint, "orientation"),
                                (ax[1], cc.d2_position, cc.d2_position_joint, "position")):
@@ -69,7 +71,7 @@ def _figure(cc, path) -> None:
         a.axhline(3.0, color="k", ls="--", lw=0.8, label="3 (one σ² per axis)")
         a.legend(fontsize=7)
         a.set_ylabel("d²")
-    ax[1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    ax[1].set_xlabel(timebase.label(oracle))
+    from ..diagnosis.figures import save_figure
+
+    save_figure(fig, path)

@@ -114,14 +114,17 @@ def main(argv: list[str] | None = None) -> int:
         parser = build_parser(None if name == "rvio2" else name)
         args = parser.parse_args(argv)
         if getattr(args, "out_is_folder", False) and args.out is not None:  # before any work
-            from ..outputs import check_output_dir, earlier_output
+            from ..outputs import check_output_dir
 
             check_output_dir(args.out, force=args.force)
-            n = earlier_output(args.out)
-            if n:
-                print(f"{prog}: note: {args.out} holds {n} files of an earlier rvio2 run: they are replaced when this "
-                      "run ends (other files there are kept)", file=sys.stderr)
-        return int(COMMANDS[args.command].run(args) or 0)
+        code = int(COMMANDS[args.command].run(args) or 0)
+        if getattr(args, "out_is_folder", False) and args.out is not None:
+            from ..outputs import replaced_words
+
+            note = replaced_words(args.out)
+            if note:
+                print(f"{prog}: note: {note}", file=sys.stderr)
+        return code
     except KeyboardInterrupt:
         print(f"{prog}: interrupted (nothing partial is left in the output folder)", file=sys.stderr)
         return 130

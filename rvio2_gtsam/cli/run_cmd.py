@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from ..errors import UsageError
 
-import json
 import shlex
 import sys
 from pathlib import Path

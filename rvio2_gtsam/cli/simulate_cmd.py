@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from ..errors import UsageError
 
-from pathlib import Path
 
 from factors.effects import get_effect
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import timebase
 from .figures import pyplot, save_figure
 
 _SCALE = {"m": (100.0, "cm")}  # shown in a readable unit
@@ -26,7 +27,7 @@ def aiding_residual_figure(sensor, fits: dict, out_dir: Path, prefix: str = "") 
     sigma = None
     for c, lab in enumerate(labels):
         pr = fits[lab].result.extra[key]
-        t = (pr["t_ns"] - pr["t_ns"][0]) * 1e-9
+        t = timebase.seconds(pr["t_ns"], fits[lab].result)
         r = pr["residual"] * scale
         for i, ax in enumerate(axes[:, c]):
             ax.plot(t, r[:, i], lw=0.5)
@@ -36,7 +37,7 @@ def aiding_residual_figure(sensor, fits: dict, out_dir: Path, prefix: str = "") 
         rms = np.sqrt(np.mean(r**2))
         mean = ", ".join(f"{m:+.2f}" for m in r.mean(axis=0))
         axes[0, c].set_title(f"{lab}: residual ẑ − z at the estimate (RMS {rms:.2f} {unit}, mean {mean} {unit})", fontsize=9)
-        axes[-1, c].set_xlabel(f"time since the first {sensor.name} measurement [s]")
+        axes[-1, c].set_xlabel(timebase.label(fits[lab].result))
     fig.suptitle(f"Does the {sensor.name} ({sensor.folder}) agree with the estimate? Residual per component over time",
                  fontsize=10)
     return {key: save_figure(fig, Path(out_dir) / f"{prefix}{key}.png")}
@@ -50,7 +51,7 @@ def imu_time_figure(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, st
         imu = f.imu
         if len(imu.step) == 0:
             continue
-        t = (f.result.t_ns[np.clip(imu.step - imu.step[0] + 1, 0, len(f.result.t_ns) - 1)] - f.result.t_ns[0]) * 1e-9
+        t = timebase.step_seconds(imu.step, f.result)
         for row, (name, sl) in enumerate((("rotation", slice(0, 3)), ("position", slice(3, 6)), ("velocity", slice(6, 9)))):
             ax = axes[row, c]
             for i in range(3):
@@ -61,6 +62,6 @@ def imu_time_figure(fits: dict, out_dir: Path, prefix: str = "") -> dict[str, st
         axes[0, c].set_title(f"{lab}: whitened IMU residual at the updated state (RMS {np.sqrt(np.mean(w**2)):.2f} σ)",
                              fontsize=9)
         axes[0, c].legend(fontsize=7, loc="upper right")
-        axes[-1, c].set_xlabel("time since the first update [s]")
+        axes[-1, c].set_xlabel(timebase.label(f.result))
     fig.suptitle("Is the IMU residual structured in time? Whitened IMU term at the updated state", fontsize=10)
     return {"imu_residuals_time": save_figure(fig, Path(out_dir) / f"{prefix}imu_residuals_time.png")}

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import timebase
 from ..estimator.model import Model
 from . import effect_tests
 from .effect_tests import ALPHA, Speculation, consistency_band, diverged, predictive_gains
@@ -200,7 +201,7 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
         fits.update(zip(todo, effect_tests.run_fits(dataset, list(todo.values()), window, init, workers, options,
                                                     progress=progress)))
     out = []
-    t0 = int(dataset.imu.t_ns[0])  # times since the first IMU sample (truth.json's variations: the same origin)
+    t0 = timebase.origin(dataset)[0]  # the report's one time axis
     for name, held, model, fit_c, qs, is_conclusive, hi in plans:
         walks = [fits.get((name, held, q)) if is_conclusive else None for q in qs]
         gains = []
@@ -236,9 +237,10 @@ def drift_tests(dataset, items: list[tuple[str, str, Model, FitRecord]], window:
     return out
 
 
-def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) -> str:
+def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path, origin: str = "the first image") -> str:
     """``drift.png``: per tested effect (first component), the constant fit's estimate ±1σ over time
-    and the best random-walk fit's, with the truth when truth.json has it."""
+    and the best random-walk fit's, with the truth when truth.json has it (its times on the same axis,
+    ``origin``: timebase)."""
     from pathlib import Path
 
     from factors.effects import get_effect
@@ -270,8 +272,10 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path) ->
         if lo:
             pad = 0.1 * (max(hi) - min(lo)) + 1e-12
             ax.set_ylim(min(lo) - pad, max(hi) + pad)
-        ax.set_xlabel("time since the first IMU sample [s]")
-        ax.set_ylabel(f"{t.name} [{unit}]" if unit else t.name)
+        e = get_effect(t.name)
+        ax.set_xlabel(timebase.label(origin))
+        ax.set_ylabel(f"{e.params[0]} [{unit or 'dimensionless'}]"
+                      + (f"\n(the first of {t.name}'s {e.dim} parameters)" if e.dim > 1 else ""), fontsize=8)
         if t.conclusive:
             best = np.nanmax(t.gains) if np.any(np.isfinite(t.gains)) else float("nan")
             verdict = {"linear": "drifts linearly", "walk": "drifts (a random walk)"}.get(t.kind, "constant")

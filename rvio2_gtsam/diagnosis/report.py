@@ -42,6 +42,7 @@ import numpy as np
 
 from factors.effects import get_effect
 
+from .. import timebase
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
 from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, ate_worse, run_effect_tests
@@ -102,13 +103,19 @@ def read_truth(dataset_root) -> dict | None:
         return None
 
 
-def read_variations(dataset_root) -> dict | None:
-    """truth.json's ``variations`` (the true values of drifting effects over time), or None."""
+def read_variations(dataset_root, shift_s: float = 0.0) -> dict | None:
+    """truth.json's ``variations`` (the true values of drifting effects over time, in seconds since the
+    first IMU sample), or None; ``shift_s`` is subtracted from their times (to the report's axis,
+    timebase: the first image is ``shift_s`` after the first IMU sample)."""
     p = Path(dataset_root) / "truth.json"
     try:
-        return json.loads(p.read_text()).get("variations") if p.is_file() else None
+        var = json.loads(p.read_text()).get("variations") if p.is_file() else None
     except (ValueError, AttributeError):
         return None
+    if not isinstance(var, dict):
+        return None
+    return {k: {**v, "t_s": (np.asarray(v["t_s"], dtype=float) - shift_s).tolist()} for k, v in var.items()
+            if isinstance(v, dict) and "t_s" in v}
 
 
 def final_path(root) -> str:
@@ -147,6 +154,9 @@ def data_summary(dataset) -> dict:
     out["tracks"] = int(len(np.unique(dataset.tracks.feature_id))) if dataset.tracks is not None else 0
     out["measurements"] = {name: int(len(rec.measurements)) for name, rec in dataset.aiding.items()}  # per plugin sensor
     out["groundtruth"] = dataset.groundtruth is not None
+    origin_ns, what = timebase.origin(dataset)
+    out["time_origin"] = {"what": what, "t_ns": origin_ns,  # every time [s] of diagnosis.json and the figures
+                          "after_first_imu_s": (origin_ns - int(t[0])) * 1e-9 if len(t) else 0.0}
     tj = Path(str(dataset.root)) / "truth.json"
     if tj.is_file():
         try:
@@ -793,7 +803,7 @@ def estimate_figure(d: Diagnosis, path: Path) -> None:
     name = d.after_name
     e = get_effect(name)
     res = d.after.result
-    t = (res.t_ns - res.t_ns[0]) * 1e-9
+    t = timebase.seconds(res.t_ns, res)
     n = e.dim
     unit = e.units or "dimensionless"
     truth = None if d.truth is None or name not in d.truth else np.asarray(d.truth[name], dtype=float)
@@ -838,7 +848,7 @@ def estimate_figure(d: Diagnosis, path: Path) -> None:
         ax.grid(alpha=0.3)
         if i == 0:
             ax.legend(fontsize=7, loc="upper right", ncol=5)
-    axes[-1, 0].set_xlabel("time since the first update [s]")
+    axes[-1, 0].set_xlabel(timebase.label(res))
     fig.suptitle(f"Does the added {name} converge{' to the truth' if truth is not None else ''}? "
                  "Its estimate over time", fontsize=10)
     save_figure(fig, path)
@@ -1244,7 +1254,9 @@ def figure_part(d: Diagnosis, fits: dict, row_fits: dict | None, camera, out_dir
     if d.drift and "drift" in names:
         from .drift import drift_figure
 
-        out["drift"] = drift_figure(d.drift, read_variations(d.dataset_root), out_dir / "drift.png")
+        shift = float(d.data.get("time_origin", {}).get("after_first_imu_s", 0.0))
+        out["drift"] = drift_figure(d.drift, read_variations(d.dataset_root, shift), out_dir / "drift.png",
+                                    d.data.get("time_origin", {}).get("what", "the first image"))
     residual = [n for n in names if n in RESIDUAL_FIGURES]
     if camera is not None and residual:
         out.update(residual_figures(fits, camera, out_dir, row_fits=row_fits, only=residual))

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import timebase
 from .figures import pyplot, save_figure
 from .recording import FitRecord
 
@@ -247,9 +248,7 @@ def residual_field_figure(fits, labels, camera, path, nx: int = 16, ny: int = 10
                      f"{vmax:.2g} px = 0.9 cell)", fontsize=8)
     fig.suptitle("Where in the image is the camera residual systematic? (mean ẑ − z per cell; + principal point)",
                  fontsize=10)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path).name
+    return save_figure(fig, path, tight=False)
 
 
 def residual_vs_row_figure(fits: dict, camera, path) -> str:
@@ -359,13 +358,13 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "",
             steps = np.unique(L.step)
             ratio = np.array([L.d2[L.step == k].sum() / max(L.dof[L.step == k].sum(), 1) for k in steps])
             gated = np.array([np.mean(~L.accepted[L.step == k]) for k in steps])
-            ts = _step_seconds(steps, res.t_ns)
+            ts = timebase.step_seconds(steps, res)
             ax[0].semilogy(ts, ratio, ".", ms=3, color=col, label=lab)
             ax[1].plot(ts, _moving_mean(gated, 10), color=col, label=lab)
         ax[0].axhline(1.0, color="k", lw=0.6)
-        ax[0].set_xlabel("time since the first update [s]")
+        ax[0].set_xlabel(timebase.label(res))
         ax[0].set_ylabel("χ²/dof of each step's landmarks\n(ungated; 1 = the noise model)")
-        ax[1].set_xlabel("time since the first update [s]")
+        ax[1].set_xlabel(timebase.label(res))
         ax[1].set_ylabel("fraction of landmarks the 95 % gate\nrejects (10-step moving mean)")
         ax[1].axhline(0.05, color="k", lw=0.6, ls="--", label="5 %: expected under the model")
         for a in ax:
@@ -378,13 +377,6 @@ def figures(fits: dict[str, FitRecord], camera, out_dir: Path, prefix: str = "",
     if "chi2_per_term" in want:
         files["chi2_per_term"] = _chi2_over_time(fits, labels, out_dir / f"{prefix}chi2_per_term.png")
     return files
-
-
-def _step_seconds(steps, t_ns) -> np.ndarray:
-    """Image indices → seconds since the first, at the fit's mean image rate."""
-    steps = np.asarray(steps, dtype=float)
-    rate = max(1.0, (len(t_ns) - 1) / max((t_ns[-1] - t_ns[0]) * 1e-9, 1e-9)) if len(t_ns) > 1 else 1.0
-    return (steps - steps.min()) / rate if len(steps) else steps
 
 
 def _moving_mean(x, n: int) -> np.ndarray:
@@ -409,17 +401,16 @@ def _chi2_over_time(fits, labels, path) -> str:
     for c, lab in enumerate(labels):
         rec = fits[lab]
         col = COLORS[c % len(COLORS)]
-        t_img = rec.result.t_ns
         series = {}
         L = rec.landmarks
         if len(L.step):
-            series["camera"] = (np.floor(_step_seconds(L.step, t_img)), L.d2, L.dof)
+            series["camera"] = (np.floor(timebase.step_seconds(L.step, rec.result)), L.d2, L.dof)
         for name in aiding:
             st = np.array(sorted(t for n, t in rec.aiding_nll if n == name), dtype=np.int64)
             if len(st):
                 d2 = np.array([rec.aiding_nll[(name, k)][0] for k in st])
                 dof = np.array([rec.aiding_nll[(name, k)][1] for k in st])
-                series[name] = (np.floor((st - st[0]) * 1e-9), d2, dof)
+                series[name] = (np.floor(timebase.seconds(st, rec.result)), d2, dof)
         for j, term in enumerate(terms):
             if term not in series:
                 continue
@@ -453,7 +444,7 @@ def _chi2_over_time(fits, labels, path) -> str:
             ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
             ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
             ax.tick_params(axis="y", which="minor", labelsize=7)
-        ax.set_xlabel("time since the first update [s]")
+        ax.set_xlabel(timebase.label(next(iter(fits.values())).result))
         ax.set_ylabel(f"{term} χ²/dof per second (ungated)")
         ax.set_title(f"{term} innovations; gray: 95 % range of χ²(dof)/dof for that second's dof", fontsize=9)
         ax.legend(fontsize=7)
@@ -492,7 +483,7 @@ def smoother_chi2_figure(terms: dict, path, bin_s: float = 1.0) -> str:
         ax.fill_between(ts, lo, hi, alpha=0.2)
         ax.axhline(1.0, color="k", lw=0.5)
         ax.set_title(f"{name}: χ²/dim {c[sel].sum() / max(d[sel].sum(), 1):.3f} over {int(d[sel].sum())}", fontsize=8)
-        ax.set_xlabel("time [s]")
+        ax.set_xlabel(timebase.label(terms.get("time_origin", "the first image")))
     axes[0, 0].set_ylabel(f"whitened χ²/dim per {bin_s:g} s\n(shaded: two-sided 95% bounds)")
     fig.suptitle("per term, dim = its rows; the variables that absorb part of a term's residual are "
                  "subtracted only for the whole graph (summary.json dof): an IMU factor meets as many new "

@@ -26,7 +26,10 @@ def before_run(dataset: Dataset, imu_only: bool = False, strict: bool = True) ->
     from ..io.euroc import mav0_folder
 
     imu_lo, imu_hi = int(dataset.imu.t_ns[0]), int(dataset.imu.t_ns[-1])
-    mav0 = mav0_folder(dataset.root) if dataset.root is not None else None
+    try:  # for the messages only: a data set built in memory has no folder
+        mav0 = mav0_folder(dataset.root) if dataset.root is not None else None
+    except (DataError, TypeError):
+        mav0 = None
     out: dict = {"imu": {"samples": int(len(dataset.imu.t_ns)), "span_s": [0.0, (imu_hi - imu_lo) * 1e-9]}}
 
     def count(t_ns) -> dict:

@@ -13,6 +13,7 @@ from tqdm import tqdm
 from factors.effects import get_effect
 from factors.gravity_magnitude import combined_start, gravity_magnitude_residual, holds_scale
 
+from .. import timebase
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
@@ -313,7 +314,7 @@ class RobocentricFilter:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in effects},
             chi2=sum(c for c, _ in by_term.values()), dof=sum(d for _, d in by_term.values()), chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"), skipped=skipped,
-            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | {"effect_rates": self.effect_rates(),
+            residual_rms=res_rms, innovation_rms=inn_rms, extra=extra | timebase.record(self.ds) | {"first_image": self.k0, "effect_rates": self.effect_rates(),
                                                                          "relinearized_steps": self.relinearized_steps, "converged_early": self.converged_early,
                                                                          "zero_velocity_steps": self.zero_velocity_steps,
                                                                          "init_notes": self.init_notes})

@@ -268,7 +268,7 @@ def mav0_folder(root: str | Path) -> Path:
 def as_dataset(dataset, what: str = "dataset") -> Dataset:
     """The library's entry points take a data set as a :class:`Dataset` or its folder (a str or
     pathlib.Path, read with :func:`read_dataset`); TypeError naming ``what`` for anything else."""
-    if isinstance(dataset, Dataset):
+    if isinstance(dataset, Dataset) or (hasattr(dataset, "imu") and hasattr(dataset, "root")):  # or one like it
         return dataset
     if isinstance(dataset, (str, os.PathLike)):
         return read_dataset(dataset)

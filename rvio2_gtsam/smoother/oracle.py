@@ -18,6 +18,7 @@ from factors.effects import get_effect
 from factors.gravity_magnitude import holds_scale
 from factors.imu_term import IMU_EFFECTS, preintegrate
 
+from .. import timebase
 from ..estimator.initialization import initialize
 from ..estimator.model import Model
 from ..estimator.result import EstimatorResult, pose_covariance_in_G
@@ -74,7 +75,7 @@ class OracleSmoother:
         return {n: est.atVector(self.effect_key(n, k)) for n in self.model.effects}
 
     def _time(self, k: int) -> float:
-        return (self.ds.images.t_ns[k] - self.ds.images.t_ns[self.k0]) * 1e-9
+        return (int(self.ds.images.t_ns[k]) - timebase.origin(self.ds)[0]) * 1e-9  # the report's one time axis
 
     def _add(self, graph, kind, factor):
         graph.add(factor)
@@ -244,7 +245,8 @@ class OracleSmoother:
         terms_over_time = {"t_s": np.asarray(self.chi2_times, dtype=float),
                            "term": np.array([k for k, _, _ in self.chi2_terms], dtype=object),
                            "chi2": np.array([c for _, c, _ in self.chi2_terms], dtype=float),
-                           "dim": np.array([d for _, _, d in self.chi2_terms], dtype=int)}
+                           "dim": np.array([d for _, _, d in self.chi2_terms], dtype=int),
+                           "time_origin": timebase.origin(self.ds)[1]}
         residual_rms, extra, skipped = {}, {}, {}
         est = self.smoother.calculateEstimate()
         marg = WindowMarginals(self.smoother.getFactors(), est)
@@ -270,7 +272,8 @@ class OracleSmoother:
             effect_sigmas={n: np.array([r["sig"][n] for r in rows]) for n in self.model.effects},
             chi2=chi2, dof=dof, chi2_by_term=by_term,
             ms_per_step=1e3 * float(np.mean(times)) if times else float("nan"),
-            skipped=skipped, residual_rms=residual_rms, extra=extra | {"chi2_terms": terms_over_time})
+            skipped=skipped, residual_rms=residual_rms,
+            extra=extra | timebase.record(self.ds) | {"first_image": self.k0, "chi2_terms": terms_over_time})
 
 
 def _chi2(terms, keys, k0, model):
