@@ -191,6 +191,9 @@ def test_diagnosis_json_and_report_have_their_fields(demo):
         assert (d / f).is_file() and (d / f).stat().st_size > 10_000 and f in html
     assert js["verdict"] in html and "time_offset" in html
     assert not any(p.name.startswith(".") for p in out.parent.iterdir())  # no partial folder left
+    from rvio2_gtsam.diagnosis.report_checks import check_report
+
+    assert check_report(d) == []  # the page, its figures and diagnosis.json tell one story
 
 
 def test_hidden_time_offset_is_ranked_first_and_the_error_falls(demo):

@@ -201,3 +201,25 @@ def test_images_without_tracks_are_tracked_and_no_images_is_a_clear_error(tmp_pa
     assert main(["run", str(real.parent), "--estimator", "filter", "--out", str(tmp_path / "out2")]) == 0
     err = capsys.readouterr().err
     assert "tracking 12 images with the front end" in err and (real / "cam0" / "tracks.csv").is_file()
+
+
+def test_the_real_report_tells_one_story_in_a_browser(v101, tmp_path):
+    """``rvio2 diagnose`` of the real V1_01: the page, its figures and diagnosis.json agree
+    (report_checks: one time axis, units, no overprinted ticks or clipped titles, the LR withheld where few
+    innovations match, the observability words and σ ratios from one rule, no truth where there is none),
+    and the page renders in headless Chromium with every figure decoded."""
+    from conftest import rvio2
+
+    from rvio2_gtsam.diagnosis.browser import check_page, find_chromium
+    from rvio2_gtsam.diagnosis.report_checks import check_report
+
+    out = tmp_path / "diag"
+    r = rvio2("diagnose", v101.root, "--workers", "2", "--out", out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert check_report(out) == []
+    js = json.loads((out / "diagnosis.json").read_text())
+    assert js["dataset"]["time_origin"]["what"] == "the first image"
+    assert "truth" not in js["captions"].get("estimate", "").replace("No truth is known", "")
+    if find_chromium() is not None:
+        page = check_page(out / "report.html")
+        assert all(i["ok"] for i in page["images"]) and len(page["images"]) >= len(js["figures"])

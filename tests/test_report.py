@@ -75,7 +75,8 @@ def _fit(rng, names_values: dict, misfit_a: float, misfit_b: float, noise_scale:
         cov[name] = np.diag(s ** 2)
     result = EstimatorResult("filter", tuple(names_values), t_ns, np.repeat(np.eye(3)[None], N_IMG, 0),
                              np.zeros((N_IMG, 3)), np.zeros((N_IMG, 3, 3)), np.zeros((N_IMG, 3, 3)), effects, sigmas,
-                             chi2=float(d2[L.accepted].sum()), dof=int(dof[L.accepted].sum()))
+                             chi2=float(d2[L.accepted].sum()), dof=int(dof[L.accepted].sum()),
+                             extra={"time_origin_ns": 0, "time_origin": "the first image", "first_image": 0})
     return FitRecord(result, L, imu, cov, 1.0)
 
 
@@ -410,3 +411,66 @@ def test_the_run_row_counts_every_fit_started_and_says_which_stopped(tmp_path, m
     text = html_lib.unescape(page)
     assert f"{1 + n} fits (the model and one refit per candidate, 1 of them stopped early as diverged)" in text
     assert (f"and {walks} random-walk fits of the drift test" in text) == (walks > 0)
+
+
+def test_the_page_and_its_figures_tell_one_story(report):
+    """report_checks on the synthetic report: every statement agrees with diagnosis.json, every figure
+    was laid out without clipped titles or overprinted ticks and uses the one time axis."""
+    from rvio2_gtsam.diagnosis.report_checks import check_report
+
+    _, js, out = report
+    assert check_report(out) == []
+    assert js["dataset"]["time_origin"]["what"] == "the first image"
+
+
+def test_the_story_checks_fail_when_a_statement_or_a_figure_is_wrong(report, tmp_path):
+    """Each rule of report_checks catches its own breakage: a status the table does not show, a σ ratio
+    that contradicts "observable", an LR shown over few matched innovations, a figure with overprinted
+    ticks and a clipped title, a time axis with another origin."""
+    import shutil
+
+    from rvio2_gtsam.diagnosis.figures import layout_problems, pyplot, save_figure
+    from rvio2_gtsam.diagnosis.report_checks import check_report
+
+    _, js, out = report
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.set_xticks(range(20))
+    ax.set_xticklabels([f"label {i}" for i in range(20)])
+    ax.set_title("a title much too long for a figure this narrow " * 3)
+    fig.canvas.draw()
+    problems = layout_problems(fig)
+    assert any("overprinted x tick labels" in p for p in problems) and any("clipped" in p for p in problems)
+    plt.close(fig)
+
+    def broken(change):
+        d = tmp_path / f"case{len(list(tmp_path.iterdir()))}"
+        shutil.copytree(out, d)
+        bad = json.loads((d / "diagnosis.json").read_text())
+        change(bad, d)
+        (d / "diagnosis.json").write_text(json.dumps(bad))
+        return check_report(d)
+
+    def status(bad, d):
+        bad["effects"][0]["status"] = "a status the page does not show"
+
+    def observable(bad, d):
+        e = next(e for e in bad["effects"] if not e["observable"])
+        e["sigma_ratio"] = [0.01] * len(e["sigma_ratio"])
+
+    def lr(bad, d):
+        e = next(e for e in bad["effects"] if e["likelihood_ratio"]["common_fraction"] is not None)
+        e["likelihood_ratio"]["common_fraction"] = 0.03
+
+    def figure(bad, d):
+        name = next(iter(bad["figures"].values()))
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [0, 1])
+        ax.set_xlabel("time since the first update [s]")
+        ax.set_ylabel("y [m]")
+        save_figure(fig, d / name)
+
+    assert any("diagnosis.json's status" in p for p in broken(status))
+    assert any("observable False but" in p for p in broken(observable))
+    assert any("LR over 0.03" in p for p in broken(lr))
+    assert any("time axis 'time since the first update [s]'" in p for p in broken(figure))

@@ -282,7 +282,8 @@ def drift_figure(tests: list[DriftTest], truth_variations: dict | None, path, or
             ax.set_title(f"{t.name}: {verdict} (gain: linear {t.linear_gain:.1f} / {t.linear_threshold:.1f}, "
                          f"walk {best:.1f} / {t.threshold:.1f})", fontsize=9)
         else:
-            ax.set_title(f"{t.name}: inconclusive (the model holding it constant does not fit): no walk fitted", fontsize=9)
+            ax.set_title(f"{t.name}: inconclusive\n(the model holding it constant does not fit: no drift fitted)",
+                         fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     fig.suptitle("Constant or drifting? Estimate ±1σ: held constant, linear, a random walk", fontsize=10)

@@ -684,16 +684,20 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         fits = run_fits(dataset, models, window, init, workers, dict(options or {}, stop_reference=ref), progress,
                         **spec)
     if isinstance(base, str):
-        raise ValueError(f"{dataset.root}: the base fit failed: {base}")
+        from ..errors import DataError
+
+        raise DataError(dataset.root, f"the fit of the model failed, so no candidate can be tested: {base}")
     refits, tests = {}, []
     for name, f in zip(names, fits):
         if isinstance(f, RefitDiverged):  # the estimate and σ where it stopped, no test
             e = get_effect(name)
             est, sig = f.effects.get(name, ([], []))
+            ratio = np.asarray(sig, dtype=float) / e.prior_sigma if len(sig) else np.zeros(0)
             tests.append(EffectTest(name=name, dof=e.dim, error=str(f), diverged=True, stopped_at=f.fraction,
+                                    observable=bool(ratio.size and np.all(ratio < OBSERVABLE_RATIO)),  # one rule
                                     seconds=f.seconds, estimate=list(est), sigma=list(sig),
                                     nominal=e.nominal_value(model.nominal).tolist(),
-                                    sigma_ratio=(np.asarray(sig) / e.prior_sigma).tolist() if len(sig) else [],
+                                    sigma_ratio=ratio.tolist(),
                                     chi2_per_dof_ungated=f.chi2_per_dof))
             continue
         if isinstance(f, str):

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 
 def pyplot():
     """matplotlib.pyplot on the Agg backend (the diagnosis runs without a display)."""
@@ -15,6 +17,7 @@ def pyplot():
 
 
 LAYOUT_KEY = "rvio2-layout"  # the PNG text chunk that holds layout_problems (tests read it: every figure)
+AXES_KEY = "rvio2-axes"  # the PNG text chunk that holds each panel's axis labels (JSON: [[x, y], ...])
 
 
 def _texts(fig):
@@ -61,6 +64,23 @@ def layout_problems(fig) -> list[str]:
     return problems
 
 
+def log_axis(ax, which: str = "y", lo: float | None = None, hi: float | None = None) -> None:
+    """A log axis whose labels read as plain numbers (1, 2, 5, 10, not 10⁰) and never overprint: minor
+    ticks at 2 and 5 of each decade are labelled only when the axis spans at most two decades (from
+    ``lo``–``hi``, default the axis's limits), else left unlabelled."""
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+
+    axis = ax.yaxis if which == "y" else ax.xaxis
+    (ax.set_yscale if which == "y" else ax.set_xscale)("log")
+    if lo is None or hi is None:
+        lo, hi = ax.get_ylim() if which == "y" else ax.get_xlim()
+    decades = np.log10(max(hi, 1e-300) / max(lo, 1e-300))
+    axis.set_major_formatter(FormatStrFormatter("%g"))
+    axis.set_minor_locator(LogLocator(subs=(2, 5)))
+    axis.set_minor_formatter(FormatStrFormatter("%g") if decades <= 2 else NullFormatter())
+    ax.tick_params(axis=which, which="minor", labelsize=7)
+
+
 def save_figure(fig, path: Path, rect=None, tight: bool = True) -> str:
     """Lay out ``fig``, write it to ``path`` as PNG (110 dpi), close it; return the file's name. The PNG's
     ``rvio2-layout`` text says what :func:`layout_problems` found ("ok" when nothing). ``tight=False``: the
@@ -71,7 +91,10 @@ def save_figure(fig, path: Path, rect=None, tight: bool = True) -> str:
         fig.tight_layout(**({} if rect is None else {"rect": rect}))
     fig.canvas.draw()
     problems = layout_problems(fig)
-    fig.savefig(path, dpi=110, metadata={LAYOUT_KEY: "; ".join(problems) or "ok"})
+    import json
+
+    labels = [[ax.get_xlabel(), ax.get_ylabel()] for ax in fig.axes if ax.get_visible()]
+    fig.savefig(path, dpi=110, metadata={LAYOUT_KEY: "; ".join(problems) or "ok", AXES_KEY: json.dumps(labels)})
     plt.close(fig)
     return Path(path).name
 
@@ -82,3 +105,13 @@ def recorded_layout(path) -> str | None:
 
     with Image.open(path) as im:
         return im.info.get(LAYOUT_KEY)
+
+
+def recorded_axes(path) -> list[list[str]]:
+    """The ``[x label, y label]`` of each panel of a PNG written by :func:`save_figure`."""
+    import json
+
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return json.loads(im.info.get(AXES_KEY, "[]"))

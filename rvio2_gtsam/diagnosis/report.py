@@ -45,9 +45,9 @@ from factors.effects import get_effect
 from .. import timebase
 from ..estimator.model import Model
 from ..sensors import AIDING_SENSORS
-from .effect_tests import ALPHA, OBSERVABLE_RATIO, Candidates, ate_worse, run_effect_tests
+from .effect_tests import ALPHA, COMPARABLE_FRACTION, OBSERVABLE_RATIO, Candidates, ate_worse, run_effect_tests
 from .explanations import explanation
-from .figures import pyplot, save_figure
+from .figures import log_axis, pyplot, save_figure
 from .pool import shared_executor, shared_pool
 from .recording import FitRecord
 from .residuals import RESIDUAL_FIGURES
@@ -549,7 +549,9 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
                  "leaves_misfit": bool(getattr(t, "leaves_misfit", False)),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
-                                      "common_fraction": _f(t.lr_common_fraction)},
+                                      "common_fraction": _f(t.lr_common_fraction),
+                                      **({"withheld": matched_words(t.lr_common_fraction)}
+                                         if _few_matched(t.lr_common_fraction) else {})},
                  "refit": {"chi2_per_dof": _f(t.chi2_per_dof_ungated), "chi2_per_dof_gated": _f(t.chi2_per_dof),
                            "gated_fraction": _f(t.gated_fraction), "ate_m": _f(t.ate_m), "seconds": _f(t.seconds)},
                  "error": t.error, "stopped_at": _f(getattr(t, "stopped_at", None)),
@@ -762,8 +764,10 @@ def refit_figure(d: Diagnosis, path: Path) -> None:
     lo, hi = min(ok) / 1.15, max(ok) * 1.6
     log = hi / lo > 4
     left = lo if log else 0.0
-    ax.axvspan(c.band[0], c.band[1], color="tab:green", alpha=0.25, lw=0, zorder=3,
+    ax.axvspan(c.band[0], c.band[1], color="tab:green", alpha=0.25, lw=0, zorder=0,  # behind the bars
                label=f"band a correct model gives ({c.band[0]:.2f}–{c.band[1]:.2f})")
+    for edge in c.band:  # its edges over them, so that a bar's end reads against the band
+        ax.axvline(edge, color="tab:green", lw=1.0, zorder=3)
     ax.axvline(base, color="k", lw=1.0, ls="--", zorder=3, label=f"the model without any candidate: {base:.3f}")
     for yi, t, v in zip(y, tests, vals):
         col, hatch, _ = _style(t)
@@ -776,15 +780,9 @@ def refit_figure(d: Diagnosis, path: Path) -> None:
             f" (2nd half {t.predictive_gain_late:+,.0f})" if np.isfinite(t.predictive_gain_late) else "")
         ax.text(v * (1.03 if log else 1.0) + (0 if log else 0.01 * hi), yi, f"{v:.3f}{gain}", va="center", fontsize=7,
                 zorder=4, bbox=dict(facecolor="white", edgecolor="none", alpha=0.75, pad=0.5))
-    if log:
-        from matplotlib.ticker import FormatStrFormatter, LogLocator
-
-        ax.set_xscale("log")
-        ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
-        ax.xaxis.set_minor_locator(LogLocator(subs=(2, 3, 5)))
-        ax.xaxis.set_minor_formatter(FormatStrFormatter("%g"))
-        ax.tick_params(axis="x", which="minor", labelsize=7)
     ax.set_xlim(left, hi * (1.7 if log else 1.35))
+    if log:
+        log_axis(ax, "x", left, hi * 1.7)
     ax.set_yticks(y)
     ax.set_yticklabels(_names(tests), fontsize=8)
     ax.set_xlabel("ungated χ²/dof of the refit's innovations, the effect added" + (" (log axis)" if log else "")
@@ -843,13 +841,12 @@ def estimate_figure(d: Diagnosis, path: Path) -> None:
         if not lo <= nominal <= hi:
             txt += f"; nominal {nominal:g} {unit} off the axis"
         ax.set_title(f"{e.params[i]}: {txt}", fontsize=8, loc="left")
-        ax.set_ylabel(e.params[i] + ("" if unit and " " not in unit and "/" not in unit and unit != "dimensionless"
-                                     else f" [{unit}]"), fontsize=8)
+        ax.set_ylabel(f"{e.params[i]} [{unit}]", fontsize=8)
         ax.grid(alpha=0.3)
         if i == 0:
             ax.legend(fontsize=7, loc="upper right", ncol=5)
     axes[-1, 0].set_xlabel(timebase.label(res))
-    fig.suptitle(f"Does the added {name} converge{' to the truth' if truth is not None else ''}? "
+    fig.suptitle(f"Does the added {name} settle{' on the truth' if truth is not None else ''}? "
                  "Its estimate over time", fontsize=10)
     save_figure(fig, path)
 
@@ -886,10 +883,12 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
                    "predictive gain (base minus refit −2 log-likelihood of the one-step-ahead innovations, > 0: the "
                    "refit predicts better; all data and second half). Only a refit inside the band (or below it: the misfit gone, the σ measured with it in) explains the data; "
                    "one that moves χ²/dof but stays outside explains part of the misfit."),
-        "estimate": (f"Does the added {after} converge, and to the truth? Its estimate over time with ±1σ (dark) and "
-                     "±3σ (light) bands" + (", truth dashed" if d.truth and after in d.truth else "")
-                     + "; the axis is scaled to the converged estimate and its band, the early part where σ is still "
-                     "more than 4× its final value is shaded and clipped.") if after else "",
+        "estimate": ((f"Does the added {after} settle, and on the truth? " if d.truth and after in d.truth else
+                      f"Does the added {after} settle? (No truth is known for this data set.) ")
+                     + "Its estimate over time with ±1σ (dark) and ±3σ (light) bands"
+                     + (", truth dashed" if d.truth and after in d.truth else "")
+                     + "; the axis is scaled to the part where σ is within 4× its final value (the steps before, if "
+                     "any, are shaded and clipped).") if after else "",
         "drift": ("Constant or drifting? Each tested effect's estimate ±1σ over time, held as a constant (blue), "
                   "as a linear drift (green) and as the best random walk (orange)"
                   + (", truth dashed" if read_variations(d.dataset_root) else "")
@@ -946,10 +945,23 @@ def captions(d: Diagnosis, js: dict) -> dict[str, str]:
 
 
 # ------------------------------------------------------------------------------ report.html
+def _few_matched(fraction) -> bool:
+    """Whether a statistic over the innovations two fits share (the LR, the predictive gain) rests on fewer
+    than ``COMPARABLE_FRACTION`` of the base fit's innovations: withheld from the LR column, said at the gain."""
+    return fraction is not None and np.isfinite(fraction) and fraction < COMPARABLE_FRACTION
+
+
+def matched_words(fraction: float) -> str:
+    return (f"withheld: only {100 * fraction:.0f} % of the model's innovations have a match in this refit "
+            f"(< {100 * COMPARABLE_FRACTION:.0f} %: it processed other landmarks)")
+
+
 def _lr_text(e: dict) -> str:
     lr = e.get("likelihood_ratio") or {}
     if lr.get("statistic") is None:
         return "–"
+    if lr.get("withheld"):
+        return f"withheld ({100 * lr['common_fraction']:.0f} % matched)"
     return f"{lr['statistic']:.4g} ({lr['log10_p']:.1f})" if lr.get("log10_p") is not None else f"{lr['statistic']:.4g}"
 
 
@@ -957,7 +969,9 @@ def _gain_text(e: dict) -> str:
     g = e.get("predictive_gain") or {}
     if g.get("all") is None:
         return "–"
-    return f"{g['all']:+,.0f}" + (f" / {g['second_half']:+,.0f}" if g.get("second_half") is not None else "")
+    frac = (e.get("likelihood_ratio") or {}).get("common_fraction")
+    few = f" (on {100 * frac:.0f} % matched)" if _few_matched(frac) else ""
+    return f"{g['all']:+,.0f}" + (f" / {g['second_half']:+,.0f}" if g.get("second_half") is not None else "") + few
 
 
 def _row_class(e: dict) -> str:
@@ -1170,7 +1184,9 @@ of the landmarks fail the 95 % gate. Verdict (diagnosis.json): <code>{esc(js['ve
 <h2>Effect tests (most evident first)</h2>
 <p>Each candidate effect (docs/effects.md) not in the model was added and the data refitted. The statistic is the Wald
 test of the refit's final estimate against the nominal value with the refit's posterior covariance (χ², dof = the
-effect's dimension); LR is the likelihood-ratio test of the same refit (statistic, log10 p). A finding needs
+effect's dimension); LR is the likelihood-ratio test of the same refit (statistic, log10 p), and, like the predictive
+gain, is computed over the innovations both fits produced: it is withheld when fewer than
+{100 * COMPARABLE_FRACTION:.0f} % of the model's innovations have a match in the refit (the share is said at the gain). A finding needs
 p &lt; {c.threshold:.2g} (α = {ALPHA:g}, Bonferroni over {len(c.tests)} candidates), an observable parameter
 (posterior σ &lt; {OBSERVABLE_RATIO} × prior σ on every component) and a refit that did not diverge; it is recommended
 when its refit also predicts the data better (predictive gain &gt; 0 on all data and on the second half){_ate_clause(js)}.

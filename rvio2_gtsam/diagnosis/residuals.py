@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import timebase
-from .figures import pyplot, save_figure
+from .figures import log_axis, pyplot, save_figure
 from .recording import FitRecord
 
 OUTLIER_PX = 25.0  # observations with a larger residual are left out of the averages (bad tracks)
@@ -438,12 +438,7 @@ def _chi2_over_time(fits, labels, path) -> str:
         v = np.asarray(allv[term], dtype=float)
         v = v[np.isfinite(v) & (v > 0)]
         if v.size and v.max() / v.min() > 5:
-            from matplotlib.ticker import FormatStrFormatter
-
-            ax.set_yscale("log")
-            ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
-            ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
-            ax.tick_params(axis="y", which="minor", labelsize=7)
+            log_axis(ax, "y", float(v.min()), float(v.max()))
         ax.set_xlabel(timebase.label(next(iter(fits.values())).result))
         ax.set_ylabel(f"{term} χ²/dof per second (ungated)")
         ax.set_title(f"{term} innovations; gray: 95 % range of χ²(dof)/dof for that second's dof", fontsize=9)
