@@ -85,3 +85,30 @@ def test_bad_input_to_diagnose_is_one_line_and_no_warning(tmp_path):
     assert proc.stderr.strip().splitlines() == [proc.stderr.strip().splitlines()[0]], proc.stderr
     assert proc.stderr.startswith("rvio2 diagnose: error: unknown effect 'bogus'"), proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_every_option_of_every_command_says_what_it_is_without_section_numbers_or_module_paths():
+    """Plain help: each argument has a help text; no "§", no module path (rvio2_gtsam/…, rvio2_gtsam.…)
+    in any command's --help; run and diagnose name effects (--with NAME), they take no values."""
+    import argparse
+    import re
+
+    from rvio2_gtsam.cli.main import build_parser
+
+    missing, texts = [], []
+
+    def walk(parser, prefix):
+        texts.append(parser.format_help())
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sp in a.choices.items():
+                    walk(sp, prefix + [name])
+            elif a.dest != "help" and not (a.help or "").strip():
+                missing.append(f"{' '.join(prefix)} {a.option_strings or a.dest}")
+
+    walk(build_parser(None), ["rvio2"])
+    assert not missing, missing
+    for text in texts:
+        assert "§" not in text and not re.search(r"rvio2_gtsam[/.]", text), text[:300]
+    run = build_parser("run")._subparsers._group_actions[0].choices["run"].format_help()
+    assert "--with NAME" in run and "NAME=VALUE" not in run

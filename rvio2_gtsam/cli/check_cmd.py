@@ -14,7 +14,7 @@ from .help import HelpFormatter, plain
 def add_parser(sub) -> None:
     p = sub.add_parser("check", help="load a data set and summarize it (or name its first problem)",
                        description=plain(__doc__), formatter_class=HelpFormatter)
-    p.add_argument("dataset", type=Path)
+    p.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout + cam0/tracks.csv; docs/data_format.md)")
     p.add_argument("--calib", type=Path, help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, help="Kalibr imu.yaml replacing imu0/sensor.yaml")
 

@@ -15,13 +15,13 @@ def add_parser(sub) -> None:
     kinds = p.add_subparsers(dest="kind", required=True)
     b = kinds.add_parser("bag", help="a ROS 1 .bag file or a ROS 2 bag folder",
                          description=plain(__doc__), formatter_class=HelpFormatter)
-    b.add_argument("dataset", type=Path)
+    b.add_argument("dataset", type=Path, help="data set folder (EuRoC ASL layout + cam0/tracks.csv; docs/data_format.md)")
     b.add_argument("--out", required=True, type=Path, help="FILE.bag (ROS 1) or a new folder (ROS 2)")
     b.add_argument("--ros", type=int, choices=(1, 2), default=None,
                    help="ROS version (default: 1 when --out ends in .bag, else 2)")
     b.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3", help="ROS 2 storage (default sqlite3)")
-    b.add_argument("--image-topic", default="/cam0/image_raw")
-    b.add_argument("--imu-topic", default="/imu0")
+    b.add_argument("--image-topic", default="/cam0/image_raw", help="topic of the sensor_msgs/Image messages")
+    b.add_argument("--imu-topic", default="/imu0", help="topic of the sensor_msgs/Imu messages")
     b.add_argument("--camera-info-topic", default=None,
                    help="also write a sensor_msgs/CameraInfo per image from cam0/sensor.yaml")
     b.add_argument("--encoding", default=None, help="send 8-bit grey images as this encoding (mono16, bgr8, ...)")

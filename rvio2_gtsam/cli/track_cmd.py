@@ -19,7 +19,7 @@ from .options import add_out_argument
 def add_parser(sub) -> None:
     p = sub.add_parser("track", help="track features on a data set's images (writes cam0/tracks.csv)",
                        description=plain(__doc__), formatter_class=HelpFormatter)
-    p.add_argument("dataset", type=Path)
+    p.add_argument("dataset", type=Path, help="data set folder with images (cam0/data.csv and mav0/cam0/data/)")
     add_out_argument(p, "write a copy of the data set (text files + tracks, no images) here instead of "
                         "cam0/tracks.csv in the data set itself", required=False)
     p.add_argument("--gyro", action="store_true", help="predict the flow from the gyro (KLT initial guess)")

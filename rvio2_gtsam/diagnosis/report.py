@@ -157,6 +157,12 @@ def data_summary(dataset) -> dict:
     origin_ns, what = timebase.origin(dataset)
     out["time_origin"] = {"what": what, "t_ns": origin_ns,  # every time [s] of diagnosis.json and the figures
                           "after_first_imu_s": (origin_ns - int(t[0])) * 1e-9 if len(t) else 0.0}
+    try:  # the measurements inside the IMU's span (summary.json's data_use before a run)
+        from ..estimator.coverage import before_run
+
+        out["data_use"] = before_run(dataset, strict=False)
+    except (AttributeError, TypeError):  # a data set built by hand without stamps
+        pass
     tj = Path(str(dataset.root)) / "truth.json"
     if tj.is_file():
         try:

@@ -60,13 +60,15 @@ def before_run(dataset: Dataset, imu_only: bool = False, strict: bool = True) ->
 
 def after_run(use: dict, dataset: Dataset, t_ns) -> dict:
     """``use`` (:func:`before_run`) with the images the run estimated: ``images.estimated``, ``images.
-    first_estimated_s`` / ``last_estimated_s`` (seconds since the first IMU sample) and ``images.unused``
+    first_estimated_s`` / ``last_estimated_s`` (seconds on the report's axis, timebase) and ``images.unused``
     (images inside the IMU's span the run did not reach: before its start, e.g. a rest it initialized
     from, or after its end)."""
     out = {k: dict(v) for k, v in use.items()}
     img = out.get("images")
     if img is not None and len(t_ns):
-        t0 = int(dataset.imu.t_ns[0])
+        from .. import timebase
+
+        t0 = timebase.origin(dataset)[0]
         img["estimated"] = int(len(t_ns))
         img["first_estimated_s"] = round((int(t_ns[0]) - t0) * 1e-9, 3)
         img["last_estimated_s"] = round((int(t_ns[-1]) - t0) * 1e-9, 3)
