@@ -221,5 +221,7 @@ def test_the_real_report_tells_one_story_in_a_browser(v101, tmp_path):
     assert js["dataset"]["time_origin"]["what"] == "the first image"
     assert "truth" not in js["captions"].get("estimate", "").replace("No truth is known", "")
     if find_chromium() is not None:
-        page = check_page(out / "report.html")
+        page = check_page(out / "report.html", width=1400)
         assert all(i["ok"] for i in page["images"]) and len(page["images"]) >= len(js["figures"])
+        small = [i["src"] for i in page["images"] if i["shown"] < 0.6 * i["width"]]
+        assert not small, small  # drawn at under 60 % of its pixels, its 7-pt labels would not read

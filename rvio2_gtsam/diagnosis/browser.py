@@ -26,7 +26,7 @@ window.addEventListener('load', function () {
   for (var i = 0; i < document.images.length; i++) {
     var im = document.images[i];
     out.push({src: im.getAttribute('src'), ok: im.complete && im.naturalWidth > 0,
-              width: im.naturalWidth, height: im.naturalHeight});
+              width: im.naturalWidth, height: im.naturalHeight, shown: im.clientWidth});
   }
   var pre = document.createElement('pre');
   pre.id = '%s';
@@ -58,16 +58,17 @@ def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
                               text=True, timeout=timeout)
 
 
-def check_page(html: Path, timeout: float = 90.0) -> dict:
-    """Load ``html`` (its images relative to its folder) and return ``{"images": [{src, ok, width,
-    height}], "text": visible text}``."""
+def check_page(html: Path, timeout: float = 90.0, width: int = 1400) -> dict:
+    """Load ``html`` (its images relative to its folder) in a window ``width`` px wide and return
+    ``{"images": [{src, ok, width, height, shown}], "text": visible text}`` (``shown``: the width the page
+    draws the image at, px)."""
     html = Path(html).resolve()
     probe = html.with_name(f".{html.stem}.browsercheck.html")
     page = html.read_text(encoding="utf-8")
     page = page.replace("</body>", _CHECK_SCRIPT + "</body>") if "</body>" in page else page + _CHECK_SCRIPT
     probe.write_text(page, encoding="utf-8")
     try:
-        r = _run(["--virtual-time-budget=10000", "--dump-dom", probe.as_uri()], timeout)
+        r = _run([f"--window-size={width},3000", "--virtual-time-budget=10000", "--dump-dom", probe.as_uri()], timeout)
     finally:
         probe.unlink(missing_ok=True)
     m = re.search(rf'<pre id="{MARKER}">(.*?)</pre>', r.stdout, flags=re.S)
