@@ -1000,7 +1000,7 @@ def _effect_rows(js: dict) -> str:
         name = f"&nbsp;&nbsp;↳ {name}" if e.get("absorbed_by") else f"<b>{name}</b>"
         ref = e["refit"]["chi2_per_dof"]
         rows.append(f"<tr class='{_row_class(e)}'><td>{i}</td><td>{name}</td><td>{esc(e.get('status', ''))}</td>"
-                    f"<td class='n'>{(e['statistic'] if e['statistic'] is not None else float('nan')):.4g} ({e['dof']})</td>"
+                    f"<td class='n'>{'–' if e['statistic'] is None else format(e['statistic'], '.4g')} ({e['dof']})</td>"
                     f"<td class='n'>{_p_html(e)}</td><td class='n'>{esc(_lr_text(e))}</td>"
                     f"<td class='n'>{'–' if ref is None else f'{ref:.3f}'}{' ✓' if e['explains_data'] else ''}</td>"
                     f"<td class='n'>{esc(_gain_text(e))}</td></tr>")
