@@ -173,3 +173,25 @@ def test_the_api_takes_a_folder_or_a_dataset_and_says_what_else_is_wrong(small_d
         run_estimator("filter", small_dataset, model="time_offset")
     with pytest.raises(DataError, match="data set folder not found"):
         diagnose(small_dataset / "nope", None)
+
+
+def test_tracks_of_which_no_landmark_can_be_used_are_refused_after_the_fit(tmp_path, small_dataset):
+    """Every track a single observation: the tracks file has rows, but no landmark reaches the update;
+    the run is refused with the reasons counted, and nothing is written."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds)
+    tracks = ds / "mav0" / "cam0" / "tracks.csv"
+    lines = tracks.read_text().splitlines()
+    head, rows = lines[0], lines[1:]
+    seen, kept = set(), []
+    for row in rows:  # the first observation of each feature only
+        fid = row.split(",")[1]
+        if fid not in seen:
+            seen.add(fid)
+            kept.append(row)
+    tracks.write_text("\n".join([head, *kept]) + "\n")
+    r = rvio2("run", ds, "--estimator", "filter", "--out", tmp_path / "run")
+    assert r.returncode == 2, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert "tracks.csv" in last and "no landmark of the tracks could be used" in last and "single_observation" in last
+    assert not (tmp_path / "run").exists()

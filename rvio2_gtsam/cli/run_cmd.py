@@ -253,6 +253,9 @@ def run(args) -> int:
     result = run_estimator(args.estimator, ds, model, window=args.window, init=args.init, progress=True, **options)
     for note in result.extra.get("init_notes", []):
         print(f"init: {note}", file=sys.stderr)
+    from ..estimator import coverage
+
+    coverage.check_camera_used(ds, result)
     summary = write_run(args.out, result, ds, noise=getattr(args, "noise_report", None))
     from ..estimator import coverage
 

@@ -687,6 +687,9 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         from ..errors import DataError
 
         raise DataError(dataset.root, f"the fit of the model failed, so no candidate can be tested: {base}")
+    from ..estimator.coverage import check_camera_used
+
+    check_camera_used(dataset, base.result)  # a camera data set whose camera gave the fit nothing
     refits, tests = {}, []
     for name, f in zip(names, fits):
         if isinstance(f, RefitDiverged):  # the estimate and σ where it stopped, no test

@@ -99,3 +99,22 @@ def warnings(use: dict) -> list[str]:
         lines.append(f"the run ended {img['unused_after_end']} images before the last image inside the IMU's span "
                      f"(estimated {img['estimated']} images, {img['first_estimated_s']:.2f}–{img['last_estimated_s']:.2f} s)")
     return lines
+
+
+def check_camera_used(dataset: Dataset, result) -> None:
+    """DataError when a data set with a camera gave the run no camera measurement at all (every landmark
+    skipped: the reasons, counted, in the message); a run on the IMU alone is asked for with --imu-only."""
+    if getattr(dataset, "camera_sensor", None) is None or getattr(dataset, "images", None) is None:
+        return
+    chi2_dim = (result.chi2_by_term or {}).get("camera")
+    if chi2_dim is not None and chi2_dim[1] > 0:
+        return
+    from ..io.euroc import mav0_folder
+
+    try:
+        where = mav0_folder(dataset.root) / "cam0" / "tracks.csv"
+    except (DataError, TypeError):
+        where = None
+    reasons = ", ".join(f"{k} {v}" for k, v in sorted((result.skipped or {}).items(), key=lambda kv: -kv[1]) if v)
+    raise DataError(where, f"no landmark of the tracks could be used ({reasons or 'none reached the update'}): the run "
+                           "would be IMU-only; nothing was written (--imu-only runs without the camera)")
