@@ -194,6 +194,11 @@ def test_diagnosis_json_and_report_have_their_fields(demo):
     from rvio2_gtsam.diagnosis.report_checks import check_report
 
     assert check_report(d) == []  # the page, its figures and diagnosis.json tell one story
+    from rvio2_gtsam.diagnosis.browser import check_page, find_chromium
+
+    if find_chromium() is not None:  # and the page draws every figure, readable, at 1400 px
+        page = check_page(d / "report.html", width=1400)
+        assert all(i["ok"] and i["shown"] >= 0.6 * i["width"] for i in page["images"]), page["images"]
 
 
 def test_hidden_time_offset_is_ranked_first_and_the_error_falls(demo):
