@@ -1,4 +1,4 @@
-"""The oracle smoother against the world-centric GTSAM baseline (issue 3, the independent check of
+"""The oracle smoother against the world-centric GTSAM baseline (the independent check of
 the whole oracle): both from the exact ground-truth state, same data, same window, same
 measurement policy; ATE after position-and-yaw alignment.
 

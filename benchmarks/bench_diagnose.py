@@ -1,4 +1,4 @@
-"""Cost of the diagnosis (issue 5): wall time of ``rvio2 diagnose`` (the command, as a user runs
+"""Cost of the diagnosis: wall time of ``rvio2 diagnose`` (the command, as a user runs
 it) on 30 s of simulated ``handheld`` data with 150 features and a hidden 10 ms time offset,
 against one fit of the square-root filter on the same data in the same run (the diagnosis is
 one base fit plus one refit per candidate effect, run on every core). ``--repeats`` runs of the

@@ -38,7 +38,7 @@ from rvio2_gtsam.sim.simulate import SimConfig, simulate
 from rvio2_gtsam.studies.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
-BEFORE = "dbf7982"  # the last commit before issue 15 (per-landmark camera step)
+BEFORE = "dbf7982"  # the last commit with the per-landmark camera step (the reference of the vectorized one)
 FEATURES = (50, 100, 200, 400)
 
 
@@ -253,7 +253,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--before", default=BEFORE, help="git revision to measure beside (default: before issue 15)")
+    ap.add_argument("--before", default=BEFORE, help="git revision to measure beside (default: the per-landmark camera step)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "bench_filters.md")
     args = ap.parse_args()
     period = 50.0

@@ -1,4 +1,4 @@
-"""Time ``rvio2 simulate`` on 60 s of ``handheld`` motion (issue 2), stage by stage.
+"""Time ``rvio2 simulate`` on 60 s of ``handheld`` motion, stage by stage.
 
     python benchmarks/bench_simulate.py [--duration 60] [--repeats 3]
 

@@ -1,4 +1,4 @@
-"""Cost of the oracle smoother (issue 3): ms per image step on ``handheld`` data with 150
+"""Cost of the oracle smoother: ms per image step on ``handheld`` data with 150
 features, against the world-centric GTSAM baseline (ISAM2, GTSAM's own C++ factors) on the
 same data in the same run.
 

@@ -1,9 +1,9 @@
 """Online calibration in the R-VIO2 paper's configuration (``--with time_offset --with
 extrinsic_rotation --with extrinsic_translation``), issues 3 and 4. Two scenarios:
 
-- ``hidden`` (issue 3): the data hide an extrinsic rotation of 2° about every axis, a (3, −3, 3) cm
+- ``hidden``: the data hide an extrinsic rotation of 2° about every axis, a (3, −3, 3) cm
   translation and a 10 ms time offset; the estimator starts from the nominal calibration.
-- ``paper_start`` (issue 4): the data's calibration is the true one; the estimator starts from the
+- ``paper_start``: the data's calibration is the true one; the estimator starts from the
   R-VIO2 paper's starting point: the closest axis-aligned rotation, zero translation, zero t_d.
 
 Reports each parameter's estimate ± 3σ over time against the truth.

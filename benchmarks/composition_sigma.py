@@ -1,4 +1,4 @@
-"""How much the oracle smoother's result hinges on COMPOSITION_SIGMA (issue 14, item 4).
+"""How much the oracle smoother's result hinges on COMPOSITION_SIGMA.
 
     python benchmarks/composition_sigma.py [--duration 5] [--out docs/results/composition_sigma.md]
 
@@ -6,7 +6,7 @@ The smoother keeps the global state of every step as variables tied by the compo
 (R-VIO2 eq. 47–48) with a tiny σ: an equality "up to" σ. This runs the same simulated data with the
 σ of the default, 100× and 1000× tighter and 10× looser, with GTSAM's default linear solver (Cholesky)
 and with QR in both LM (``MULTIFRONTAL_QR``) and the marginalization (``EliminateQR``, the smoother's
-default since issue 14: smoother/fixed_lag.py), and reports the
+default: smoother/fixed_lag.py), and reports the
 ATE, χ²/dof, the largest position difference to the default run, and how often the marginals fell back
 to QR (smoother/marginals.py).
 """

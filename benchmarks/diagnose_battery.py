@@ -1,4 +1,4 @@
-"""The diagnosis battery of issue 5 ("Must show"), one scenario per call:
+"""The diagnosis battery, one scenario per call:
 
 - ``single``: each of the 11 effects of CONVENTIONS §5 hidden alone at the magnitudes of
   docs/simulator.md (tests/test_simulator.py): rank of the hidden effect, its p-value, estimate vs

@@ -1,4 +1,4 @@
-"""Where the wall time of ``rvio2 diagnose`` goes (issue 15): one run of the command's own code
+"""Where the wall time of ``rvio2 diagnose`` goes: one run of the command's own code
 (``cli.main.main``, in this process) with every job of its pool of workers timed from its submission
 to its end (the first ones from the workers' warm-up's end) — the workers' warm-up, each fit (base, refits, the drift test's walks), the report's
 figure parts — and this process's phases between them, plus the CPU time of this process and of the

@@ -1,4 +1,4 @@
-"""The early stop of a diverging refit (issue 15, item 3): which rule can stop a refit early
+"""The early stop of a diverging refit: which rule can stop a refit early
 without stopping one that would not have diverged, and how much fit time it saves.
 
 Every refit of the diagnosis is run to its end (no early stop) on many data sets: simulated

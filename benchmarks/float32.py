@@ -1,4 +1,4 @@
-"""float32 study (issue 4): the square-root filter and the covariance EKF with their linear algebra
+"""float32 study: the square-root filter and the covariance EKF with their linear algebra
 (square-root information / covariance, QR, updates, marginalization) in float32 against the same
 filter in float64, on the same simulated ``handheld`` runs (60 s by default). The state itself
 (rotations, positions) stays float64 in both: only the estimator's matrix algebra changes.

@@ -1,4 +1,4 @@
-"""Monte Carlo of the three estimators (issue 4): the square-root filter (R-VIO2), the covariance
+"""Monte Carlo of the three estimators: the square-root filter (R-VIO2), the covariance
 EKF (R-VIO) and the oracle smoother on the same simulated ``handheld`` runs, started from the
 true state plus a draw from the prior. Mean NEES of orientation and position with two-sided 95%
 bounds, RMSE of position and orientation, χ²/dof, ms/step; plus the filter's relinearization

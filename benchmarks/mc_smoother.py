@@ -1,4 +1,4 @@
-"""Monte Carlo consistency of the oracle smoother (issue 3): simulated ``handheld`` runs with the
+"""Monte Carlo consistency of the oracle smoother: simulated ``handheld`` runs with the
 true calibration, started from the true state plus a draw from the prior; mean NEES of orientation
 and position against the two-sided 95% bounds, χ²/dof and ATE. (The ATE comparison with the
 world-centric baseline, both from the exact truth, is benchmarks/ate_vs_baseline.py.)

@@ -1,4 +1,4 @@
-"""Where the square-root filter's time goes: cProfile of one run (groundwork of issue 15).
+"""Where the square-root filter's time goes: cProfile of one run.
 
     python benchmarks/profile_filter.py [--duration 10] [--features 200] [--out docs/results/filter_profile.md]
 

@@ -1,4 +1,4 @@
-"""Issue 14 on a real recording: EuRoC V1_01 (gtsam's eqvio_processed_30s.csv: real IMU, real feature
+"""The plugin sensors and drifting effects on a real recording: EuRoC V1_01 (gtsam's eqvio_processed_30s.csv: real IMU, real feature
 tracks, the packaged Vicon ground truth), with effects hidden in it that the model does not know.
 
 1. **An altimeter with a bias**: a barometer channel ``baro0`` made from the real trajectory's height

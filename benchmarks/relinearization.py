@@ -1,4 +1,4 @@
-"""Relinearization study (issue 4): the square-root filter with 0, 1, 2 and 5 iterations of its
+"""Relinearization study: the square-root filter with 0, 1, 2 and 5 iterations of its
 update against the oracle smoother on the same simulated ``handheld`` runs, from the same start
 (the true state plus one draw from the prior, the same draw for every estimator).
 

@@ -1,5 +1,5 @@
 """When should the filter iterate an update? A study of the adaptive relinearization's trigger
-(issue 15: on the real V1_01 the default rule iterates 38 % of the steps, and an iteration costs
+(on the real V1_01 the default rule iterates 38 % of the steps, and an iteration costs
 about a whole step).
 
 The default rule iterates when the first correction ``δxᵀP⁻¹δx`` exceeds ``RELINEARIZE_ABOVE = 3``

@@ -1,7 +1,7 @@
 """Are the filters' results unchanged by a refactor? The filter and EKF Monte Carlo (simulated
 ``handheld``, started from a draw of the prior) run on the code of ``--before`` (a git revision, from a
 temporary worktree) and on the current code, in one call: χ²/dof, ATE and mean NEES per run, and the
-largest difference (issue 15: the vectorized camera step must leave them unchanged to 1e-6). The current
+largest difference (the vectorized camera step must leave them unchanged to 1e-6). The current
 code runs twice: with the algorithm of ``--before`` (``SAME_ALGORITHM``: the refactor's check) and with
 its defaults (what a changed default did).
 

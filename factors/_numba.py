@@ -1,6 +1,6 @@
 """numba, when it is there and not switched off (``RVIO2_NO_KERNEL=1``): the compiled kernels
 (factors/triangulation_kernel.py, factors/nullspace_kernel.py, factors/imu_kernel.py) and their numpy
-fallbacks (issue 15, item 4: a compiled kernel only where numpy cannot get there, with the fallback tested)."""
+fallbacks (a compiled kernel only where numpy cannot get there, with the fallback tested)."""
 from __future__ import annotations
 
 import os

@@ -1,4 +1,4 @@
-"""The preintegration's recursion over sub-steps, compiled (issue 15, item 4).
+"""The preintegration's recursion over sub-steps, compiled.
 
 ``factors.imu_term._integrate`` runs the discrete scheme of R-VIO2 eq. 11–19 over the ≈ 11 sub-steps
 of an image interval: the nominal ``(ΔR, Δp, Δv)``, the parameter Jacobians and the covariance. In

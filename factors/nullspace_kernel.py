@@ -1,4 +1,4 @@
-"""The elimination of λ from a step's landmark rows, compiled (issue 15, item 4).
+"""The elimination of λ from a step's landmark rows, compiled.
 
 ``factors.camera_batch.project_out`` multiplies each landmark's rows ``[r | J_x]`` by ``Q2ᵀ``, the
 left nullspace of its ``J_λ`` (R-VIO2 eq. 34–37), as three Householder reflections per landmark. In

@@ -1,4 +1,4 @@
-"""A compiled Gauss–Newton refinement of λ for the landmarks of one filter step (issue 15, item 4).
+"""A compiled Gauss–Newton refinement of λ for the landmarks of one filter step.
 
 ``factors.camera_batch.triangulate`` refines every landmark's ``λ = (φ, ψ, ρ)`` by Gauss–Newton on
 its pixel residuals (eq. 30), with the backtracking and convergence rules of

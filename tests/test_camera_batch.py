@@ -1,7 +1,7 @@
 """The filter's vectorized camera term (factors/camera_batch.py, filter/terms.landmark_batch) against
 the per-landmark reference (factors/camera_term.py through filter/terms.landmark_rows), on the
 landmarks of real filter steps: same λ, same projected rows, same rejections (1e-9); and whole
-filter runs with the batched step against runs with the per-landmark step (issue 15)."""
+filter runs with the batched step against runs with the per-landmark step."""
 from __future__ import annotations
 
 import numpy as np
@@ -142,7 +142,7 @@ def test_project_out_is_lapacks_householder(kernel):
 
 
 def _per_landmark_linearizer(self, tracks):
-    """The camera part's step before issue 15, landmark by landmark: the reference of the batched step."""
+    """The camera part's step landmark by landmark (as it was before the vectorized step): the reference of the batched step."""
     from scipy.linalg import cho_factor, solve_triangular
 
     filt, model = self.filt, self.filt.model

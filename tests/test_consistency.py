@@ -1,4 +1,4 @@
-"""Reported uncertainty against the errors (issue 13): the pose covariance of the square-root
+"""Reported uncertainty against the errors: the pose covariance of the square-root
 filter, the EKF and the oracle smoother, and the σ of the estimated effects, over a small Monte
 Carlo. Each estimator starts from the truth plus one draw from its prior (``init="sampled"``),
 estimates a hidden time offset and the camera–IMU rotation, and is scored at every image.

@@ -1,4 +1,4 @@
-"""The diagnosis (issue 5) on short simulated data: a hidden time offset is named, clean data is
+"""The diagnosis on short simulated data: a hidden time offset is named, clean data is
 consistent, the CLI follows CONVENTIONS §6. The full battery (all 11 effects, two at once, clean
 seeds, degenerate motions) is a benchmark, not a test."""
 from __future__ import annotations
@@ -209,7 +209,7 @@ def test_hidden_time_offset_is_ranked_first_and_the_error_falls(demo):
     assert abs(first["estimate"][0] - 0.010) < 3 * first["sigma"][0]
     assert first["sigma"][0] < 0.002  # a 10 ms offset measured to better than 2 ms, not merely "within 3σ"
     assert js["verdict"] == "add time_offset" and first["absorbed_by"] is None
-    for e in js["effects"][1:]:  # issue 12: the other findings absorb the same misfit, listed under it
+    for e in js["effects"][1:]:  # the other findings absorb the same misfit, listed under it
         assert e["absorbed_by"] in (None, "time_offset"), e["name"]
         if e["recommended"]:
             assert e["absorbed_by"] == "time_offset", e["name"]

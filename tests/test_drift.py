@@ -1,4 +1,4 @@
-"""Drifting effects (issue 14 item 3): an effect held as a random walk in both filters and the
+"""Drifting effects: an effect held as a random walk in both filters and the
 smoother, simulated drifting (random walk or linear, e.g. a 200 ppm camera clock), and the
 diagnosis's test that tells a drifting effect from a constant one (diagnosis/drift.py)."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A diagnosis refit that diverges is stopped early (diagnosis/recording.RefitDiverged, issue 15):
+"""A diagnosis refit that diverges is stopped early (diagnosis/recording.RefitDiverged):
 against the base fit's running χ² it stops once it fits clearly worse, and only then; the effect
 test that gets it is reported as diverged, never as a finding."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The square-root filter against GTSAM on the same graph (issue 4): one update equals one
+"""The square-root filter against GTSAM on the same graph: one update equals one
 Gauss-Newton step, and its square-root information equals the graph's information; composition
 and marginalization equal their information-form counterparts."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The diagnosis's pool of worker processes (diagnosis/pool.shared_pool, issue 15): inside the
+"""The diagnosis's pool of worker processes (diagnosis/pool.shared_pool): inside the
 block every ``run_fits`` uses one pool, started at once; the fits it returns are those of a pool of its
 own; an error inside the block ends the workers instead of waiting for them."""
 from __future__ import annotations

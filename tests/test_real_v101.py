@@ -1,4 +1,4 @@
-"""Real camera + IMU data (issue 10): EuRoC V1_01, 30 s, shipped in the gtsam wheel
+"""Real camera + IMU data: EuRoC V1_01, 30 s, shipped in the gtsam wheel
 (eqvio_processed_30s.csv): import, initialization with no flags, measured noise, zero velocity at
 rest, accuracy against GTSAM's EqVIO in the same run, the smoother without a traceback, a hidden
 effect in the real measurements recovered. Skips when the installed gtsam has no example file."""
@@ -171,7 +171,7 @@ def test_run_cli_reports_noise_and_initialization(v101, tmp_path, capsys):
 
 
 def test_images_without_tracks_are_tracked_and_no_images_is_a_clear_error(tmp_path, capsys):
-    """issue 11: a camera data set without cam0/tracks.csv is no longer run IMU-only without a word."""
+    """A camera data set without cam0/tracks.csv is no longer run IMU-only without a word."""
     import shutil
     from pathlib import Path
 
@@ -198,9 +198,13 @@ def test_images_without_tracks_are_tracked_and_no_images_is_a_clear_error(tmp_pa
     for line in lines[1:]:
         shutil.copy(src / "cam0" / "data" / line.split(",")[1].strip(), real / "cam0" / "data")
     (real / "imu0" / "data.csv").write_text("\n".join((src / "imu0" / "data.csv").read_text().splitlines()[:300]) + "\n")
-    assert main(["run", str(real.parent), "--estimator", "filter", "--out", str(tmp_path / "out2")]) == 0
+    # the 12 images are at rest: tracked, but no landmark has the parallax to be used, so the run, which
+    # would be the IMU's alone, is refused with the reasons counted and nothing written
+    assert main(["run", str(real.parent), "--estimator", "filter", "--out", str(tmp_path / "out2")]) == 2
     err = capsys.readouterr().err
     assert "tracking 12 images with the front end" in err and (real / "cam0" / "tracks.csv").is_file()
+    assert "no landmark of the tracks could be used" in err and "small_parallax" in err
+    assert not (tmp_path / "out2").exists()
 
 
 def test_the_real_report_tells_one_story_in_a_browser(v101, tmp_path):

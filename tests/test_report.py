@@ -1,4 +1,4 @@
-"""The diagnosis report (issue 12): grouping of findings that absorb the same misfit, figures that
+"""The diagnosis report: grouping of findings that absorb the same misfit, figures that
 cannot mislead, tables a reader can trust. Fast: the fits are synthetic FitRecords fed through the
 real pipeline (``run_effect_tests`` with ``run_fits`` replaced), so every statistic, the grouping,
 diagnosis.json, the figures and report.html are the code's own; no filter runs."""
@@ -343,7 +343,7 @@ def test_report_renders_in_a_headless_browser(report, tmp_path):
 
 def test_held_effects_are_reported_with_their_estimates():
     """diagnosis.json, the terminal summary and the report list the effects the model already holds,
-    with the base fit's estimate ± σ (issue 14): the context a reader needs for the candidates."""
+    with the base fit's estimate ± σ: the context a reader needs for the candidates."""
     from rvio2_gtsam.diagnosis.report import held_effects, summary_lines
 
     class _D:  # the parts of a Diagnosis held_effects reads

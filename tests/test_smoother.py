@@ -1,4 +1,4 @@
-"""The oracle smoother (issue 3) on small cases; the full studies are benchmarks/mc_smoother.py
+"""The oracle smoother on small cases; the full studies are benchmarks/mc_smoother.py
 and benchmarks/calib_online.py (results in docs/results/)."""
 from __future__ import annotations
 

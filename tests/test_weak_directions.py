@@ -1,4 +1,4 @@
-"""The smoother on windows with weak directions (issue 14 item 4): sensors that leave directions
+"""The smoother on windows with weak directions: sensors that leave directions
 unobserved must not stop it, and it must still agree with the square-root filter.
 
 - IMU + altimeter only: the altimeter sees z, nothing sees x, y or yaw;

@@ -39,7 +39,7 @@ def run_estimator(name: str, dataset: Dataset | str | Path, model: Model | None 
         try:
             from ..filter import run_filter
         except ImportError:
-            raise UsageError(f"estimator {name!r} is not available yet (issue 4); use --estimator smoother") from None
+            raise UsageError(f"estimator {name!r} is not available yet; use --estimator smoother") from None
         return run_filter(name, dataset, model, window=window, init=init, progress=progress, **options)
     raise UsageError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
 

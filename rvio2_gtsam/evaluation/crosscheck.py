@@ -1,4 +1,4 @@
-"""Comparing an estimator with the oracle step by step (issue 4): the difference of each pose,
+"""Comparing an estimator with the oracle step by step: the difference of each pose,
 ``δθ = Log(R_oracleᵀ R_est)`` and ``δp = p_est − p_oracle``, normalized by the oracle's
 covariance, ``d² = δᵀ P_oracle⁻¹ δ`` per 3-DoF block (and by the sum of both covariances when
 the estimate brings its own). A filter that agrees with the smoother up to linearization has

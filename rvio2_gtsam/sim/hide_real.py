@@ -90,13 +90,13 @@ HIDABLE_IN_REAL: tuple[str, ...] = TIME_EFFECTS + CAMERA_EFFECTS + IMU_EFFECTS
 NOT_HIDABLE = {
     "rolling_shutter": "a readout time moves each observation to the pose of its row's exposure, a pixel shift "
                        "that depends on the landmark's depth and the motion between rows, which real tracks do "
-                       "not carry (a later issue may approximate it)",
+                       "not carry",
     "extrinsic_translation": "moving the camera centre changes each pixel by a parallax that depends on the "
-                             "landmark's depth, which real tracks do not carry (a later issue may approximate it)",
+                             "landmark's depth, which real tracks do not carry",
     "position_lever_arm": "a lever arm moves each position by R_GI(t)·δl, which needs the true orientation at "
                           "every measurement, unknown in real data",
     "position_time_offset": "not implemented by hide_real (shifting the leica0 stamps as time_offset shifts the "
-                            "camera's would be exact; a later issue)",
+                            "camera's would be exact, and is not built)",
 }
 
 DROP_REASONS = ("images_outside_imu", "observations_outside_imu", "undistort_failed", "behind_camera",

@@ -1,4 +1,4 @@
-"""The oracle (issue 3): a fixed-lag smoother (GTSAM's Levenberg-Marquardt and elimination,
+"""The oracle: a fixed-lag smoother (GTSAM's Levenberg-Marquardt and elimination,
 :mod:`.fixed_lag`, which unlike ``gtsam.BatchFixedLagSmoother`` relinearizes every variable) over
 the robocentric variables of the last ``window`` images, on the terms of ``factors`` (IMU, inverse-depth camera with λ kept as a
 variable, priors), with composition as a tight factor between per-step global states (the
