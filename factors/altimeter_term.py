@@ -21,8 +21,9 @@ import numpy as np
 
 from .body_point import StampedMeasurement, point_in_G
 from .calibration import Calibration
+from .effects import entering
 
-ALTIMETER_EFFECTS: tuple[str, ...] = ("altimeter_bias", "time_offset")
+ALTIMETER_EFFECTS: tuple[str, ...] = entering("altimeter")  # the registry's (factors/effects.py)
 RESIDUAL_KEYS: tuple[str, ...] = ("R_G", "p_G", "g", "v", "b_g", "b_a")
 _ZERO = np.zeros(3)
 

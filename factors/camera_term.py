@@ -45,8 +45,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import camera_model, so3
-from .calibration import RADTAN, Calibration
-from .effects import EffectError, get_effect
+from .calibration import Calibration
+from .effects import EffectError, entering, get_effect
 
 __all__ = [
     "CAMERA_EFFECTS",
@@ -61,15 +61,7 @@ __all__ = [
     "triangulate_landmark",
 ]
 
-CAMERA_EFFECTS = (
-    "rolling_shutter",
-    "extrinsic_rotation",
-    "extrinsic_translation",
-    "focal_length",
-    "principal_point",
-    "radial_distortion",
-    "tangential_distortion",
-)
+CAMERA_EFFECTS = entering("camera")  # the registry's (factors/effects.py)
 
 # Smallest parallax (largest angle between a landmark's rays once the rotation is removed) for a
 # landmark to be used. Measured on simulated handheld data started exactly at ground truth: with
@@ -78,7 +70,6 @@ CAMERA_EFFECTS = (
 # with 1.0° it was 1.3–2 and the rest-period landmarks are all rejected.
 MIN_PARALLAX_DEG = 1.0
 
-_RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
 
 
 class LandmarkRejected(ValueError):
@@ -268,9 +259,10 @@ def _prepare(uv, frames, R_rel, p_rel, calib: Calibration, sigma_px, effects, fr
         if name not in CAMERA_EFFECTS:
             raise ValueError(f"effect {name} does not enter the camera term (camera effects: "
                              f"{', '.join(CAMERA_EFFECTS)})")
-        if name in _RADTAN_ONLY and calib.camera.distortion_model != RADTAN:
-            raise EffectError(f"effect {name} is defined for the radial-tangential model only, "
-                             f"the camera is {calib.camera.distortion_model}")
+        lens = get_effect(name).lens_model
+        if lens is not None and calib.camera.distortion_model != lens:
+            raise EffectError(f"effect {name} is defined for the {lens} model only, "
+                              f"the camera is {calib.camera.distortion_model}")
     sigma = float(sigma_px)
     if not sigma > 0:
         raise ValueError(f"sigma_px must be positive, got {sigma_px}")

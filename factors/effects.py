@@ -57,6 +57,15 @@ class Effect:
     get: Callable[[Calibration, Calibration], np.ndarray]  # (calib, nominal) -> value
     set: Callable[[Calibration, Calibration, np.ndarray], None]  # in place
     prior_sigma: float = 1.0  # σ of the estimator's prior on each parameter, around the nominal
+    # where it enters, declared once here: every list of effects elsewhere is derived from these (entering,
+    # effects_where); a new effect is one entry of EFFECTS with its fields
+    enters: tuple[str, ...] = ()  # the measurement terms whose model it changes: "camera", "imu", "position", "altimeter"
+    lens_model: str | None = None  # the distortion model it is defined for (None: any camera)
+    projection: bool = False  # an intrinsic of the projection: every pixel's ray changes with it
+    at_rest: bool = False  # changes what the gyroscope reads at rest (factors/rest_prior.py)
+    frees_scale: bool = False  # with it free, a monocular camera cannot see the metric scale (factors/gravity_magnitude.py)
+    hidden_in_real: str = ""  # how `rvio2 hide` puts it into real measurements: "stamps", "pixels", "imu"
+    not_hidable: str = ""  # else why it cannot be hidden exactly in real measurements
 
     @property
     def dim(self) -> int:
@@ -86,6 +95,10 @@ class Effect:
             )
         if not np.all(np.isfinite(value)):
             raise EffectError(f"effect {self.name}: values must be finite, got {value.tolist()}")
+        camera = getattr(calib, "camera", None)
+        if self.lens_model is not None and camera is not None and camera.distortion_model != self.lens_model:
+            raise EffectError(f"effect {self.name} is defined for the {self.lens_model} model only, "
+                              f"the camera is {camera.distortion_model}")
         out = calib.copy()
         self.set(out, nominal, value)
         return out
@@ -106,11 +119,8 @@ def _set_param(name):
     return setter
 
 
-def _set_cam(*names, radtan_only=False, effect=""):
+def _set_cam(*names):
     def setter(c, n, v):
-        if radtan_only and c.camera.distortion_model != RADTAN:
-            raise EffectError(f"effect {effect} is defined for the radial-tangential model only, "
-                             f"the camera is {c.camera.distortion_model}")
         for name, x in zip(names, v):
             if name.startswith("dist"):
                 c.camera.dist[int(name[4:])] = x
@@ -139,57 +149,87 @@ def _set_tg(c, n, v):
     c.T_g = np.asarray(v, dtype=float).reshape(3, 3, order="F")
 
 
+_DEPTH = "real tracks do not carry the landmark's depth"
 EFFECTS: dict[str, Effect] = {
     e.name: e
     for e in [
         Effect("time_offset", ("t_d",), "s", "camera", "camera-IMU time offset: t_imu = t_cam + t_d",
-               lambda c, n: [c.t_d], _set_attr("t_d"), prior_sigma=0.02),
+               lambda c, n: [c.t_d], _set_attr("t_d"), prior_sigma=0.02,
+               enters=("imu", "position", "altimeter"), hidden_in_real="stamps"),
         Effect("rolling_shutter", ("t_r",), "s", "camera",
                "full-frame readout time: row v is exposed at t + t_d + (v/H) t_r",
-               lambda c, n: [c.t_r], _set_attr("t_r"), prior_sigma=0.03),
+               lambda c, n: [c.t_r], _set_attr("t_r"), prior_sigma=0.03, enters=("camera",),
+               not_hidable="a readout time moves each observation to the pose of its row's exposure, a pixel shift "
+                           f"that depends on the landmark's depth and the motion between rows; {_DEPTH}"),
         Effect("extrinsic_rotation", ("dtheta_x", "dtheta_y", "dtheta_z"), "rad", "camera",
-               "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation, prior_sigma=0.05),
+               "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation, prior_sigma=0.05,
+               enters=("camera",), hidden_in_real="pixels"),
         Effect("extrinsic_translation", ("dp_x", "dp_y", "dp_z"), "m", "camera",
                "p_I_C = p_I_C,nominal + δp",
                lambda c, n: c.p_I_C - n.p_I_C,
-               lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v), prior_sigma=0.1),
+               lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v), prior_sigma=0.1, enters=("camera",),
+               not_hidable=f"moving the camera centre changes each pixel by a parallax that depends on the landmark's "
+                           f"depth; {_DEPTH}"),
         Effect("focal_length", ("f_u", "f_v"), "px", "camera", "focal lengths (absolute)",
-               lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv"), prior_sigma=10.0),
+               lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv"), prior_sigma=10.0,
+               enters=("camera",), projection=True, hidden_in_real="pixels"),
         Effect("principal_point", ("c_u", "c_v"), "px", "camera", "principal point (absolute)",
-               lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv"), prior_sigma=10.0),
+               lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv"), prior_sigma=10.0,
+               enters=("camera",), projection=True, hidden_in_real="pixels"),
         Effect("radial_distortion", ("k1", "k2"), "", "camera",
                "radial distortion k1, k2 of the radial-tangential model (absolute)",
-               lambda c, n: c.camera.dist[:2],
-               _set_cam("dist0", "dist1", radtan_only=True, effect="radial_distortion"), prior_sigma=0.05),
+               lambda c, n: c.camera.dist[:2], _set_cam("dist0", "dist1"), prior_sigma=0.05,
+               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels"),
         Effect("tangential_distortion", ("p1", "p2"), "", "camera",
                "tangential distortion p1, p2 of the radial-tangential model (absolute)",
-               lambda c, n: c.camera.dist[2:4],
-               _set_cam("dist2", "dist3", radtan_only=True, effect="tangential_distortion"), prior_sigma=0.005),
+               lambda c, n: c.camera.dist[2:4], _set_cam("dist2", "dist3"), prior_sigma=0.005,
+               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels"),
         Effect("gyro_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "gyroscope scale and misalignment D_w (upper triangular), ω = D_w (ω_m − T_g a − b_g)",
-               lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w"), prior_sigma=0.02),
+               lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w"), prior_sigma=0.02,
+               enters=("imu",), at_rest=True, hidden_in_real="imu"),
         Effect("accel_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "accelerometer scale and misalignment D_a (upper triangular), a = R_aI^T D_a (a_m − b_a)",
-               lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a"), prior_sigma=0.02),
+               lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a"), prior_sigma=0.02,
+               enters=("imu",), at_rest=True, frees_scale=True, hidden_in_real="imu"),
         Effect("gyro_g_sensitivity", tuple(f"t{i}" for i in range(1, 10)), "rad/s per m/s²", "imu",
                "gravity sensitivity of the gyroscope T_g (column-major)",
-               lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg, prior_sigma=0.005),
+               lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg, prior_sigma=0.005,
+               enters=("imu",), at_rest=True, hidden_in_real="imu"),
         # a position sensor (factors.position_term, docs/adding_a_sensor.md): an extension of §5
         Effect("position_lever_arm", ("l_x", "l_y", "l_z"), "m", "position",
                "lever arm l of the measured point in I: z = p_G_I(t) + R_GI(t) l (absolute; nominal 0 "
                "unless the position sensor's T_BS is used)",
-               lambda c, n: c.p_I_P, lambda c, n, v: setattr(c, "p_I_P", np.array(v, dtype=float)), prior_sigma=0.1),
+               lambda c, n: c.p_I_P, lambda c, n, v: setattr(c, "p_I_P", np.array(v, dtype=float)), prior_sigma=0.1,
+               enters=("position",),
+               not_hidable="a lever arm moves each position by R_GI(t)·δl, which needs the true orientation at "
+                           "every measurement, unknown in real data"),
         Effect("position_time_offset", ("t_p",), "s", "position",
                "position-IMU time offset: the measurement stamped t is at IMU time t + t_p",
-               lambda c, n: [c.t_p], _set_attr("t_p"), prior_sigma=0.1),
+               lambda c, n: [c.t_p], _set_attr("t_p"), prior_sigma=0.1, enters=("position",),
+               not_hidable="not implemented by rvio2 hide (shifting the leica0 stamps as time_offset shifts the "
+                           "camera's would be exact, and is not built)"),
         # an altimeter (factors.altimeter_term, rvio2_gtsam/sensors/altimeter): the worked example of a plugin
         Effect("altimeter_bias", ("b_h",), "m", "altimeter",
                "altimeter (barometer) offset: h = e_z' p_G_I(t) - h_0 + b_h (absolute, nominal 0)",
-               lambda c, n: [c.sensor_params.get("b_h", 0.0)], _set_param("b_h"), prior_sigma=2.0),
+               lambda c, n: [c.sensor_params.get("b_h", 0.0)], _set_param("b_h"), prior_sigma=2.0,
+               enters=("altimeter",),
+               not_hidable="not implemented by rvio2 hide (adding b_h to the baro0 heights would be exact, and "
+                           "is not built)"),
     ]
 }
 
 EFFECT_NAMES: tuple[str, ...] = tuple(EFFECTS)
+
+
+def entering(term: str) -> tuple[str, ...]:
+    """The effects whose model is part of ``term`` ("camera", "imu", "position", "altimeter"), in registry order."""
+    return tuple(n for n, e in EFFECTS.items() if term in e.enters)
+
+
+def effects_where(**fields) -> tuple[str, ...]:
+    """The effects whose fields equal ``fields`` (e.g. ``projection=True``, ``lens_model=RADTAN``), in registry order."""
+    return tuple(n for n, e in EFFECTS.items() if all(getattr(e, k) == v for k, v in fields.items()))
 
 
 def get_effect(name: str) -> Effect:

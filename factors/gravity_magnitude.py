@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .effects import effects_where
+
 GRAVITY_MAGNITUDE_SIGMA = 0.03  # m/s²: local gravity (9.78 equator – 9.83 poles) about the contract's 9.81
-SCALE_EFFECTS: tuple[str, ...] = ("accel_intrinsics",)  # effects that free the metric scale (module docstring)
+SCALE_EFFECTS: tuple[str, ...] = effects_where(frees_scale=True)  # effects that free the metric scale (the registry's)
 
 
 def holds_scale(effects) -> bool:

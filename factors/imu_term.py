@@ -55,9 +55,9 @@ import numpy as np
 
 from . import imu_kernel, so3
 from .calibration import Calibration
-from .effects import get_effect, upper_triangular_from_vector
+from .effects import entering, get_effect, upper_triangular_from_vector
 
-IMU_EFFECTS: tuple[str, ...] = ("time_offset", "gyro_intrinsics", "accel_intrinsics", "gyro_g_sensitivity")
+IMU_EFFECTS: tuple[str, ...] = entering("imu")  # the registry's (factors/effects.py)
 BIAS_BLOCKS: tuple[str, ...] = ("b_g", "b_a")
 RESIDUAL_KEYS: tuple[str, ...] = ("g", "v0", "b_g0", "b_a0", "R_rel", "p_rel", "v1", "b_g1", "b_a1")
 

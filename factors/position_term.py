@@ -25,8 +25,9 @@ import numpy as np
 
 from .body_point import StampedMeasurement, point_in_G
 from .calibration import Calibration
+from .effects import entering
 
-POSITION_EFFECTS: tuple[str, ...] = ("position_lever_arm", "position_time_offset", "time_offset")
+POSITION_EFFECTS: tuple[str, ...] = entering("position")  # the registry's (factors/effects.py)
 RESIDUAL_KEYS: tuple[str, ...] = ("R_G", "p_G", "g", "v", "b_g", "b_a", "frame")
 FRAME_DIM = 4  # [ψ, t_x, t_y, t_z]
 _EZ = np.array([0.0, 0.0, 1.0])

@@ -33,11 +33,12 @@ import numpy as np
 
 from .calibration import Calibration
 from .effects import get_effect
+from .effects import effects_where
 from .imu_term import _corrected, _signal_jacobians
 
 # effects whose value changes c_ω (time_offset does not: the mean of a rest does not move with the
 # clock; D_w multiplies ω̄_m − b_g − T_g a = 0; D_a only through T_g a, zero at a nominal T_g = 0)
-REST_EFFECTS: tuple[str, ...] = ("gyro_intrinsics", "accel_intrinsics", "gyro_g_sensitivity")
+REST_EFFECTS: tuple[str, ...] = effects_where(at_rest=True)  # the registry's (factors/effects.py)
 
 
 def rest_reading(calib: Calibration, gyro_mean, accel_mean, b_a=None) -> tuple[np.ndarray, np.ndarray]:

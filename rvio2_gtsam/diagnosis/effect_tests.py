@@ -131,7 +131,7 @@ import numpy as np
 from scipy.special import gammaln
 
 from factors.calibration import RADTAN
-from factors.effects import EFFECT_NAMES, get_effect
+from factors.effects import EFFECT_NAMES, effects_where, get_effect
 
 from ..estimator.model import Model
 from . import pool as fit_pool
@@ -141,7 +141,7 @@ from .worker import _job
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
 OBSERVABLE_RATIO = 0.5  # σ_post / σ_prior below this on every component = informed by the data
 PLAUSIBLE_PRIOR_SIGMAS = 4.0  # an estimate farther than this many prior σ from nominal is implausible
-RADTAN_ONLY = ("radial_distortion", "tangential_distortion")
+RADTAN_ONLY = effects_where(lens_model=RADTAN)  # the registry's (factors/effects.py)
 ATE_TOLERANCE = 1.05  # a recommended refit's ATE is not 5 % above the base fit's ...
 ATE_ALPHA = 0.01  # ... by more than chance: one-sided p of the paired ATE comparison (ate_worse)
 ATE_BLOCKS = 10  # the comparison's blocks of time (evaluation.metrics.ate_comparison)

@@ -75,29 +75,19 @@ import numpy as np
 
 from factors.calibration import Calibration
 from factors.camera_model import in_valid_region, project, undistort
-from factors.effects import get_effect
+from factors.effects import EFFECTS, effects_where, get_effect
 from factors.imu_model import imu_measurement
 
 from ..calibration import calibration_from_sensors
 from ..types import Dataset, GroundTruth, ImageStamps, ImuSamples, Tracks
 
-TIME_EFFECTS = ("time_offset",)
-CAMERA_EFFECTS = ("extrinsic_rotation", "focal_length", "principal_point", "radial_distortion",
-                  "tangential_distortion")
-IMU_EFFECTS = ("gyro_intrinsics", "accel_intrinsics", "gyro_g_sensitivity")
+# how each effect is hidden, from the registry (factors/effects.py Effect.hidden_in_real / not_hidable)
+TIME_EFFECTS = effects_where(hidden_in_real="stamps")  # a shift of the camera stamps
+CAMERA_EFFECTS = effects_where(hidden_in_real="pixels")  # one map of every tracked pixel
+IMU_EFFECTS = effects_where(hidden_in_real="imu")  # the IMU forward model on the measured samples
 HIDABLE_IN_REAL: tuple[str, ...] = TIME_EFFECTS + CAMERA_EFFECTS + IMU_EFFECTS
+NOT_HIDABLE = {n: e.not_hidable for n, e in EFFECTS.items() if not e.hidden_in_real}
 
-NOT_HIDABLE = {
-    "rolling_shutter": "a readout time moves each observation to the pose of its row's exposure, a pixel shift "
-                       "that depends on the landmark's depth and the motion between rows, which real tracks do "
-                       "not carry",
-    "extrinsic_translation": "moving the camera centre changes each pixel by a parallax that depends on the "
-                             "landmark's depth, which real tracks do not carry",
-    "position_lever_arm": "a lever arm moves each position by R_GI(t)·δl, which needs the true orientation at "
-                          "every measurement, unknown in real data",
-    "position_time_offset": "not implemented by hide_real (shifting the leica0 stamps as time_offset shifts the "
-                            "camera's would be exact, and is not built)",
-}
 
 DROP_REASONS = ("images_outside_imu", "observations_outside_imu", "undistort_failed", "behind_camera",
                 "outside_valid_region")

@@ -8,6 +8,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from factors.effects import effects_where
 from factors.camera_model import undistort
 from factors import triangulation_kernel
 from factors.camera_batch import RETRY
@@ -20,7 +21,7 @@ from ...filter import terms
 from ...filter.state import FilterState
 from .skips import SKIP_REASONS, skip_reason
 
-INTRINSIC_EFFECTS = ("focal_length", "principal_point", "radial_distortion", "tangential_distortion")
+INTRINSIC_EFFECTS = effects_where(projection=True)  # the registry's (factors/effects.py)
 GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
 
 
