@@ -57,3 +57,20 @@ def test_an_effect_of_another_lens_model_is_refused_by_its_declared_field():
             e.applied(calib, calib, np.zeros(e.dim))
     e = get_effect("focal_length")  # no lens model declared: any camera
     assert np.allclose(e.value(e.applied(calib, calib, [460.0, 459.0]), calib), [460.0, 459.0])
+
+
+def test_every_planted_fault_of_the_mutation_study_still_finds_its_text():
+    """benchmarks/mutants.py plants each fault by one exact text replacement: after a refactor every text
+    must still occur exactly once, else the mutant tests nothing."""
+    import dataclasses
+    import importlib.util
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("mutants", root / "benchmarks" / "mutants.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mutants"] = module
+    spec.loader.exec_module(module)
+    counts = {m.name: (root / m.path).read_text().count(m.old) for m in module.CATALOGUE
+              if dataclasses.is_dataclass(m)}
+    assert counts and all(n == 1 for n in counts.values()), {k: n for k, n in counts.items() if n != 1}

@@ -56,20 +56,15 @@ X") only when its refit also predicts the data better: the filter's innovations 
 predictions, each measurement scored before it is used (the prequential / prediction-error
 likelihood, Dawid 1984), so the summed ``νᵀS⁻¹ν + log det S`` on the measurements both fits used is
 an out-of-sample score. ``predictive_gain`` = base minus refit (> 0: the refit predicts better), over
-all of them (each d² capped at its χ²(dof) 99.9 % quantile: on V1_01 the uncapped sums were
-decided by the heavy tails, every refit "gained" 1e4) and over the second half of the data alone (``predictive_gain_late``: the effect
+all of them (each d² capped at its χ²(dof) ``GAIN_CAP_QUANTILE``: heavy tails must not decide a comparison)
+and over the second half of the data alone (``predictive_gain_late``: the effect
 estimated on the first half, scored on the second: a split-half check), both must be positive; and
 where there is ground truth the refit's ATE must not exceed the base's by more than
 ``ATE_TOLERANCE`` *and* by more than chance (``ate_worse``: a paired batch-means test of the two
-fits' per-pose errors, one-sided p < ``ATE_ALPHA``). The ground truth vetoes what the measurements
-support only when it is sure: on real V1_01 with a 1.5° extrinsic rotation hidden, its refit
-predicted the measurements far better than any other (gain 623 / 413) and estimated the hidden
-rotation to 0.4σ, but its ATE was 1.27× the model's (2.8 → 3.6 cm, p = 0.09; on the unmodified
-recording, too, estimating the rotation raises the ATE, 1.47×), and the ratio alone made
-gyro_g_sensitivity the verdict (docs/results/real_hidden_battery.md). A significant effect whose
-refit predicts worse is absorbing a misfit it does not explain (on clean foreign data
-``gyro_g_sensitivity`` had Wald 61.7 and an LR of −1466). When no finding is recommended the
-verdict is "no candidate explains the misfit".
+fits' per-pose errors, one-sided p < ``ATE_ALPHA``): the ground truth vetoes what the measurements
+support only when it is sure. A significant effect whose refit predicts worse is absorbing a misfit
+it does not explain. When no finding is recommended the verdict is "no candidate explains the
+misfit". Why these rules, measured: docs/diagnosis.md "Design notes".
 
 Grouping (``group_findings``). When a model misses one effect, most candidates are findings: each
 absorbs part of the same misfit (with a hidden 10 ms time offset on 30 s of handheld data, a rolling
@@ -90,19 +85,9 @@ as X*: ``absorbed_by = X``, ranked under ``X``, never the verdict (its own ``rec
 it passes the test, but what it explains ``X`` explains better). Only recommended findings head a
 group. A recommended finding that no head covers is a head of its own: a second, distinct misfit
 (the next loop names it); a finding that is not recommended and that no head covers stays on its
-own: it absorbs a misfit it does not explain.
-Measured: 10 ms time offset hidden (30 s, handheld): rolling_shutter 1.04, principal_point,
-extrinsic_translation, tangential_distortion 1.03, radial_distortion 0.92 under ``time_offset``.
-30 ms rolling shutter hidden (15 s): tangential_distortion 1.05, time_offset, radial_distortion
-1.04, extrinsic_rotation, focal_length 1.01, extrinsic_translation 0.96, principal_point 0.69 under
-``rolling_shutter``. Time offset and principal point hidden together (15 s): rolling_shutter 1.12
-under ``time_offset``. Real V1_01 (no refit explains it): under
-radial_distortion focal_length 1.36, gyro_intrinsics 0.82, principal_point 0.79,
-extrinsic_translation 0.39 (these explain ≤ 2 % of the residual, so their shares are noisy). Why
-not the per-innovation predictive gains: a refit with a rolling shutter schedules its landmarks
-differently, and only 145 of the model's 3825 innovations matched (the observations match 96–99 %).
-Why not the regression ``Σ Δ_X·Δ_Y / Σ |Δ_Y|²``: the noise of ``Δ_Y`` inflates its denominator
-(0.40–0.74 for effects that absorb the same misfit).
+own: it absorbs a misfit it does not explain. Shares are per observation, not per innovation (a
+refit can schedule other landmarks), and not the regression ``Σ Δ_X·Δ_Y / Σ |Δ_Y|²`` (the noise of
+``Δ_Y`` inflates its denominator); the shares measured: docs/diagnosis.md "Design notes".
 
 Noise model (``noise_tests``, from the base fit's landmark innovations ``d²`` with their dof): the
 **level** (``pixel_noise``): a sign test of ``d² > median χ²(dof)`` (half the landmarks under a right
@@ -135,7 +120,7 @@ from factors.effects import EFFECT_NAMES, effects_where, get_effect
 
 from ..estimator.model import Model
 from . import pool as fit_pool
-from .recording import FitRecord, RefitDiverged, common_innovations
+from .recording import SAMPLING_SIGMAS, FitRecord, RefitDiverged, common_innovations
 from .worker import _job
 
 ALPHA = 1e-3  # family-wise false-alarm probability of the diagnosis
@@ -146,6 +131,8 @@ ATE_TOLERANCE = 1.05  # a recommended refit's ATE is not 5 % above the base fit'
 ATE_ALPHA = 0.01  # ... by more than chance: one-sided p of the paired ATE comparison (ate_worse)
 ATE_BLOCKS = 10  # the comparison's blocks of time (evaluation.metrics.ate_comparison)
 TAIL_QUANTILE = 0.999  # heavy_tails: landmarks beyond this χ²(dof) quantile
+CHI2_BAND = (0.85, 1.15)  # the consistency band of the ungated χ²/dof before its sampling σ (consistency_band)
+DIVERGED_RATIO = 1.02  # a refit whose ungated χ²/dof exceeds the base's by this factor (plus sampling σ) diverged
 GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
 ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
 COMPARABLE_FRACTION = 0.5  # two refits' predictive gains are compared when both share this much of the model's innovations
@@ -163,12 +150,12 @@ def consistency_band(dof: int) -> tuple[float, float]:
     the sampling spread of χ²/dof (√(2/dof) ≈ 0.008 at 30 000 dof) is below the spread from the
     filter's linearization, which grows with the motion and the data length. Measured on clean
     simulated handheld data: 0.985–1.019 (20 seeds of 6 s, docs/results/diagnosis_clean.md), 0.996
-    (10 s). The band is [0.85, 1.15] widened by 4 sampling σ: loose on purpose, because the effect
+    (10 s). The band is ``CHI2_BAND`` widened by ``SAMPLING_SIGMAS`` sampling σ: loose on purpose, because the effect
     tests are the sharper detector (hidden effects at the magnitudes of docs/simulator.md give
     1.01–6.3 here, several inside the band, all found by their test); the band catches a misfit
     no §5 effect explains (wrong noise densities, outliers)."""
-    s = 4.0 * math.sqrt(2.0 / max(dof, 1))
-    return 0.85 - s, 1.15 + s
+    s = SAMPLING_SIGMAS * math.sqrt(2.0 / max(dof, 1))
+    return CHI2_BAND[0] - s, CHI2_BAND[1] + s
 
 
 def log10_chi2_sf(x: float, k: int) -> float:
@@ -625,14 +612,14 @@ def verdict(tests: list[EffectTest], consistent: bool, unexplained: list | None 
 def diverged(base: FitRecord, refit: FitRecord) -> bool:
     """Whether a refit fits the data worse than the base fit. The refit's model contains the
     base model (the effect at its nominal value), so its best fit cannot be worse: a refit whose
-    ungated χ²/dof exceeds the base's by more than 2 % plus 4 sampling σ has left the region where
+    ungated χ²/dof exceeds the base's by more than ``DIVERGED_RATIO`` plus ``SAMPLING_SIGMAS`` sampling σ has left the region where
     the filter's linearization holds (seen with ``radial_distortion`` on clean data: 1.9 vs 1.0),
     and its Wald statistic means nothing. Such a test is reported but is never a finding."""
     c0, d0 = base.chi2_ungated
     c1, d1 = refit.chi2_ungated
     if d0 == 0 or d1 == 0:
         return True
-    return c1 / d1 > 1.02 * c0 / d0 + 4.0 * math.sqrt(2.0 / min(d0, d1))
+    return c1 / d1 > DIVERGED_RATIO * c0 / d0 + SAMPLING_SIGMAS * math.sqrt(2.0 / min(d0, d1))
 
 
 def rank(tests: list[EffectTest]) -> list[EffectTest]:

@@ -44,13 +44,14 @@ from ..filter.srf import SquareRootFilter
 
 # Early stop of a diverging refit: once the base fit had used EARLY_STOP_MIN_SHARE of its landmark dof
 # by the same image, a refit whose ungated χ²/dof so far exceeds the base's on the same images by
-# EARLY_STOP_RATIO (plus 4 sampling σ) is stopped. The final verdict (effect_tests.diverged) uses 1.02.
+# EARLY_STOP_RATIO (plus 4 sampling σ) is stopped. The final verdict (effect_tests.diverged) uses DIVERGED_RATIO.
 # Measured (benchmarks/early_stop.py, docs/results/early_stop.md: the 418 refits of 38 data sets, simulated
 # and real, each run to its end): after 30 % of the data no refit that ends not diverged ran above 1.082×
 # the base; before 30 % one ran at 1.126×. This rule stopped 19 refits, none of them a false stop; the
 # one before it (1.25 after 20 %) stopped 13.
 EARLY_STOP_MIN_SHARE = 0.3
 EARLY_STOP_RATIO = 1.15
+SAMPLING_SIGMAS = 4.0  # every χ²/dof comparison of the diagnosis allows this many sampling σ, √(2/dof) each
 
 
 class RefitDiverged(Exception):
@@ -70,11 +71,11 @@ class RefitDiverged(Exception):
 
 def worse_than_reference(c, d, c0, d0, ratio: float = EARLY_STOP_RATIO):
     """Whether a refit with ungated χ² ``c`` over ``d`` dof has fallen clearly behind the base fit's
-    ``c0`` over ``d0`` on the same images (``ratio`` plus 4 sampling σ); elementwise on arrays
+    ``c0`` over ``d0`` on the same images (``ratio`` plus ``SAMPLING_SIGMAS`` sampling σ); elementwise on arrays
     (benchmarks/early_stop.py replays it with other ratios)."""
     c, d, c0, d0 = (np.asarray(x, dtype=float) for x in (c, d, c0, d0))
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = (d > 0) & (d0 > 0) & (c / d > ratio * c0 / d0 + 4.0 * np.sqrt(2.0 / np.minimum(d, d0)))
+        out = (d > 0) & (d0 > 0) & (c / d > ratio * c0 / d0 + SAMPLING_SIGMAS * np.sqrt(2.0 / np.minimum(d, d0)))
     return bool(out) if out.ndim == 0 else out
 
 

@@ -41,7 +41,6 @@ import numpy as np
 from scipy.stats import chi2
 
 PROBE_PIXEL_NOISE = 1.0  # px: the σ of the measuring fit (at least the declared one): a loose gate
-GATE_PROBABILITY = 0.95  # the filter's χ² gate (filter/driver.py)
 PIXEL_SPAN_S = 40.0  # data used to measure the pixel noise [s after the first image]
 MAD_TO_SIGMA = 1.4826  # σ = 1.4826 · MAD for a Gaussian
 MIN_PIXEL_NOISE = 0.05  # px: below a twentieth of a pixel a measured σ is a tracker artefact

@@ -7,6 +7,12 @@ from factors.camera_term import CAMERA_EFFECTS
 
 from ..base import Sensor
 
+# The χ² gate of each landmark's projected innovation, the probability of its χ²(dof) quantile (R-VIO2's
+# implementation): the filters reject a landmark beyond it (filter_part.py); the oracle's robust loss
+# starts there and drops what lies beyond it (smoother_part.py), so that the two estimators use the same
+# landmarks. Defined once, here.
+GATE_PROBABILITY = 0.95
+
 
 class Camera(Sensor):
     name = "camera"

@@ -21,8 +21,9 @@ from ...filter import terms
 from ...filter.state import FilterState
 from .skips import SKIP_REASONS, skip_reason
 
+from . import GATE_PROBABILITY  # the camera plugin's one gate
+
 INTRINSIC_EFFECTS = effects_where(projection=True)  # the registry's (factors/effects.py)
-GATE_PROBABILITY = 0.95  # χ² test of each landmark's projected innovation (R-VIO2's implementation)
 
 
 @lru_cache(maxsize=256)

@@ -12,10 +12,11 @@ from factors.row_motion import chain_row_rotations, row_rotation
 
 from ...estimator.schedule import landmark_schedule, rolling_shutter_delay, trim_track_ends
 from ...smoother import keys as K
+from . import GATE_PROBABILITY
 from .skips import SKIP_REASONS, skip_reason
 
 CHI2_GATE = 0.999  # landmarks whose triangulated residual exceeds this χ² quantile are rejected
-ROBUST_GATE = 0.95  # the filter's gate (sensors/camera/filter_part.py GATE_PROBABILITY): the Huber loss of a
+ROBUST_GATE = GATE_PROBABILITY  # the camera's one gate (sensors/camera/__init__.py): the Huber loss of a
 # camera factor is quadratic up to this χ²(2M − 3) quantile of its whitened norm, so both estimators weigh the
 # same inliers fully; beyond it the landmark is down-weighted, scored as a robust outlier and left out of χ²
 ROBUST_LOSS = True  # False: plain Gaussian camera factors (tests of the analytic Jacobians against GTSAM's)
