@@ -75,7 +75,7 @@ def _row(name: str, d, js: dict, seconds: float, truth_rate: float | None = None
 
 
 def _words(loc: dict) -> str:
-    from rvio2_gtsam.diagnosis.report import location_words
+    from rvio2_gtsam.diagnosis.words import location_words
 
     return location_words(loc)
 

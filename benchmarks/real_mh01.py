@@ -93,7 +93,8 @@ def main(argv=None):
     from dataclasses import replace
 
     from rvio2_gtsam.diagnosis.recording import fit
-    from rvio2_gtsam.diagnosis.report import diagnose, summary_lines, write_diagnosis
+    from rvio2_gtsam.diagnosis.report import diagnose, write_diagnosis
+    from rvio2_gtsam.diagnosis.terminal import summary_lines
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import ate_against_groundtruth, summary_json
     from rvio2_gtsam.io.euroc import read_T_BS

@@ -10,7 +10,7 @@ from conftest import simulated
 from rvio2_gtsam.diagnosis import effect_tests
 from rvio2_gtsam.diagnosis.recording import (EARLY_STOP_MIN_SHARE, EARLY_STOP_RATIO, RefitDiverged, fit,
                                                worse_than_reference)
-from rvio2_gtsam.diagnosis.report import status_words
+from rvio2_gtsam.diagnosis.words import status_words
 from rvio2_gtsam.estimator.model import model_for
 
 
@@ -103,7 +103,8 @@ def test_track_velocities_are_numpys_gradient_along_each_track():
 def test_the_estimates_table_shows_a_stopped_refit_where_it_stopped():
     """report.html's table of every refit's estimate: a refit stopped early gives its estimate ± σ at the
     stop (RefitDiverged.effects) and says so; only a refit that failed says "refit failed"."""
-    from rvio2_gtsam.diagnosis.report import _estimate_words, fmt_pm
+    from rvio2_gtsam.diagnosis.report_html import _estimate_words
+    from rvio2_gtsam.diagnosis.words import fmt_pm
 
     assert _estimate_words({"error": None}, 0.0123, 0.0004) == fmt_pm(0.0123, 0.0004)
     stopped = _estimate_words({"error": "stopped early at 42 % of the data", "stopped_at": 0.42}, 0.0123, 0.0004)

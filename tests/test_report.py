@@ -20,8 +20,12 @@ from factors.effects import get_effect
 from factors.imu_term import ImuNoise
 from rvio2_gtsam.diagnosis.effect_tests import EffectTest, absorbed_share, group_findings, rank, verdict
 from rvio2_gtsam.diagnosis.recording import FitRecord, ImuRecord, LandmarkRecord
-from rvio2_gtsam.diagnosis.report import (FIGURE_PARTS, _html, dataset_name, diagnose, diagnosis_json, fmt_num, fmt_pm,
-                                          status_words, summary_lines, write_diagnosis)
+from rvio2_gtsam.diagnosis.report_figures import FIGURE_PARTS
+from rvio2_gtsam.diagnosis.report_html import _html
+from rvio2_gtsam.diagnosis.outcome import dataset_name
+from rvio2_gtsam.diagnosis.report import diagnose, diagnosis_json, write_diagnosis
+from rvio2_gtsam.diagnosis.words import fmt_num, fmt_pm, status_words
+from rvio2_gtsam.diagnosis.terminal import summary_lines
 from rvio2_gtsam.estimator.model import Model
 from rvio2_gtsam.estimator.result import EstimatorResult
 
@@ -223,7 +227,7 @@ def test_the_ground_truth_vetoes_a_recommendation_only_when_the_ate_is_worse_bey
     c = SimpleNamespace(threshold=1e-4)
     assert status_words(vetoed, c) == ("significant, not recommended: its refit's ATE is 1.27× the model's "
                                        "(paired over time: p = 0.003)")
-    from rvio2_gtsam.diagnosis.report import _ate_clause
+    from rvio2_gtsam.diagnosis.report_html import _ate_clause
 
     assert "more than 5 % above the model's, beyond chance (p &lt; 0.01" in _ate_clause({"ate_m": 0.03})
     assert _ate_clause({"ate_m": None}) == ""  # no ground truth: the page does not speak of it
@@ -344,7 +348,8 @@ def test_report_renders_in_a_headless_browser(report, tmp_path):
 def test_held_effects_are_reported_with_their_estimates():
     """diagnosis.json, the terminal summary and the report list the effects the model already holds,
     with the base fit's estimate ± σ: the context a reader needs for the candidates."""
-    from rvio2_gtsam.diagnosis.report import held_effects, summary_lines
+    from rvio2_gtsam.diagnosis.report import held_effects
+    from rvio2_gtsam.diagnosis.terminal import summary_lines
 
     class _D:  # the parts of a Diagnosis held_effects reads
         pass

@@ -36,7 +36,9 @@ def run(args) -> int:
     from factors.effects import get_effect
 
     from ..diagnosis.pool import shared_pool
-    from ..diagnosis.report import diagnose, fmt_pm, model_options, summary_lines, write_diagnosis
+    from ..diagnosis.report import diagnose, model_options, write_diagnosis
+    from ..diagnosis.words import fmt_pm
+    from ..diagnosis.terminal import summary_lines
     from ..estimator.model import model_for
     from ..io import read_dataset
     from ..outputs import atomic_output_dir
@@ -94,7 +96,8 @@ def run(args) -> int:
 def _run_real(args, name, value) -> int:
     """The loop on the real V1_01 recording with ``name = value`` hidden in its measurements."""
     from ..diagnosis.pool import shared_pool
-    from ..diagnosis.report import diagnose, model_options, summary_lines, write_diagnosis
+    from ..diagnosis.report import diagnose, model_options, write_diagnosis
+    from ..diagnosis.terminal import summary_lines
     from ..estimator.model import model_for
     from ..estimator.noise import noise_model
     from ..io import read_dataset, write_dataset

@@ -28,7 +28,8 @@ def run(args) -> int:
     # the workers start first, and warm up while this process imports the diagnosis, reads the data
     # and measures the noise; they also render figures of the report
     with shared_pool(args.workers):
-        from ..diagnosis.report import diagnose, summary_lines, write_diagnosis
+        from ..diagnosis.report import diagnose, write_diagnosis
+        from ..diagnosis.terminal import summary_lines
 
         ds, model = load(args)
         d = diagnose(ds, model, window=args.window, init=args.init, workers=args.workers, progress=True)

@@ -271,7 +271,7 @@ def run(args) -> int:
 def run_lines(summary: dict) -> list[str]:
     """What ``rvio2 run`` prints: the fit's χ²/dof (gated, and ungated where the filter recorded every
     landmark), the ATE, the time per step and each estimated effect ±1σ (and its rate, when drifting)."""
-    from ..diagnosis.report import fmt_pm
+    from ..diagnosis.words import fmt_pm
 
     chi2 = summary.get("chi2_per_dof")
     line = f"{summary['estimator']}: χ²/dof {'n/a' if chi2 is None else f'{chi2:.3f}'}"

@@ -105,7 +105,7 @@ def rate_words(name: str, rate, sigma) -> str:
     """A linear drift's rate ± 1σ in words: a time's rate in ppm (s per s × 10⁶), others in the effect's unit per second."""
     from factors.effects import get_effect
 
-    from .report import fmt_pm
+    from .words import fmt_pm
 
     unit = get_effect(name).units
     if unit == "s":
