@@ -57,6 +57,37 @@ def lens_beyond_radtan(ds, k: float, n: int):
     return out
 
 
+def equidistant_declared_radtan(args):
+    """A simulation through an equidistant (fisheye) lens whose cam0/sensor.yaml declares the best
+    radial-tangential k1, k2 of it instead (least squares over the image's distorted radii): a lens model
+    the candidates do not hold, as when a rig's calibration used the wrong model. Returns the data set and
+    the radial RMS the fitted k1, k2 leave over the image [px]."""
+    from dataclasses import replace
+
+    from factors.camera_model import distort
+
+    sim = simulate(SimConfig(duration=args.duration, seed=args.seed + 2, features=FEATURES,
+                             distortion_model="equidistant"))
+    ds = sim.dataset
+    cs = ds.camera_sensor
+    fu, fv, cu, cv = np.asarray(cs.intrinsics, dtype=float)
+    W, H = cs.resolution
+    # undistorted normalized points whose equidistant images fill the frame
+    g = np.stack(np.meshgrid(np.linspace(-1.2, 1.2, 60), np.linspace(-0.8, 0.8, 40)), -1).reshape(-1, 2)
+    xd_eq = distort("equidistant", np.asarray(cs.distortion_coefficients, dtype=float), g)
+    inside = (np.abs(xd_eq[:, 0] * fu) < cu) & (np.abs(xd_eq[:, 1] * fv) < H - cv)
+    g, xd_eq = g[inside], xd_eq[inside]
+    r2 = np.sum(g * g, axis=1)
+    A = np.concatenate([(g * r2[:, None]).reshape(-1, 1), (g * (r2 ** 2)[:, None]).reshape(-1, 1)], axis=1)
+    b = (xd_eq - g).reshape(-1)
+    k, *_ = np.linalg.lstsq(A, b, rcond=None)
+    coeffs = np.array([k[0], k[1], 0.0, 0.0])
+    left = distort("radial-tangential", coeffs, g) - xd_eq
+    rms_px = float(np.sqrt(np.mean((left[:, 0] * fu) ** 2 + (left[:, 1] * fv) ** 2)))
+    ds.camera_sensor = replace(cs, distortion_model="radial-tangential", distortion_coefficients=coeffs)
+    return ds, rms_px
+
+
 def _row(name: str, d, js: dict, seconds: float, truth_rate: float | None = None) -> str:
     loc = js.get("misfit_location") or []
     top = f"{loc[0]['coordinate']}: {_words(loc[0])}" if loc else "–"
@@ -92,6 +123,12 @@ def cases(args) -> list[str]:
             ds = lens_beyond_radtan(clean, k, n)
             todo.append((name, ds, model_for(ds), None))
             todo.append((f"{name} --with radial_distortion", ds, model_for(ds, ["radial_distortion"]), None))
+    if "equidistant" in args.cases:
+        ds, rms = equidistant_declared_radtan(args)
+        print(f"equidistant lens declared as radial-tangential: the best k1, k2 leave {rms:.2f} px RMS", flush=True)
+        todo.append((f"equidistant lens, declared radtan ({rms:.2f} px RMS left)", ds, model_for(ds), None))
+        todo.append(("equidistant lens, declared radtan --with radial_distortion", ds,
+                     model_for(ds, ["radial_distortion"]), None))
     if "clock" in args.cases:
         ds = simulate(SimConfig(duration=args.duration, seed=args.seed + 1, features=FEATURES,
                                 effects={"time_offset": [0.002]}, drifts={"time_offset": 2e-4})).dataset
@@ -140,7 +177,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--seeds", type=int, default=30)
-    ap.add_argument("--cases", nargs="*", default=["clean", "lens6", "lens12", "clock", "real", "calibration"])
+    ap.add_argument("--cases", nargs="*", default=["clean", "lens6", "lens12", "equidistant", "clock", "real",
+                                                   "calibration"])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
