@@ -202,10 +202,14 @@ def atomic_output_dir(out_dir: str | Path, force: bool = False):
     _remove_stale_partials(out_dir)
     parent = out_dir.absolute().parent
     parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-{os.getpid()}-", dir=parent))
+    tmp = None
     try:
+        with _signals_held():  # a signal between the folder's creation and this try would leave it behind
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-{os.getpid()}-", dir=parent))
         yield tmp
         out_dir.mkdir(parents=True, exist_ok=True)
         _commit(tmp, out_dir, force)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if tmp is not None:
+            with _signals_held():  # and one during the clean-up would stop it half-way
+                shutil.rmtree(tmp, ignore_errors=True)

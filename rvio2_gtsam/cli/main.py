@@ -36,6 +36,18 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def _signal_in_chain(err: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt or Terminated behind ``err``, if any: a signal that arrives while a compiled
+    (numba) kernel runs surfaces as a SystemError whose cause or context is the signal's exception."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        if isinstance(err, (KeyboardInterrupt, Terminated)):
+            return err
+        err = err.__cause__ or err.__context__
+    return None
+
+
 def _bad_input_types() -> tuple[type, ...]:
     from factors.effects import EffectError
 
@@ -137,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: error: {err.filename or ''}{': ' if err.filename else ''}{err.strerror or err}", file=sys.stderr)
         return 2
     except Exception as err:
+        signal_err = _signal_in_chain(err)  # Ctrl-C or SIGTERM inside a compiled kernel arrives as its cause
+        if signal_err is not None:
+            word, code = ("interrupted", 130) if isinstance(signal_err, KeyboardInterrupt) else ("terminated", 143)
+            print(f"{prog}: {word} (nothing partial is left in the output folder)", file=sys.stderr)
+            return code
         if isinstance(err, _bad_input_types()):
             print(f"{prog}: error: {err}", file=sys.stderr)
             return 2
