@@ -67,10 +67,11 @@ class Calibration:
     - ``D_w``, ``D_a``, ``T_g``, ``R_aI``: IMU intrinsics of the self-calibration paper
       eqs. 12–15 (§3): ``ω_m = D_w⁻¹ ω + T_g a + b_g``, ``a_m = D_a⁻¹ R_aI a + b_a``.
     - ``gravity`` [m/s²]: ``g_G``.
-    - ``p_I_P`` [m], ``t_p`` [s]: a position sensor (factors.position_term): the measured point's lever
-      arm in ``I`` and its time offset (the measurement stamped ``t`` is at IMU time ``t + t_p``).
-    - ``sensor_params``: the parameters of plugin sensors' effects by parameter name (e.g. ``b_h``
-      [m], the altimeter's bias, factors.altimeter_term): a new sensor adds no field here.
+    - ``sensor_params``: the parameters of the plugin sensors' effects by name, one mechanism for every
+      aiding sensor (a new sensor adds no field here): ``p_I_P`` [m] and ``t_p`` [s] of a position sensor
+      (factors.position_term: the measured point's lever arm in ``I``, and the time offset, the measurement
+      stamped ``t`` at IMU time ``t + t_p``; also as the properties ``p_I_P``, ``t_p``), ``b_h`` [m] of an
+      altimeter (factors.altimeter_term).
     ``camera`` is ``None`` for a data set without a camera (IMU + position).
     """
 
@@ -84,9 +85,26 @@ class Calibration:
     T_g: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     R_aI: np.ndarray = field(default_factory=lambda: np.eye(3))
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
-    p_I_P: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    t_p: float = 0.0
     sensor_params: dict = field(default_factory=dict)
+
+    @property
+    def p_I_P(self) -> np.ndarray:
+        """The position sensor's lever arm [m] (``sensor_params["p_I_P"]``, zero when absent)."""
+        value = self.sensor_params.get("p_I_P")
+        return np.zeros(3) if value is None else value
+
+    @p_I_P.setter
+    def p_I_P(self, value) -> None:
+        self.sensor_params["p_I_P"] = np.array(value, dtype=float).reshape(3)
+
+    @property
+    def t_p(self) -> float:
+        """The position sensor's time offset [s] (``sensor_params["t_p"]``, zero when absent)."""
+        return float(self.sensor_params.get("t_p", 0.0))
+
+    @t_p.setter
+    def t_p(self, value) -> None:
+        self.sensor_params["t_p"] = float(value)
 
     def copy(self) -> "Calibration":
         """An independent copy (arrays, the camera and ``sensor_params`` copied; what deepcopy
@@ -98,7 +116,7 @@ class Calibration:
         if self.camera is not None:
             out.camera = copy.copy(self.camera)
             out.camera.dist = self.camera.dist.copy()
-        out.sensor_params = dict(self.sensor_params)
+        out.sensor_params = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.sensor_params.items()}
         return out
 
     @property

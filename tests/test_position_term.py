@@ -35,7 +35,7 @@ def _imu(rng, n=400, rate=200.0, t0=10**18):
 def _setup(seed, tau_ms, td=0.0):
     rng = np.random.default_rng(seed)
     imu = _imu(rng)
-    calib = Calibration(p_I_P=np.array([0.075, -0.018, -0.12]), t_p=1e-3 * tau_ms, t_d=td)
+    calib = Calibration(t_d=td, sensor_params={"p_I_P": np.array([0.075, -0.018, -0.12]), "t_p": 1e-3 * tau_ms})
     step = int(imu[0][200]) + 1_234_567  # between samples
     meas = StampedMeasurement(z=rng.normal(size=3), t_ns=step + 37_000, step_ns=step)
     x = [random_rotation(rng), rng.normal(size=3), np.array([0.1, -0.2, -9.8]) + 0.1 * rng.normal(size=3),
@@ -90,7 +90,7 @@ def test_prediction_matches_a_known_trajectory():
     (backward and forward) to < 1 mm from the state at t_k."""
     from conftest import noise_free_handheld
 
-    calib = Calibration(p_I_P=np.array([0.07, -0.02, -0.12]))
+    calib = Calibration(sensor_params={"p_I_P": np.array([0.07, -0.02, -0.12])})
     tk = 6.0
     traj, imu, t0, x = noise_free_handheld(calib, tk)
     x = x + [np.zeros(4)]  # T_WG = identity

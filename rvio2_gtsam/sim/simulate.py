@@ -211,7 +211,8 @@ def _calibration_json(c: Calibration) -> dict:
         "resolution": [cam.width, cam.height], "intrinsics": [cam.fu, cam.fv, cam.cu, cam.cv],
         "distortion_model": cam.distortion_model, "distortion_coefficients": cam.dist.tolist(),
         "D_w": c.D_w.tolist(), "D_a": c.D_a.tolist(), "T_g": c.T_g.tolist(), "R_aI": c.R_aI.tolist(),
-        "gravity": c.gravity.tolist(), "sensor_params": {k: float(v) for k, v in c.sensor_params.items()},
+        "gravity": c.gravity.tolist(), "sensor_params": {k: np.asarray(v, dtype=float).tolist() if np.ndim(v) else float(v)
+                                               for k, v in c.sensor_params.items()},
     }
 
 
@@ -312,4 +313,5 @@ def calibration_from_truth(truth: dict, key: str = "calibration") -> Calibration
     return Calibration(camera=cam, R_IC=np.array(c["R_IC"]), p_I_C=np.array(c["p_I_C"]), t_d=c["t_d"],
                        t_r=c["t_r"], D_w=np.array(c["D_w"]), D_a=np.array(c["D_a"]), T_g=np.array(c["T_g"]),
                        R_aI=np.array(c["R_aI"]), gravity=np.array(c["gravity"]),
-                       sensor_params=dict(c.get("sensor_params", {})))
+                       sensor_params={k: np.array(v, dtype=float) if isinstance(v, list) else float(v)
+                                      for k, v in c.get("sensor_params", {}).items()})
