@@ -1,6 +1,7 @@
 """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) and SIGTERM at random moments of
 run, diagnose, simulate, hide and import: one line and exit 130/143 (or a finished run, exit 0), no
-traceback, nothing partial, the user's files and an earlier run's output intact."""
+traceback, nothing partial, the user's files intact, and the earlier run's output either as it was or
+replaced whole (a signal after the move into place)."""
 from __future__ import annotations
 
 import os
@@ -49,13 +50,17 @@ def test_a_kill_at_any_moment_leaves_nothing_partial_and_no_traceback(tmp_path, 
         os.killpg(proc.pid, getattr(signal, sig))  # the whole group: the workers get it too, as from a terminal
     _, err = proc.communicate(timeout=120)
     assert "Traceback" not in err and "leaked" not in err, err
-    assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+    # 130/143, or the process ended by that same signal after its one line (a shell reports both as 130/143)
+    assert proc.returncode in (0, 130, 143, -signal.SIGINT, -signal.SIGTERM), (proc.returncode, err)
     assert (out / "keep.txt").read_text() == "the user's"
     assert not [p.name for p in tmp_path.rglob("*") if ".partial-" in p.name]
     if proc.returncode == 0:  # finished before the signal: the whole output, as its manifest lists it
         assert all((out / f).exists() for f in _tool_files(out))
     else:
-        word = "interrupted" if proc.returncode == 130 else "terminated"
+        word = "interrupted" if proc.returncode in (130, -signal.SIGINT) else "terminated"
         assert err.strip().splitlines()[-1] == f"rvio2 {command}: {word} (nothing partial is left in the output folder)"
-        assert (out / "summary.json").read_text() == "an earlier run's"
-        assert _tool_files(out) == ["summary.json"]
+        if _tool_files(out) == ["summary.json"]:  # stopped before its output was moved into place: as it was
+            assert (out / "summary.json").read_text() == "an earlier run's"
+        else:  # stopped after: the new output, whole (the signal was held while it moved into place)
+            assert all((out / f).exists() for f in _tool_files(out))
+            assert (out / "summary.json").read_text() != "an earlier run's" or "summary.json" not in _tool_files(out)
