@@ -34,7 +34,10 @@ def canonical_distortion_model(name: str) -> str:
 class CameraIntrinsics:
     """Pinhole camera with distortion (CONVENTIONS §3): ``u = fu·x_d + cu``, ``v = fv·y_d + cv``.
 
-    ``dist`` holds ``k1, k2, p1, p2`` (radial-tangential) or ``k1..k4`` (equidistant)."""
+    ``dist`` holds ``k1, k2, p1, p2`` (radial-tangential) or ``k1..k4`` (equidistant).
+    ``lens_terms``: the parameters of the lens-term effects this camera holds, by effect name
+    (factors/effects.py ``lens_term``: a correction added to ``x_d``, ``docs/adding_an_effect.md``);
+    empty for a camera as a data set declares it."""
 
     width: int
     height: int
@@ -44,6 +47,7 @@ class CameraIntrinsics:
     cv: float
     distortion_model: str = RADTAN
     dist: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    lens_terms: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.distortion_model = canonical_distortion_model(self.distortion_model)
@@ -116,6 +120,7 @@ class Calibration:
         if self.camera is not None:
             out.camera = copy.copy(self.camera)
             out.camera.dist = self.camera.dist.copy()
+            out.camera.lens_terms = {k: v.copy() for k, v in self.camera.lens_terms.items()}
         out.sensor_params = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.sensor_params.items()}
         return out
 

@@ -228,8 +228,9 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     if not ok.all() or not geo.valid.all():
         h = np.where((ok[:, None] & valid)[..., None], h, [0.0, 0.0, 1.0])  # rejected or padding: harmless numbers
     with np.errstate(all="ignore"):
-        uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(calib.camera, h.reshape(-1, 3), with_jacobians=jacobians,
-                                                            intrinsic_jacobians=not lambda_only)
+        uv_hat, Jh, J_proj = camera_model.project_effect_jacobians(calib.camera, h.reshape(-1, 3),
+                                                                   () if lambda_only else effects,
+                                                                   with_jacobians=jacobians)
     w = 1.0 / sigma
     vmask = valid[..., None].astype(float)
     r = (((uv_hat.reshape(L, M, 2) - geo.uv) * w) * vmask).reshape(L, 2 * M)
@@ -249,7 +250,7 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
     G = Jh @ R_IC.T  # ∂r/∂X_o
     A0 = G @ _swap(geo.R0o)  # ∂r/∂(ρ · landmark in I_0)
     A = A0 @ geo.R0a[:, None]  # ∂r/∂(ρ · landmark in I_a)
-    Ji, Jd = Ji.reshape(L, M, 2, 4), Jd.reshape(L, M, 2, 4)
+    J_proj = {name: J.reshape(L, M, 2, -1) for name, J in J_proj.items()}
     K = chain.K
     n = np.arange(K)
     mask = ((n[None, None, :] >= geo.a[:, None, None]) & (n[None, None, :] < geo.f[:, :, None]))
@@ -286,14 +287,8 @@ def evaluate(geo: LandmarkBatchGeometry, chain: WindowChain, lam, calib: Calibra
             J_eff[name] = J @ so3.right_jacobian(theta)
         elif name == "extrinsic_translation":
             J_eff[name] = rho[:, None, None, None] * (A - G)
-        elif name == "focal_length":
-            J_eff[name] = Ji[..., 0:2] * w * vmask[..., None]
-        elif name == "principal_point":
-            J_eff[name] = Ji[..., 2:4] * w * vmask[..., None]
-        elif name == "radial_distortion":
-            J_eff[name] = Jd[..., 0:2] * w * vmask[..., None]
-        elif name == "tangential_distortion":
-            J_eff[name] = Jd[..., 2:4] * w * vmask[..., None]
+        elif name in J_proj:  # an effect of the projection (factors/effects.py in_projection, lens_term)
+            J_eff[name] = J_proj[name] * w * vmask[..., None]
     out.J_R, out.J_p = J_R.reshape(L, 2 * M, K, 3), J_p.reshape(L, 2 * M, K, 3)
     out.J_eff = {name: J_eff[name].reshape(L, 2 * M, -1) for name in effects}
     return out
@@ -370,6 +365,8 @@ def triangulate(geo: LandmarkBatchGeometry, chain: WindowChain, x_n: np.ndarray,
     d /= np.linalg.norm(d, axis=2, keepdims=True)
     if kernel is None:
         kernel = triangulation_kernel.available()
+    if not camera_model.compiled_lens(calib.camera):  # a lens term: the numpy loop (the kernel holds 4 coefficients)
+        kernel = False
     if kernel:  # the linear triangulation and its tests compiled, then the compiled refinement
         K = triangulation_kernel
         code, lam, parallax = K.linear_all(d, p_CaCo, R_CaCo, geo.n_obs, ok, MIN_PARALLAX_DEG)

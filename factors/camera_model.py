@@ -38,7 +38,9 @@ __all__ = [
     "project",
     "project_jacobians",
     "undistort",
+    "project_effect_jacobians",
     "max_valid_radius",
+    "camera_valid_radius",
     "in_valid_region",
 ]
 
@@ -181,34 +183,96 @@ def distort_jacobians(model: str, dist, x_n):
     return xd.reshape(shape + (2,)), Jx.reshape(shape + (2, 2)), Jk.reshape(shape + (2, 4))
 
 
+# --------------------------------------------------------------------------- lens terms
+def _lens_terms(cam: CameraIntrinsics) -> tuple:
+    """``(name, LensTerm, value)`` of every lens-term effect the camera holds (factors/effects.py)."""
+    if not cam.lens_terms:
+        return ()
+    from .effects import get_effect
+
+    return tuple((name, get_effect(name).lens_term, np.asarray(value, dtype=float))
+                 for name, value in cam.lens_terms.items())
+
+
+def _distort_camera(cam: CameraIntrinsics, xn: np.ndarray, with_jac: bool):
+    """``x_d`` of the camera's lens: its model's distortion plus every lens term it holds,
+    ``x_d = distort(x_n) + Σ δ(x_n)`` (factors/effects.LensTerm); ``(x_d, ∂x_d/∂x_n, ∂x_d/∂dist,
+    {name: ∂x_d/∂θ})``."""
+    xd, Jx, Jk = _distort(cam.distortion_model, cam.dist, xn, with_jac)
+    J_lens = {}
+    for name, term, value in _lens_terms(cam):
+        delta, J_dx, J_dv = term.correction(value, xn, with_jac)
+        xd = xd + delta
+        if with_jac:
+            Jx = Jx + J_dx
+            J_lens[name] = J_dv
+    return xd, Jx, Jk, J_lens
+
+
+def compiled_lens(cam: CameraIntrinsics) -> bool:
+    """Whether the compiled kernels (factors/triangulation_kernel.py) hold this camera's lens: its own
+    four coefficients, no lens term (a camera with one runs the numpy paths, which decide alike)."""
+    return not cam.lens_terms
+
+
 # --------------------------------------------------------------------------- projection
-def project_jacobians(cam: CameraIntrinsics, p_C, with_jacobians: bool = True, intrinsic_jacobians: bool = True):
-    """``(uv, J_p, J_intrinsics, J_dist)`` of the projection (CONVENTIONS §3), see below."""
-    # uv (N,2) raw pixels; J_p = duv/dp_C (N,2,3); J_intrinsics = duv/d[fu,fv,cu,cv] (N,2,4);
-    # J_dist = duv/d dist (N,2,4). With with_jacobians=False the three Jacobians are None;
-    # with intrinsic_jacobians=False J_intrinsics and J_dist are None.
+def _project(cam: CameraIntrinsics, p_C, with_jacobians: bool, intrinsic_jacobians: bool):
     p, shape = _as_points(p_C, 3)
     xn, Jn = _normalize(p, with_jacobians)
-    xd, Jx, Jk = _distort(cam.distortion_model, cam.dist, xn, with_jacobians)
+    xd, Jx, Jk, J_lens = _distort_camera(cam, xn, with_jacobians)
     f = np.array([cam.fu, cam.fv])
     uv = xd * f + np.array([cam.cu, cam.cv])
     if not with_jacobians:
-        return uv.reshape(shape + (2,)), None, None, None
+        return uv.reshape(shape + (2,)), None, None, None, None
     J_p = f[None, :, None] * np.matmul(Jx, Jn)
     if not intrinsic_jacobians:
-        return uv.reshape(shape + (2,)), J_p.reshape(shape + (2, 3)), None, None
+        return uv.reshape(shape + (2,)), J_p.reshape(shape + (2, 3)), None, None, None
     J_i = np.zeros((p.shape[0], 2, 4))
     J_i[:, 0, 0] = xd[:, 0]
     J_i[:, 1, 1] = xd[:, 1]
     J_i[:, 0, 2] = 1.0
     J_i[:, 1, 3] = 1.0
     J_d = f[None, :, None] * Jk
+    J_lens = {name: (f[None, :, None] * J).reshape(shape + (2, J.shape[-1])) for name, J in J_lens.items()}
     return (
         uv.reshape(shape + (2,)),
         J_p.reshape(shape + (2, 3)),
         J_i.reshape(shape + (2, 4)),
         J_d.reshape(shape + (2, 4)),
+        J_lens,
     )
+
+
+def project_jacobians(cam: CameraIntrinsics, p_C, with_jacobians: bool = True, intrinsic_jacobians: bool = True):
+    """``(uv, J_p, J_intrinsics, J_dist)`` of the projection (CONVENTIONS §3), see below."""
+    # uv (N,2) raw pixels; J_p = duv/dp_C (N,2,3); J_intrinsics = duv/d[fu,fv,cu,cv] (N,2,4);
+    # J_dist = duv/d dist (N,2,4). With with_jacobians=False the three Jacobians are None;
+    # with intrinsic_jacobians=False J_intrinsics and J_dist are None. Lens terms the camera holds
+    # are part of uv and J_p (their own Jacobians: project_effect_jacobians).
+    return _project(cam, p_C, with_jacobians, intrinsic_jacobians)[:4]
+
+
+def project_effect_jacobians(cam: CameraIntrinsics, p_C, effects=(), with_jacobians: bool = True):
+    """``(uv, J_p, {name: duv/dθ})`` of the projection, with the Jacobian of every projection effect in
+    ``effects`` (factors/effects.py: a built-in intrinsic's columns ``in_projection``, a lens term's own);
+    names of effects that do not enter the projection are left out of the dict."""
+    from .effects import get_effect
+
+    chosen = [(name, get_effect(name)) for name in effects]
+    chosen = [(name, e) for name, e in chosen if e.projection]
+    uv, J_p, J_i, J_d, J_lens = _project(cam, p_C, with_jacobians, with_jacobians and bool(chosen))
+    if not with_jacobians:
+        return uv, None, {}
+    out = {}
+    for name, e in chosen:
+        if e.lens_term is not None:
+            if name not in J_lens:
+                raise ValueError(f"the camera does not hold the lens term {name} (CameraIntrinsics.lens_terms)")
+            out[name] = J_lens[name]
+        else:
+            block, lo, hi = e.in_projection
+            out[name] = (J_i if block == "intrinsics" else J_d)[..., lo:hi]
+    return uv, J_p, out
 
 
 def project(cam: CameraIntrinsics, p_C) -> np.ndarray:
@@ -232,6 +296,8 @@ def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(rd > 1e-8, np.tan(np.minimum(rd, 1.4)) / rd, 1.0)
         x = xd * scale[:, None]
+    if not compiled_lens(cam):
+        kernel = False
     if kernel is None or kernel:
         from . import triangulation_kernel
 
@@ -243,12 +309,12 @@ def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100
 
     def residual(xx, target):
         with np.errstate(over="ignore", invalid="ignore"):  # rejected trial steps may overflow
-            e = target - _distort(model, cam.dist, xx, False)[0]
+            e = target - _distort_camera(cam, xx, False)[0]
             return e, np.hypot(e[:, 0], e[:, 1])
 
     def newton_step(xa, ea):
         with np.errstate(over="ignore", invalid="ignore"):
-            _, J, _ = _distort(model, cam.dist, xa, True)
+            J = _distort_camera(cam, xa, True)[1]
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
             step = np.stack(
@@ -298,7 +364,7 @@ def undistort(cam: CameraIntrinsics, uv, tol: float = 1e-12, max_iter: int = 100
 
 
 # --------------------------------------------------------------------------- valid region
-def _smallest_positive_root(coeffs_high_first, upper: float) -> float:
+def smallest_positive_root(coeffs_high_first, upper: float) -> float:
     """Smallest real root in (0, upper) of a polynomial in u, polished by Newton; inf if none."""
     c = np.asarray(coeffs_high_first, dtype=float)
     roots = np.roots(c)
@@ -321,12 +387,12 @@ def _max_valid_radius(model: str, dist: tuple) -> float:
     if model == RADTAN:
         k1, k2 = dist[0], dist[1]
         # d r_d/dr = 1 + 3 k1 r² + 5 k2 r⁴ (radial part), in u = r²
-        u = _smallest_positive_root([5.0 * k2, 3.0 * k1, 1.0], np.inf)
+        u = smallest_positive_root([5.0 * k2, 3.0 * k1, 1.0], np.inf)
         return float(np.sqrt(u))
     k1, k2, k3, k4 = dist
     # d r_d/dr = θ_d'(θ)/(1+r²),  θ_d'(θ) = 1 + 3k1θ² + 5k2θ⁴ + 7k3θ⁶ + 9k4θ⁸,
     # as a polynomial in u = θ², for θ < π/2
-    u = _smallest_positive_root([9.0 * k4, 7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0], (np.pi / 2) ** 2)
+    u = smallest_positive_root([9.0 * k4, 7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0], (np.pi / 2) ** 2)
     return float(np.tan(np.sqrt(u))) if np.isfinite(u) else np.inf
 
 
@@ -340,12 +406,20 @@ def max_valid_radius(model: str, dist) -> float:
     return _max_valid_radius(canonical_distortion_model(model), d)
 
 
+def camera_valid_radius(cam: CameraIntrinsics) -> float:
+    """:func:`max_valid_radius` of the camera's lens with the lens terms it holds: a term that moves the
+    fold says where (factors/effects.LensTerm.valid_radius, in place of the model's own; with several, the
+    smallest)."""
+    radii = [r for _, term, value in _lens_terms(cam) if (r := term.valid_radius(cam, value)) is not None]
+    return min(radii) if radii else max_valid_radius(cam.distortion_model, cam.dist)
+
+
 def in_valid_region(cam: CameraIntrinsics, p_C, min_depth: float = 0.1) -> np.ndarray:
     """Mask (N,): ``z > min_depth`` and ``|x_n| < max_valid_radius`` (CONVENTIONS §3)."""
     p, shape = _as_points(p_C, 3)
     z = p[:, 2]
     ok = z > min_depth
-    r_max = max_valid_radius(cam.distortion_model, cam.dist)
+    r_max = camera_valid_radius(cam)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.hypot(p[:, 0], p[:, 1]) / np.where(ok, z, 1.0)
     ok &= np.isfinite(r) & (r < r_max)

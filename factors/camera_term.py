@@ -298,7 +298,7 @@ def _evaluate(geo: _Geometry, lam, calib: Calibration, nominal: Calibration, jac
     if not np.all(h[:, 2] > 0 if check_in_front else np.abs(h[:, 2]) > 1e-12):
         bad = np.flatnonzero(~(h[:, 2] > 0))
         raise LandmarkRejected(f"landmark behind the camera of frame(s) {frames[bad].tolist()}")
-    uv_hat, Jh, Ji, Jd = camera_model.project_jacobians(cam, h, with_jacobians=jacobians)
+    uv_hat, Jh, J_proj = camera_model.project_effect_jacobians(cam, h, effects, with_jacobians=jacobians)
     r = ((uv_hat - uv) / sigma).reshape(-1)
     if not jacobians:
         return r
@@ -350,14 +350,8 @@ def _evaluate(geo: _Geometry, lam, calib: Calibration, nominal: Calibration, jac
             J_eff[name] = J @ so3.right_jacobian(theta)
         elif name == "extrinsic_translation":
             J_eff[name] = rho * (A - G)  # ∂h/∂p_I_C = ρ R_ICᵀ (R_aoᵀ − I)
-        elif name == "focal_length":
-            J_eff[name] = Ji[:, :, 0:2] * w
-        elif name == "principal_point":
-            J_eff[name] = Ji[:, :, 2:4] * w
-        elif name == "radial_distortion":
-            J_eff[name] = Jd[:, :, 0:2] * w
-        elif name == "tangential_distortion":
-            J_eff[name] = Jd[:, :, 2:4] * w
+        elif name in J_proj:  # an effect of the projection (factors/effects.py in_projection, lens_term)
+            J_eff[name] = J_proj[name] * w
     J_eff = {name: J_eff[name].reshape(2 * M, -1) for name in effects}
     return LandmarkResidual(r, J_lam.reshape(2 * M, 3), J_R.reshape(2 * M, K, 3),
                             J_p.reshape(2 * M, K, 3), J_eff)

@@ -42,6 +42,25 @@ class UnknownEffect(EffectError):
     """An effect name that is not in CONVENTIONS §5."""
 
 
+class LensTerm:
+    """How a lens-term effect enters the projection (CONVENTIONS §3): a correction added to the
+    distorted normalized coordinates, ``x_d = distort(x_n) + δ(x_n; θ)``, with ``θ`` the effect's
+    parameter vector. The camera term, its batched path, the triangulation, the undistortion, the
+    simulator and ``rvio2 hide`` all call it through factors/camera_model.py; the compiled kernels
+    do not (a camera holding a lens term runs the numpy paths, which make the same decisions).
+    A subclass defines :meth:`correction`; ``docs/adding_an_effect.md`` walks through one."""
+
+    def correction(self, value: np.ndarray, x_n: np.ndarray, jacobians: bool):
+        """``(δ (N,2), ∂δ/∂x_n (N,2,2), ∂δ/∂θ (N,2,dim))`` at the normalized points ``x_n`` (N,2);
+        the two Jacobians ``None`` when ``jacobians`` is false."""
+        raise NotImplementedError
+
+    def valid_radius(self, camera, value: np.ndarray) -> float | None:
+        """The normalized radius where the camera with this term folds (``d r_d / d r`` first vanishes),
+        or ``None`` when the term does not move the camera model's own (factors/camera_model.max_valid_radius)."""
+        return None
+
+
 RATE_PRIOR_SECONDS = 10.0  # a linear drift's rate prior: one prior σ of the effect over this many seconds
 
 
@@ -66,6 +85,11 @@ class Effect:
     frees_scale: bool = False  # with it free, a monocular camera cannot see the metric scale (factors/gravity_magnitude.py)
     hidden_in_real: str = ""  # how `rvio2 hide` puts it into real measurements: "stamps", "pixels", "imu"
     not_hidable: str = ""  # else why it cannot be hidden exactly in real measurements
+    in_projection: tuple[str, int, int] | None = None  # a built-in intrinsic's columns of the projection's
+    #   Jacobians (factors/camera_model.project_jacobians): ("intrinsics" | "dist", first, end)
+    lens_term: LensTerm | None = None  # a lens-term effect's correction of the projection (LensTerm)
+    study_value: tuple[float, ...] | None = None  # the realistic magnitude the tests and studies hide it at
+    signature: str = ""  # the report's explanation of an effect defined outside this file (diagnosis/explanations.py)
 
     @property
     def dim(self) -> int:
@@ -155,47 +179,54 @@ EFFECTS: dict[str, Effect] = {
     for e in [
         Effect("time_offset", ("t_d",), "s", "camera", "camera-IMU time offset: t_imu = t_cam + t_d",
                lambda c, n: [c.t_d], _set_attr("t_d"), prior_sigma=0.02,
-               enters=("imu", "position", "altimeter"), hidden_in_real="stamps"),
+               enters=("imu", "position", "altimeter"), hidden_in_real="stamps", study_value=(0.01,)),
         Effect("rolling_shutter", ("t_r",), "s", "camera",
                "full-frame readout time: row v is exposed at t + t_d + (v/H) t_r",
-               lambda c, n: [c.t_r], _set_attr("t_r"), prior_sigma=0.03, enters=("camera",),
+               lambda c, n: [c.t_r], _set_attr("t_r"), prior_sigma=0.03, enters=("camera",), study_value=(0.03,),
                not_hidable="a readout time moves each observation to the pose of its row's exposure, a pixel shift "
                            f"that depends on the landmark's depth and the motion between rows; {_DEPTH}"),
         Effect("extrinsic_rotation", ("dtheta_x", "dtheta_y", "dtheta_z"), "rad", "camera",
                "R_IC = R_IC,nominal · Exp(δθ)", _get_rotation, _set_rotation, prior_sigma=0.05,
-               enters=("camera",), hidden_in_real="pixels"),
+               enters=("camera",), hidden_in_real="pixels", study_value=(0.02, -0.02, 0.02)),
         Effect("extrinsic_translation", ("dp_x", "dp_y", "dp_z"), "m", "camera",
                "p_I_C = p_I_C,nominal + δp",
                lambda c, n: c.p_I_C - n.p_I_C,
                lambda c, n, v: setattr(c, "p_I_C", n.p_I_C + v), prior_sigma=0.1, enters=("camera",),
+               study_value=(0.05, -0.05, 0.05),
                not_hidable=f"moving the camera centre changes each pixel by a parallax that depends on the landmark's "
                            f"depth; {_DEPTH}"),
         Effect("focal_length", ("f_u", "f_v"), "px", "camera", "focal lengths (absolute)",
                lambda c, n: [c.camera.fu, c.camera.fv], _set_cam("fu", "fv"), prior_sigma=10.0,
-               enters=("camera",), projection=True, hidden_in_real="pixels"),
+               enters=("camera",), projection=True, hidden_in_real="pixels", in_projection=("intrinsics", 0, 2),
+               study_value=(467.8, 448.1)),
         Effect("principal_point", ("c_u", "c_v"), "px", "camera", "principal point (absolute)",
                lambda c, n: [c.camera.cu, c.camera.cv], _set_cam("cu", "cv"), prior_sigma=10.0,
-               enters=("camera",), projection=True, hidden_in_real="pixels"),
+               enters=("camera",), projection=True, hidden_in_real="pixels", in_projection=("intrinsics", 2, 4),
+               study_value=(375.0, 240.0)),
         Effect("radial_distortion", ("k1", "k2"), "", "camera",
                "radial distortion k1, k2 of the radial-tangential model (absolute)",
                lambda c, n: c.camera.dist[:2], _set_cam("dist0", "dist1"), prior_sigma=0.05,
-               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels"),
+               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels",
+               in_projection=("dist", 0, 2), study_value=(-0.25, 0.06)),
         Effect("tangential_distortion", ("p1", "p2"), "", "camera",
                "tangential distortion p1, p2 of the radial-tangential model (absolute)",
                lambda c, n: c.camera.dist[2:4], _set_cam("dist2", "dist3"), prior_sigma=0.005,
-               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels"),
+               enters=("camera",), lens_model=RADTAN, projection=True, hidden_in_real="pixels",
+               in_projection=("dist", 2, 4), study_value=(0.004, -0.004)),
         Effect("gyro_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "gyroscope scale and misalignment D_w (upper triangular), ω = D_w (ω_m − T_g a − b_g)",
                lambda c, n: upper_triangular_to_vector(c.D_w), _set_matrix_upper("D_w"), prior_sigma=0.02,
-               enters=("imu",), at_rest=True, hidden_in_real="imu"),
+               enters=("imu",), at_rest=True, hidden_in_real="imu", study_value=(1.01, 0.004, 0.99, -0.003, 0.005, 1.012)),
         Effect("accel_intrinsics", ("d1", "d2", "d3", "d4", "d5", "d6"), "", "imu",
                "accelerometer scale and misalignment D_a (upper triangular), a = R_aI^T D_a (a_m − b_a)",
                lambda c, n: upper_triangular_to_vector(c.D_a), _set_matrix_upper("D_a"), prior_sigma=0.02,
-               enters=("imu",), at_rest=True, frees_scale=True, hidden_in_real="imu"),
+               enters=("imu",), at_rest=True, frees_scale=True, hidden_in_real="imu",
+               study_value=(0.99, 0.003, 1.01, 0.004, -0.003, 1.008)),
         Effect("gyro_g_sensitivity", tuple(f"t{i}" for i in range(1, 10)), "rad/s per m/s²", "imu",
                "gravity sensitivity of the gyroscope T_g (column-major)",
                lambda c, n: c.T_g.reshape(-1, order="F"), _set_tg, prior_sigma=0.005,
-               enters=("imu",), at_rest=True, hidden_in_real="imu"),
+               enters=("imu",), at_rest=True, hidden_in_real="imu",
+               study_value=(0.002, -0.001, 0.0015, 0.001, 0.002, -0.001, -0.0015, 0.001, 0.002)),
         # a position sensor (factors.position_term, docs/adding_a_sensor.md): an extension of §5
         Effect("position_lever_arm", ("l_x", "l_y", "l_z"), "m", "position",
                "lever arm l of the measured point in I: z = p_G_I(t) + R_GI(t) l (absolute; nominal 0 "
@@ -219,6 +250,55 @@ EFFECTS: dict[str, Effect] = {
     ]
 }
 
+
+
+def lens_term_effect(name: str, params: tuple[str, ...], meaning: str, term: LensTerm, prior_sigma: float,
+                     lens_model: str | None = None, **fields) -> Effect:
+    """An effect that enters the projection as ``term`` (a :class:`LensTerm`): its parameters live in
+    ``Calibration.camera.lens_terms[name]`` (absent: zeros, the term's "effect absent"), it changes every
+    pixel's ray, and ``rvio2 hide`` puts it into real pixels exactly (one map of every tracked pixel)."""
+    dim = len(params)
+
+    def get(c, n):
+        value = c.camera.lens_terms.get(name) if c.camera is not None else None
+        return np.zeros(dim) if value is None else value
+
+    def set_(c, n, v):
+        c.camera.lens_terms[name] = np.array(v, dtype=float).reshape(dim)
+
+    return Effect(name, tuple(params), fields.pop("units", ""), "camera", meaning, get, set_, prior_sigma=prior_sigma,
+                  enters=("camera",), lens_model=lens_model, projection=True, hidden_in_real="pixels", lens_term=term,
+                  **fields)
+
+
+def register(effect: Effect) -> None:
+    """Add ``effect`` to the registry, after every effect already there (the built-ins keep their indices:
+    the oracle's keys and the simulator's random streams are numbered by them)."""
+    if effect.name in EFFECTS:
+        raise ValueError(f"effect {effect.name!r} is defined twice")
+    if not effect.enters:
+        raise ValueError(f"effect {effect.name!r} enters no measurement term (Effect.enters)")
+    if effect.lens_term is not None and not (effect.projection and effect.enters == ("camera",)):
+        raise ValueError(f"effect {effect.name!r}: a lens term enters the camera's projection only")
+    if effect.study_value is not None and len(effect.study_value) != effect.dim:
+        raise ValueError(f"effect {effect.name!r}: study_value has {len(effect.study_value)} values, "
+                         f"{effect.dim} parameters")
+    EFFECTS[effect.name] = effect
+
+
+# Effects written as plugins: one module each in factors/effect_plugins/ defining ``EFFECT``
+# (docs/adding_an_effect.md). A new one is its file and its name here.
+PLUGINS: tuple[str, ...] = ("radial_k3",)
+
+
+def _load_plugins() -> None:
+    import importlib
+
+    for module in PLUGINS:
+        register(importlib.import_module(f"factors.effect_plugins.{module}").EFFECT)
+
+
+_load_plugins()
 EFFECT_NAMES: tuple[str, ...] = tuple(EFFECTS)
 
 

@@ -6,10 +6,9 @@ Writes the modified data set to DIR (CONVENTIONS §4; image files are not carrie
 longer match them) and ``DIR/hidden.json``: ``{EFFECT: [value applied], ..., "dropped": {reason: count},
 "source": DATASET}``. Values as docs/effects.md defines them: time_offset and extrinsic_rotation relative to the
 declared calibration, camera intrinsics absolute, gyro/accel_intrinsics the absolute upper-triangular
-D (nominal identity), gyro_g_sensitivity T_g column-major. Hidable: time_offset, extrinsic_rotation,
-focal_length, principal_point, radial_distortion, tangential_distortion, gyro_intrinsics,
-accel_intrinsics, gyro_g_sensitivity (rolling_shutter and extrinsic_translation need the scene depth).
-Formulas, signs and exactness: docs/effects.md."""
+D (nominal identity), gyro_g_sensitivity T_g column-major. The hidable effects are listed under
+--effect below (rolling_shutter and extrinsic_translation need the scene depth). Formulas, signs and
+exactness: docs/effects.md."""
 from __future__ import annotations
 
 from ..errors import UsageError

@@ -2,7 +2,7 @@
 signature by which a model that lacks it fails (what to look for in the figures)."""
 from __future__ import annotations
 
-from factors.effects import EFFECT_NAMES
+from factors.effects import EFFECT_NAMES, EFFECTS
 
 from ..sensors import SENSORS
 
@@ -63,9 +63,11 @@ SIGNATURES: dict[str, str] = {
         "with the specific force per axis (imu_residuals.png), a drift in attitude that depends on how "
         "the sensor is held; needs varying acceleration on every axis (Table 2)."),
 }
-# the plugin sensors' effects: each plugin explains its own (rvio2_gtsam/sensors/<name>/__init__.py)
+# the plugin sensors' effects: each plugin explains its own (rvio2_gtsam/sensors/<name>/__init__.py);
+# so does an effect written as a plugin (factors/effect_plugins/, its Effect's ``signature``)
 for _sensor in SENSORS.values():
     SIGNATURES.update(_sensor.explanations)
+SIGNATURES.update({name: e.signature for name, e in EFFECTS.items() if e.signature})
 assert set(SIGNATURES) == set(EFFECT_NAMES), sorted(set(SIGNATURES) ^ set(EFFECT_NAMES))  # every effect explained
 
 

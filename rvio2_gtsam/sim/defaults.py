@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 
 from factors.calibration import EQUIDISTANT, RADTAN, Calibration, CameraIntrinsics
+from factors.effects import EFFECTS
 
 from ..types import ImuSensor
 
@@ -31,21 +32,10 @@ INITIAL_GYRO_BIAS_SIGMA = 0.01  # rad/s, per axis, of the drawn initial bias
 INITIAL_ACCEL_BIAS_SIGMA = 0.05  # m/s², per axis
 T0_NS = 1_600_000_000_000_000_000  # an EuRoC-like epoch: stamps must survive as int64
 
-# Realistic magnitudes at which each effect of CONVENTIONS §5 is hidden in the studies and tests
-# (docs/simulator.md and docs/diagnosis.md give the reasons): absolute values as §5 defines them.
-HIDDEN_EFFECT_VALUES = {
-    "time_offset": [0.01],
-    "rolling_shutter": [0.03],
-    "extrinsic_rotation": [0.02, -0.02, 0.02],
-    "extrinsic_translation": [0.05, -0.05, 0.05],
-    "focal_length": [467.8, 448.1],
-    "principal_point": [375.0, 240.0],
-    "radial_distortion": [-0.25, 0.06],
-    "tangential_distortion": [0.004, -0.004],
-    "gyro_intrinsics": [1.01, 0.004, 0.99, -0.003, 0.005, 1.012],
-    "accel_intrinsics": [0.99, 0.003, 1.01, 0.004, -0.003, 1.008],
-    "gyro_g_sensitivity": [0.002, -0.001, 0.0015, 0.001, 0.002, -0.001, -0.0015, 0.001, 0.002],
-}
+# Realistic magnitudes at which each effect is hidden in the studies and tests (docs/simulator.md and
+# docs/diagnosis.md give the reasons): absolute values as CONVENTIONS §5 defines them, each effect's
+# ``study_value`` in the registry (factors/effects.py).
+HIDDEN_EFFECT_VALUES = {name: list(e.study_value) for name, e in EFFECTS.items() if e.study_value is not None}
 
 
 def nominal_calibration(distortion_model: str = RADTAN) -> Calibration:

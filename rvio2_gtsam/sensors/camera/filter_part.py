@@ -9,7 +9,7 @@ from functools import lru_cache
 import numpy as np
 
 from factors.effects import effects_where
-from factors.camera_model import undistort
+from factors.camera_model import compiled_lens, undistort
 from factors import triangulation_kernel
 from factors.camera_batch import RETRY
 from factors.camera_term import LandmarkRejected
@@ -52,7 +52,8 @@ def _schedule_and_rays(ds, window: int, delay: int, camera):
     process (a diagnosis worker's base fit and refits) compute them once per data set."""
     key = (_digest(ds), window, delay, None if camera is None else
            (camera.width, camera.height, camera.fu, camera.fv, camera.cu, camera.cv, camera.distortion_model,
-            tuple(np.asarray(camera.dist, dtype=float).tolist())))
+            tuple(np.asarray(camera.dist, dtype=float).tolist()),
+            tuple((k, tuple(np.asarray(v, dtype=float).tolist())) for k, v in sorted(camera.lens_terms.items()))))
     if key not in _SCHEDULES:
         schedule = landmark_schedule(ds.tracks, ds.images, window, delay)
         rays = None
@@ -82,9 +83,6 @@ class CameraFilterPart:
             from factors import camera_batch
 
             camera_batch.load_kernels()
-        # the compiled triangulation applies end_to_drop's rule itself (camera_batch.triangulate, trim=):
-        # its tracks need no second check; the numpy fallback keeps every observation and this part trims
-        self.kernel_trims = triangulation_kernel.available()
         self.max_features = filt.max_features
         self.row_rotations: dict = {}  # image k -> factors.row_motion.RowRotation of k−1 → k (rolling shutter)
         self.skipped = {k: 0 for k in SKIP_REASONS}
@@ -132,6 +130,9 @@ class CameraFilterPart:
             x_n = undistort(terms.current_calibration(filt.state, model).camera, np.concatenate([t.uv for t in usable]))
             rays = np.split(x_n, np.cumsum([len(t.uv) for t in usable])[:-1])
         cam = terms.StepCamera(filt.state, model, filt.ds.images.t_ns, self.row_rotations)
+        # the compiled triangulation applies end_to_drop's rule itself (camera_batch.triangulate, trim=): its
+        # tracks need no second check; the numpy loop (no numba, or a lens term) keeps every observation, this part trims
+        kernel_trims = triangulation_kernel.available() and compiled_lens(cam.calib.camera)
         pending = [(i, t, x, 0, np.full(3, np.nan)) for i, (t, x) in enumerate(zip(usable, rays))]
         final = []  # (position, track, rays, λ)
         while pending:  # trim_track_ends on the whole step: a trimmed track is triangulated again (from its λ)
@@ -148,7 +149,7 @@ class CameraFilterPart:
                     again.append((i, track, x, dropped, lam[l]))
                 elif not ok[l]:
                     self.skipped[skip_reason(LandmarkRejected(reasons[l]))] += 1
-                elif not self.kernel_trims and (end := end_to_drop(track, r[l])) is not None:
+                elif not kernel_trims and (end := end_to_drop(track, r[l])) is not None:
                     # without its last observation the anchor stays and λ is a start; without its first it moves
                     start = lam[l] if end == -1 else np.full(3, np.nan)
                     again.append((i, without_end(track, end), x[1:] if end == 0 else x[:-1], dropped + 1, start))
