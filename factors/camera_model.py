@@ -260,14 +260,18 @@ def project_effect_jacobians(cam: CameraIntrinsics, p_C, effects=(), with_jacobi
 
     chosen = [(name, get_effect(name)) for name in effects]
     chosen = [(name, e) for name, e in chosen if e.projection]
+    absent = [name for name, e in chosen if e.lens_term is not None and name not in cam.lens_terms]
+    if absent and with_jacobians:  # a lens term not held is held at zero, its "effect absent" (effects.lens_term_effect)
+        import copy
+
+        cam = copy.copy(cam)
+        cam.lens_terms = {**cam.lens_terms, **{name: np.zeros(get_effect(name).dim) for name in absent}}
     uv, J_p, J_i, J_d, J_lens = _project(cam, p_C, with_jacobians, with_jacobians and bool(chosen))
     if not with_jacobians:
         return uv, None, {}
     out = {}
     for name, e in chosen:
         if e.lens_term is not None:
-            if name not in J_lens:
-                raise ValueError(f"the camera does not hold the lens term {name} (CameraIntrinsics.lens_terms)")
             out[name] = J_lens[name]
         else:
             block, lo, hi = e.in_projection

@@ -171,7 +171,10 @@ def check_all_jacobians(st, nominal, effects, sigma=1.5, lam_columns=3, translat
             continue
         eff = get_effect(name)
         v0 = eff.value(calib, nominal)
-        h = (1e-5 if name == "extrinsic_translation" else 1e-6) * max(1.0, np.max(np.abs(v0)))
+        # the step on the parameter's own scale (a thousandth of its prior σ): a parameter whose pixel response is
+        # small (radial_k3: r⁶) would meet the round-off of the ~400 px projection at a fixed 1e-6
+        h = max((1e-5 if name == "extrinsic_translation" else 1e-6) * max(1.0, np.max(np.abs(v0))),
+                1e-3 * eff.prior_sigma)
         J_n = num_jac(lambda v: res(c=eff.applied(calib, nominal, v)), v0, h)
         assert out.J_eff[name].shape == (2 * M, eff.dim)
         errs[name] = rel_err(out.J_eff[name], J_n)
@@ -221,8 +224,7 @@ def test_jacobians_against_central_differences(model, shutter):
         nominal = calib.copy()
         nominal.R_IC = calib.R_IC @ so3.exp(-rng.normal(0.0, 0.05, 3))
         nominal.p_I_C = calib.p_I_C - rng.normal(0.0, 0.02, 3)
-        effects = [e for e in ct.CAMERA_EFFECTS
-                   if model == "radtan" or e not in ("radial_distortion", "tangential_distortion")]
+        effects = [e for e in ct.CAMERA_EFFECTS if get_effect(e).lens_model in (None, cam.distortion_model)]
         if shutter == "global" and i % 2:
             effects.remove("rolling_shutter")  # pure global shutter; otherwise t_r = 0 estimated
         if shutter != "global" and i % 3 == 0:

@@ -15,6 +15,7 @@ from rvio2_gtsam.sim.defaults import HIDDEN_EFFECT_VALUES
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
 
 # Magnitudes at which each effect is hidden here (docs/simulator.md gives the reasons).
+OPENCV_COEFFICIENT = {"radial_k3": 4}  # a lens term's index in OpenCV's distCoeffs (k1, k2, p1, p2, k3, ...)
 CAMERA_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "camera"}
 IMU_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "imu"}
 DURATION = 12.0
@@ -72,9 +73,15 @@ def test_each_camera_effect_shows_until_the_check_is_told(written, name):
     not_told = track_reprojection_rms(ds)
     T_BS = np.eye(4)
     T_BS[:3, :3], T_BS[:3, 3] = cal["R_IC"], cal["p_I_C"]
+    dist = list(cal["distortion_coefficients"])
+    for term, value in cal["lens_terms"].items():  # a lens term as OpenCV's own coefficient, checked by OpenCV
+        if term not in OPENCV_COEFFICIENT:
+            pytest.skip(f"{term} has no OpenCV distortion coefficient to check it against")
+        dist += [0.0] * (OPENCV_COEFFICIENT[term] + 1 - len(dist))
+        dist[OPENCV_COEFFICIENT[term]] = value[0]
     told_cam = ds.camera_sensor.__class__(**{**ds.camera_sensor.__dict__, "T_BS": T_BS,
                                             "intrinsics": np.array(cal["intrinsics"]),
-                                            "distortion_coefficients": np.array(cal["distortion_coefficients"])})
+                                            "distortion_coefficients": np.array(dist)})
     told = track_reprojection_rms(ds, cam=told_cam, t_d=cal["t_d"], t_r=cal["t_r"])
     assert abs(told - 1.0) < 0.1, told
     assert not_told > 1.1 * told, (not_told, told)

@@ -120,12 +120,15 @@ def missing_shape(fit, location, camera, image_t_s, t0_s: float) -> dict | None:
 
 def shape_words(shape: dict) -> str:
     """The shape in words: where it is, how large, how it grows, how much of the structure it removes."""
-    names = {"radius": ("a radial correction" if shape["component"] == "radial" else f"a {shape['component']} correction",
-                        "r"), "time": (f"a correction of the {shape['component']} residual in time", "t"),
-             "speed": (f"a correction {shape['component']} the motion growing with the image speed", "v"),
-             "angular_rate": (f"a correction {shape['component']} the motion with the angular rate", "ω"),
-             "row": (f"a {shape['component']} correction along the rows", "row"),
-             "track_age": (f"a {shape['component']} correction along a track's age", "age"),
+    c = shape["component"]
+    way = {"along": "along the motion", "across": "across the motion", "radial": "radial",
+           "tangential": "tangential", "u": "in u", "v": "in v"}.get(c, c)
+    names = {"radius": ("a radial correction" if c == "radial" else f"a correction {way} with the radius", "r"),
+             "time": (f"a correction of the {c} residual in time", "t"),
+             "speed": (f"a correction {c} the motion growing with the image speed", "v"),
+             "angular_rate": (f"a correction {c} the motion with the angular rate", "ω"),
+             "row": (f"a correction {way} with the image row", "row"),
+             "track_age": (f"a correction {way} with a track's age", "age"),
              "parallax": ("a correction with the parallax", "p")}
     what, sym = names.get(shape["coordinate"], (f"a correction along {shape['coordinate']}", "x"))
     i = int(np.argmax(np.abs(shape["delta"])))

@@ -210,6 +210,7 @@ def _calibration_json(c: Calibration) -> dict:
         "R_IC": c.R_IC.tolist(), "p_I_C": c.p_I_C.tolist(), "t_d": c.t_d, "t_r": c.t_r,
         "resolution": [cam.width, cam.height], "intrinsics": [cam.fu, cam.fv, cam.cu, cam.cv],
         "distortion_model": cam.distortion_model, "distortion_coefficients": cam.dist.tolist(),
+        "lens_terms": {k: np.asarray(v, dtype=float).tolist() for k, v in cam.lens_terms.items()},
         "D_w": c.D_w.tolist(), "D_a": c.D_a.tolist(), "T_g": c.T_g.tolist(), "R_aI": c.R_aI.tolist(),
         "gravity": c.gravity.tolist(), "sensor_params": {k: np.asarray(v, dtype=float).tolist() if np.ndim(v) else float(v)
                                                for k, v in c.sensor_params.items()},
