@@ -48,7 +48,7 @@ _AXIS = np.array([1.0, -2.0, 2.0]) / 3.0  # a mixed axis (unit)
 def hidden_values(nominal) -> dict[str, list[float]]:
     """Realistic magnitudes on the V1_01 camera (absolute values where §5 says so)."""
     c = nominal.camera
-    return {
+    chosen = {
         "time_offset": [0.015],  # s, relative to the declared t_d
         "extrinsic_rotation": (np.radians(1.5) * _AXIS).tolist(),  # 1.5° about (1, −2, 2)/3
         "focal_length": [c.fu + 6.0, c.fv + 6.0],
@@ -59,6 +59,9 @@ def hidden_values(nominal) -> dict[str, list[float]]:
         "accel_intrinsics": [0.99, 0.004, 1.01, 0.005, -0.004, 1.01],
         "gyro_g_sensitivity": [0.002, -0.001, 0.0015, 0.001, 0.002, -0.001, -0.0015, 0.001, 0.002],
     }
+    # any other hidable effect (a plugin's) at the magnitude of its registry entry
+    return {**chosen, **{n: list(get_effect(n).study_value) for n in HIDABLE_IN_REAL
+                         if n not in chosen and get_effect(n).study_value is not None}}
 
 
 def scaled_values(values: dict[str, list[float]], nominal, scale: float) -> dict[str, list[float]]:
@@ -69,7 +72,7 @@ def scaled_values(values: dict[str, list[float]], nominal, scale: float) -> dict
         v = np.asarray(v, float)
         if name in ("gyro_intrinsics", "accel_intrinsics"):
             base = upper_triangular_to_vector(np.eye(3))
-        elif name in ("focal_length", "principal_point", "radial_distortion", "tangential_distortion"):
+        elif get_effect(name).projection:  # absolute camera intrinsics
             base = np.asarray(get_effect(name).nominal_value(nominal), float)
         else:  # time_offset (relative to the declared t_d), extrinsic_rotation, gyro_g_sensitivity: zero-based
             base = np.zeros_like(v)

@@ -150,15 +150,18 @@ def test_radial_k3_hidden_in_real_pixels_exactly():
     assert info["effects"] == {"radial_k3": [0.02]} and sum(info["dropped"].values()) == 0
 
 
+K3_HIDDEN = get_effect("radial_k3").study_value[0]  # 6.6–8.3 px at the simulator's image corners
+
+
 @pytest.fixture(scope="module")
 def hidden_k3():
-    return simulated(duration=8.0, seed=3, features=100, effects={"radial_k3": [0.02]})
+    return simulated(duration=8.0, seed=3, features=100, effects={"radial_k3": [K3_HIDDEN]})
 
 
 @pytest.mark.parametrize("estimator", ["filter", "ekf"])
 def test_the_filters_recover_a_hidden_radial_k3_and_the_error_falls(hidden_k3, estimator):
     """The plugin's term in the batched camera path (its numpy fallback from the compiled kernels): the
-    estimate within 3σ of the truth, the ATE lower than the nominal model's."""
+    estimate within 3σ of the truth and measured to a tenth of itself, the ATE lower than the nominal model's."""
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import ate_against_groundtruth, run_estimator
 
@@ -166,9 +169,9 @@ def test_the_filters_recover_a_hidden_radial_k3_and_the_error_falls(hidden_k3, e
     base = run_estimator(estimator, ds, model_for(ds))
     held = run_estimator(estimator, ds, model_for(ds).with_effect("radial_k3"))
     est, sigma = held.effects["radial_k3"][-1][0], held.effect_sigmas["radial_k3"][-1][0]
-    assert abs(est - 0.02) < 3 * sigma and sigma < 0.002, (est, sigma)
+    assert abs(est - K3_HIDDEN) < 3 * sigma and sigma < 0.1 * K3_HIDDEN, (est, sigma)
     ate_held, ate_base = (ate_against_groundtruth(r, ds).rmse_m for r in (held, base))
-    assert ate_held < 0.5 * ate_base, (ate_held, ate_base)
+    assert ate_held < 0.8 * ate_base, (ate_held, ate_base)
 
 
 def test_the_diagnosis_names_a_hidden_radial_k3_first(hidden_k3):
@@ -180,4 +183,4 @@ def test_the_diagnosis_names_a_hidden_radial_k3_first(hidden_k3):
     first = d.first
     assert first.name == "radial_k3" and first.finding, first.name
     assert d.candidates.verdict == "add radial_k3" and d.after_name == "radial_k3", d.candidates.verdict
-    assert abs(first.estimate[0] - 0.02) < 3 * first.sigma[0]
+    assert abs(first.estimate[0] - K3_HIDDEN) < 3 * first.sigma[0]

@@ -44,7 +44,7 @@ class RadialK3(LensTerm):
 EFFECT = lens_term_effect(
     "radial_k3", ("k3",),
     "sixth-order radial distortion k3 of the radial-tangential model: x_d += k3 r⁶ x_n (absolute, nominal 0)",
-    RadialK3(), prior_sigma=0.05, lens_model=RADTAN, study_value=(0.02,),
+    RadialK3(), prior_sigma=0.05, lens_model=RADTAN, study_value=(0.002,),
     signature=(
         "The lens bends rays more (or less) toward the image corners than the model's k1, k2 allow: a sixth-order "
         "radial term k3 r⁶ (OpenCV's fifth distortion coefficient; Kalibr's radial-tangential model has none). "
