@@ -50,6 +50,11 @@ class LensTerm:
     do not (a camera holding a lens term runs the numpy paths, which make the same decisions).
     A subclass defines :meth:`correction`; ``docs/adding_an_effect.md`` walks through one."""
 
+    # the indices in OpenCV's distCoeffs (k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, τx, τy) that hold
+    # this term's parameters, in order, when OpenCV's model has it (the tests check the term against
+    # cv2.projectPoints there); None when it has not
+    opencv_coefficients: tuple[int, ...] | None = None
+
     def correction(self, value: np.ndarray, x_n: np.ndarray, jacobians: bool):
         """``(δ (N,2), ∂δ/∂x_n (N,2,2), ∂δ/∂θ (N,2,dim))`` at the normalized points ``x_n`` (N,2);
         the two Jacobians ``None`` when ``jacobians`` is false."""
@@ -291,11 +296,16 @@ def register(effect: Effect) -> None:
 PLUGINS: tuple[str, ...] = ("radial_k3",)
 
 
+PLUGIN_EFFECTS: dict[str, str] = {}  # effect name -> its plugin module
+
+
 def _load_plugins() -> None:
     import importlib
 
     for module in PLUGINS:
-        register(importlib.import_module(f"factors.effect_plugins.{module}").EFFECT)
+        effect = importlib.import_module(f"factors.effect_plugins.{module}").EFFECT
+        register(effect)
+        PLUGIN_EFFECTS[effect.name] = f"factors.effect_plugins.{module}"
 
 
 _load_plugins()

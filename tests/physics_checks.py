@@ -84,10 +84,11 @@ def camera_poses(gt, T_IC, t_imu_s):
     return R_GC, p_G_C
 
 
-def track_reprojection_rms(ds, cam=None, t_d=0.0, t_r=0.0, min_length=4, min_baseline_m=0.05):
+def track_reprojection_rms(ds, cam=None, t_d=0.0, t_r=0.0, min_length=4, min_baseline_m=0.05, with_dof=False):
     """Triangulate every track at ground-truth camera poses (at ``t_cam + t_d + v/H t_r``) from
     ``cv2.undistortPoints`` rays with gtsam's triangulation, reproject with ``cv2.projectPoints``,
-    and return the pixel residual RMS per degree of freedom, ``sqrt(Σ r² / (2M − 3T))``."""
+    and return the pixel residual RMS per degree of freedom, ``sqrt(Σ r² / (2M − 3T))`` (``with_dof``: and
+    that number of degrees of freedom)."""
     cam = cam or ds.camera_sensor
     tr, gt = ds.tracks, ds.groundtruth
     H = cam.resolution[1]
@@ -130,4 +131,6 @@ def track_reprojection_rms(ds, cam=None, t_d=0.0, t_r=0.0, min_length=4, min_bas
     bad = np.zeros(len(p_G), bool)
     np.logical_or.at(bad, track, depth <= 0.05)
     keep = ~bad[track]
-    return np.sqrt(np.sum(r[keep] ** 2) / (2 * keep.sum() - 3 * (~bad).sum()))
+    dof = int(2 * keep.sum() - 3 * (~bad).sum())
+    rms = np.sqrt(np.sum(r[keep] ** 2) / dof)
+    return (rms, dof) if with_dof else rms

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from factors.effects import EFFECTS, EffectError, effects_where, entering, get_effect
+from factors.effects import EFFECTS, PLUGIN_EFFECTS, EffectError, effects_where, entering, get_effect
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -40,9 +40,25 @@ def test_every_effect_is_in_the_docs_as_the_registry_has_it():
     table = effects_md.split("## Magnitudes used in the tests")[1].split("\n\n")[1]
     rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| `(\w+)` \|[^|]*\| ([^|]*)\|", table, re.M)}
     for name, e in EFFECTS.items():
+        if name in PLUGIN_EFFECTS and name not in rows:
+            continue  # a plugin documents itself (next test); the shipped one is in the tables too
         assert f"`{name}`" in conventions, f"{name} missing from docs/conventions.md §5"
         assert name in rows, f"{name} missing from docs/effects.md's hiding table"
         assert rows[name].strip().startswith("yes") == bool(e.hidden_in_real), (name, rows[name])
+
+
+def test_a_plugin_effect_documents_itself():
+    """A plugin effect is its file and its name in PLUGINS (docs/adding_an_effect.md): its module docstring
+    states the physics, its entry the meaning, the report's explanation and the magnitude it is studied at."""
+    import importlib
+
+    from rvio2_gtsam.diagnosis.explanations import SIGNATURES
+
+    assert PLUGIN_EFFECTS, "no plugin effect: the worked example of docs/adding_an_effect.md is missing"
+    for name, module in PLUGIN_EFFECTS.items():
+        e = get_effect(name)
+        assert len((importlib.import_module(module).__doc__ or "").strip()) > 80, module
+        assert e.meaning and e.signature and SIGNATURES[name] == e.signature and e.study_value is not None, name
 
 
 def test_an_effect_of_another_lens_model_is_refused_by_its_declared_field():

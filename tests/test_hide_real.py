@@ -267,9 +267,12 @@ def test_unknown_and_unhidable_effects_raise():
         hide_effect(ds, "focal_length", [460.0])
     with pytest.raises(ValueError, match="finite"):
         hide_effect(ds, "time_offset", [float("nan")])
-    assert set(HIDABLE_IN_REAL) == {"time_offset", "extrinsic_rotation", "focal_length", "principal_point",
+    from factors.effects import PLUGIN_EFFECTS  # a lens-term plugin changes pixels only: hidable
+
+    assert set(HIDABLE_IN_REAL) - set(PLUGIN_EFFECTS) == {"time_offset", "extrinsic_rotation", "focal_length", "principal_point",
                                     "radial_distortion", "tangential_distortion", "gyro_intrinsics",
                                     "accel_intrinsics", "gyro_g_sensitivity"}
+    assert {n for n in PLUGIN_EFFECTS if get_effect(n).lens_term is not None} <= set(HIDABLE_IN_REAL)
 
 
 # ---------------------------------------------------------------- (g) the real V1_01 import

@@ -15,7 +15,6 @@ from rvio2_gtsam.sim.defaults import HIDDEN_EFFECT_VALUES
 from rvio2_gtsam.sim.simulate import SimConfig, simulate, write_simulation
 
 # Magnitudes at which each effect is hidden here (docs/simulator.md gives the reasons).
-OPENCV_COEFFICIENT = {"radial_k3": 4}  # a lens term's index in OpenCV's distCoeffs (k1, k2, p1, p2, k3, ...)
 CAMERA_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "camera"}
 IMU_EFFECTS = {n: v for n, v in HIDDEN_EFFECT_VALUES.items() if get_effect(n).sensor == "imu"}
 DURATION = 12.0
@@ -70,21 +69,24 @@ def test_tracks_triangulate_to_the_pixel_noise_with_true_calibration(written):
 def test_each_camera_effect_shows_until_the_check_is_told(written, name):
     ds, truth = written(name, effects={name: CAMERA_EFFECTS[name]})
     cal = truth["calibration"]
-    not_told = track_reprojection_rms(ds)
+    not_told, dof = track_reprojection_rms(ds, with_dof=True)
     T_BS = np.eye(4)
     T_BS[:3, :3], T_BS[:3, 3] = cal["R_IC"], cal["p_I_C"]
     dist = list(cal["distortion_coefficients"])
-    for term, value in cal["lens_terms"].items():  # a lens term as OpenCV's own coefficient, checked by OpenCV
-        if term not in OPENCV_COEFFICIENT:
-            pytest.skip(f"{term} has no OpenCV distortion coefficient to check it against")
-        dist += [0.0] * (OPENCV_COEFFICIENT[term] + 1 - len(dist))
-        dist[OPENCV_COEFFICIENT[term]] = value[0]
+    for term, value in cal["lens_terms"].items():  # a lens term as OpenCV's own coefficients, checked by OpenCV
+        where = get_effect(term).lens_term.opencv_coefficients
+        if where is None:
+            pytest.skip(f"{term} has no OpenCV distortion coefficients to check it against (LensTerm.opencv_coefficients)")
+        dist += [0.0] * (max(where) + 1 - len(dist))
+        for i, v in zip(where, value):
+            dist[i] = v
     told_cam = ds.camera_sensor.__class__(**{**ds.camera_sensor.__dict__, "T_BS": T_BS,
                                             "intrinsics": np.array(cal["intrinsics"]),
                                             "distortion_coefficients": np.array(dist)})
     told = track_reprojection_rms(ds, cam=told_cam, t_d=cal["t_d"], t_r=cal["t_r"])
     assert abs(told - 1.0) < 0.1, told
-    assert not_told > 1.1 * told, (not_told, told)
+    # hidden, the effect raises the χ² of the same tracks by more than 5 of its sampling σ (√(2/dof) relative)
+    assert not_told**2 > told**2 * (1.0 + 5.0 * np.sqrt(2.0 / dof)), (not_told, told, dof)
 
 
 def test_equidistant_camera_tracks(written):

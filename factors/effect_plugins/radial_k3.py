@@ -20,6 +20,8 @@ from factors.effects import LensTerm, lens_term_effect
 class RadialK3(LensTerm):
     """``δ = k3 r⁶ x_n`` (module docstring)."""
 
+    opencv_coefficients = (4,)  # OpenCV's k3
+
     def correction(self, value, x_n, jacobians):
         k3 = float(value[0])
         r2 = x_n[:, 0] ** 2 + x_n[:, 1] ** 2
