@@ -1,7 +1,7 @@
 """The diagnosis battery, one scenario per call:
 
-- ``single``: each of the 11 effects of CONVENTIONS §5 hidden alone at the magnitudes of
-  docs/simulator.md (tests/test_simulator.py): rank of the hidden effect, its p-value, estimate vs
+- ``single``: each effect with a study magnitude in the registry (``HIDDEN_EFFECT_VALUES``, docs/effects.md)
+  hidden alone at it: rank of the hidden effect, its p-value, estimate vs
   truth, χ²/dof and ATE before and after adding the first-ranked effect;
 - ``clean``: no hidden effect, ``--seeds`` seeds: fraction "consistent", fraction with no p < 1e-3;
 - ``two``: time_offset and rolling_shutter hidden at once: diagnose, add the first, diagnose again,
