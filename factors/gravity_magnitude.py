@@ -31,19 +31,21 @@ def holds_scale(effects) -> bool:
     return any(n in SCALE_EFFECTS for n in effects)
 
 
-def gravity_magnitude_residual(g, g_known: float, sigma: float = GRAVITY_MAGNITUDE_SIGMA,
+def gravity_magnitude_residual(g, g_known: float, sigma: float | None = None,
                                jacobians: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """``(r, J)``: ``r = (|g| − g_known)/σ`` (1,) and ``∂r/∂g`` (1, 3)."""
+    sigma = GRAVITY_MAGNITUDE_SIGMA if sigma is None else sigma  # at call time: rvio2_gtsam/options.py may rebind it
     g = np.asarray(g, dtype=float)
     n = float(np.linalg.norm(g))
     r = np.array([(n - float(g_known)) / sigma])
     return r, ((g / (n * sigma))[None, :] if jacobians else None)
 
 
-def combined_start(g0, sigma_g: float, g_known: float, sigma: float = GRAVITY_MAGNITUDE_SIGMA) -> np.ndarray:
+def combined_start(g0, sigma_g: float, g_known: float, sigma: float | None = None) -> np.ndarray:
     """The mean of the isotropic prior ``N(g0, σ_g² I)`` combined with the magnitude prior: ``g0``'s direction,
     the magnitude ``(|g0|/σ_g² + g_known/σ²) / (1/σ_g² + 1/σ²)`` (the residual is linear along ``g0``, so
     one Gauss-Newton step is exact)."""
+    sigma = GRAVITY_MAGNITUDE_SIGMA if sigma is None else sigma  # at call time: rvio2_gtsam/options.py may rebind it
     g0 = np.asarray(g0, dtype=float)
     n = float(np.linalg.norm(g0))
     m = (n / sigma_g**2 + float(g_known) / sigma**2) / (1.0 / sigma_g**2 + 1.0 / sigma**2)

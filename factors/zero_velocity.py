@@ -14,6 +14,7 @@ import numpy as np
 ZERO_VELOCITY_SIGMA = 0.005  # m/s (module docstring)
 
 
-def zero_velocity_residual(v: np.ndarray, sigma: float = ZERO_VELOCITY_SIGMA) -> tuple[np.ndarray, np.ndarray]:
+def zero_velocity_residual(v: np.ndarray, sigma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(r, J)``: the whitened velocity at rest and its Jacobian with respect to ``δv`` (3×3)."""
+    sigma = ZERO_VELOCITY_SIGMA if sigma is None else sigma  # at call time: rvio2_gtsam/options.py may rebind it
     return np.asarray(v, dtype=float) / sigma, np.eye(3) / sigma

@@ -16,13 +16,14 @@ import time
 from pathlib import Path
 
 from .help import HelpFormatter, effects_help, plain
-from .options import add_out_argument, count, number, seed
+from .options import add_config_argument, add_out_argument, count, number, seed
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="simulate a hidden effect, diagnose it, add it, refit", description=plain(__doc__), epilog=effects_help(),
                        formatter_class=HelpFormatter)
     add_out_argument(p, "output folder (default ./rvio2_demo)", required=False, default=Path("rvio2_demo"))
+    add_config_argument(p)
     p.add_argument("--duration", type=number(float, 8.0, what="[s]"), default=15.0, help="seconds of data, rest included (default 15)")
     p.add_argument("--seed", type=seed, default=0, help="random seed of the simulation")
     p.add_argument("--effect", default="time_offset=0.01", metavar="NAME=VALUE[,VALUE...]",

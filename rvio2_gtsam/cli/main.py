@@ -71,7 +71,7 @@ class _Commands(dict):
 
 COMMANDS = _Commands(simulate="simulate_cmd", check="check_cmd", run="run_cmd", crosscheck="crosscheck_cmd",
                      diagnose="diagnose_cmd", demo="demo_cmd", **{"import": "import_cmd"}, export="export_cmd",
-                     hide="hide_cmd", track="track_cmd")
+                     hide="hide_cmd", track="track_cmd", config="config_cmd")
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -129,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             from ..outputs import check_output_dir
 
             check_output_dir(args.out, force=args.force)
+        if getattr(args, "config", None) is not None:  # the tunables of this run (rvio2_gtsam/options.py)
+            from ..options import apply, from_yaml
+
+            apply(from_yaml(args.config))
         code = int(COMMANDS[args.command].run(args) or 0)
         if getattr(args, "out_is_folder", False) and args.out is not None:
             from ..outputs import replaced_words

@@ -47,3 +47,11 @@ def add_out_argument(p, help: str, required: bool = True, default: Path | None =
                    help="write into an --out folder that holds files rvio2 did not write (only files of the "
                         "names rvio2 writes are replaced; without it such a folder is refused)")
     p.set_defaults(out_is_folder=True)
+
+
+def add_config_argument(p) -> None:
+    """``--config FILE.yaml``: the tunables of rvio2_gtsam/options.py for this run (``rvio2 config`` prints them)."""
+    p.add_argument("--config", type=Path, default=None, metavar="FILE.yaml",
+                   help="options file overriding any tunable of the front end, the initialization, the noise "
+                        "measurement, the filters, the smoother and the diagnosis (rvio2 config prints them all, "
+                        "with their units and reasons; a key left out keeps its default)")

@@ -13,7 +13,7 @@ from pathlib import Path
 from factors.effects import get_effect
 
 from .help import HelpFormatter, effects_help, plain
-from .options import add_out_argument, nonnegative, number, positive
+from .options import add_config_argument, add_out_argument, nonnegative, number, positive
 
 # the estimators, the readers and the model are imported where used: this module (its arguments and
 # `load`) is also `rvio2 diagnose`'s, which starts its worker processes before those imports
@@ -59,6 +59,7 @@ def add_dataset_arguments(p) -> None:
                         "camera gives no usable measurement is refused")
     p.add_argument("--position-lever-arm-from-yaml", action="store_true",
                    help="take leica0/sensor.yaml T_BS as the nominal lever arm (default: nominal zero)")
+    add_config_argument(p)
     add_out_argument(p, "output folder (written whole or not at all; only rvio2's own files in it are replaced)")
 
 

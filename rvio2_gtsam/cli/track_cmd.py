@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import DataError
 from .help import HelpFormatter, plain
-from .options import add_out_argument
+from .options import add_config_argument, add_out_argument
 
 
 def add_parser(sub) -> None:
@@ -23,6 +23,7 @@ def add_parser(sub) -> None:
     add_out_argument(p, "write a copy of the data set (text files + tracks, no images) here instead of "
                         "cam0/tracks.csv in the data set itself", required=False)
     p.add_argument("--gyro", action="store_true", help="predict the flow from the gyro (KLT initial guess)")
+    add_config_argument(p)
 
 
 def _copy_text_files(mav0: Path, dest_mav0: Path) -> None:

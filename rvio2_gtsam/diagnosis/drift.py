@@ -121,15 +121,17 @@ def test_densities(fit_c: FitRecord, name: str) -> list[float]:
     return [float(f * sigma / np.sqrt(T)) for f in DENSITY_FACTORS]
 
 
-def drift_threshold(n_densities: int, alpha: float = ALPHA) -> float:
+def drift_threshold(n_densities: int, alpha: float | None = None) -> float:
     """``c`` with ``½ P(χ²₁ > c) = α / n``: the boundary mixture's quantile, Bonferroni over the densities."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
     from scipy.stats import chi2  # here: the report's figures unpickle this module's types on the workers
 
     return float(chi2.isf(2.0 * alpha / n_densities, 1))
 
 
-def linear_threshold(n_alternatives: int, alpha: float = ALPHA) -> float:
+def linear_threshold(n_alternatives: int, alpha: float | None = None) -> float:
     """``c`` with ``P(χ²₁ > c) = α / n``: a linear drift's rate is an interior parameter (module docstring)."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
     from scipy.stats import chi2
 
     return float(chi2.isf(alpha / n_alternatives, 1))

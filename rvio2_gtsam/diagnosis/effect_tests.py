@@ -531,10 +531,11 @@ def _evidence_sorted(tests: list[EffectTest]) -> list[EffectTest]:
 
 
 def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
-                   share: float = ABSORB_SHARE) -> list[EffectTest]:
+                   share: float | None = None) -> list[EffectTest]:
     """Set ``absorbed_by`` of every finding whose refit removes the same part of the model's residual as
     a head (a recommended finding) that explains the data better (module docstring, Grouping); returns
-    the heads, best first."""
+    the heads, best first. ``share``: ``ABSORB_SHARE`` unless given."""
+    share = ABSORB_SHARE if share is None else share
     findings = _evidence_sorted([t for t in tests if t.finding and t.error is None and t.name in refits])
     delta = {t.name: corrections(base, refits[t.name]) for t in findings}
     heads: list[EffectTest] = []
@@ -554,8 +555,9 @@ def group_findings(tests: list[EffectTest], base: FitRecord, refits: dict,
     return heads
 
 
-def noise_tests(base: FitRecord, pixel_noise: float, alpha: float = ALPHA) -> list[NoiseTest]:
+def noise_tests(base: FitRecord, pixel_noise: float, alpha: float | None = None) -> list[NoiseTest]:
     """The noise model's level and tails on the base fit's landmark innovations (module docstring)."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
     from scipy.stats import binomtest, chi2
 
     lm = base.landmarks
@@ -646,11 +648,12 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
 
 
 def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
-                 options: dict | None = None, alpha: float = ALPHA, progress: bool = False,
+                 options: dict | None = None, alpha: float | None = None, progress: bool = False,
                  base: FitRecord | None = None, speculation: Speculation | None = None) -> Candidates:
     """The base fit and one refit per candidate effect (in parallel), tested and ranked.
     ``speculation``: fits to start early (:class:`Speculation`), its ``propose`` called with
     ``(base or None, {effect: refit or None})``."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
     t0 = time.perf_counter()
     names, skipped = candidate_effects(model)
     models = [model.with_effect(n) for n in names]
@@ -740,10 +743,11 @@ def is_consistent(base: FitRecord, tests: list, band: tuple, location=None) -> b
         and not (location is not None and location.localized)
 
 
-def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: list, alpha: float = ALPHA):
+def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: list, alpha: float | None = None):
     """Where the base fit's misfit lives (misfit_location.locate), what structure each refit leaves
     (``EffectTest.misfit_location``) and whether it removes each of the base's locations
     (``EffectTest.removes``). Returns the base's MisfitLocation."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
     from .misfit_location import locate, removes
 
     camera = model.nominal.camera if dataset.images is not None else None

@@ -294,7 +294,8 @@ def _self_normalized(y: np.ndarray, lm: np.ndarray, bins: np.ndarray, n_bins: in
     return z, n, ng, s
 
 
-def _edges(x: np.ndarray, n: int = BINS) -> np.ndarray:
+def _edges(x: np.ndarray, n: int | None = None) -> np.ndarray:
+    n = BINS if n is None else n  # at call time: rvio2_gtsam/options.py may rebind it
     x = x[np.isfinite(x)]
     if len(x) < MIN_OBSERVATIONS:
         return np.zeros(0)
@@ -425,11 +426,13 @@ def _time_edges(t: np.ndarray, time_bin_s: float) -> np.ndarray:
     return np.linspace(t.min(), t.max(), nb + 1)
 
 
-def locate(fit: FitRecord, camera, image_t_s, t0_s: float, alpha: float = ALPHA,
-           time_bin_s: float = TIME_BIN_S) -> MisfitLocation:
+def locate(fit: FitRecord, camera, image_t_s, t0_s: float, alpha: float | None = None,
+           time_bin_s: float | None = None) -> MisfitLocation:
     """The significant locations of ``fit``'s misfit (module docstring), most significant first.
     ``image_t_s``: every image's time [s] (the data set's, indexed as the record's ``image``; empty without a
     camera); ``t0_s``: the origin of the time coordinate (the first image; without a camera the first IMU sample)."""
+    alpha = ALPHA if alpha is None else alpha  # at call time: rvio2_gtsam/options.py may rebind it
+    time_bin_s = TIME_BIN_S if time_bin_s is None else time_bin_s
     image_t_s = np.asarray(image_t_s, dtype=float)
     groups, (excess, dof) = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \
         if camera is not None and len(fit.landmarks.d2) else ([], (0.0, 0.0))
@@ -483,10 +486,11 @@ def _location(g: _Group, run: list[int], total_excess: float) -> Location:
 
 
 def statistic_at(fit: FitRecord, location: Location, camera, image_t_s, t0_s: float,
-                 time_bin_s: float = TIME_BIN_S) -> tuple[float, float]:
+                 time_bin_s: float | None = None) -> tuple[float, float]:
     """``(z, mean)`` of ``location``'s coordinate, component and span recomputed on another fit's residuals
     (a refit's): what is left there; ``mean`` the component's mean [px] (an excess: the mean capped excess per
     observation). NaNs when that fit has no data in the span."""
+    time_bin_s = TIME_BIN_S if time_bin_s is None else time_bin_s  # at call time: rvio2_gtsam/options.py may rebind it
     image_t_s = np.asarray(image_t_s, dtype=float)
     if location.coordinate in COORDINATES:
         groups, _ = _camera_groups(fit, camera, image_t_s, t0_s, time_bin_s) \

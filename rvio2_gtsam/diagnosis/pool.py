@@ -17,8 +17,13 @@ def _pool(workers: int, figures: bool = False):
     # "spawn": fresh interpreters. Forking a parent that has threads (tqdm's monitor, GTSAM's TBB
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
     # factors/_threads.py) is inherited.
+    # options other than the defaults (rvio2_gtsam/options.py: --config) are put in force in each worker too
+    import sys
+
+    opts = sys.modules.get("rvio2_gtsam.options")
+    changed = None if opts is None or opts.current() is opts.DEFAULTS else opts.current()
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_warm_up_with_figures if figures else _warm_up)
+                               initializer=_warm_up_with_figures if figures else _warm_up, initargs=(changed,))
 
 
 @contextmanager

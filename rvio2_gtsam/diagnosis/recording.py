@@ -69,19 +69,22 @@ class RefitDiverged(Exception):
         return (RefitDiverged, (self.fraction, self.chi2_per_dof, self.base_chi2_per_dof, self.seconds, self.effects))
 
 
-def worse_than_reference(c, d, c0, d0, ratio: float = EARLY_STOP_RATIO):
+def worse_than_reference(c, d, c0, d0, ratio: float | None = None):
     """Whether a refit with ungated χ² ``c`` over ``d`` dof has fallen clearly behind the base fit's
     ``c0`` over ``d0`` on the same images (``ratio`` plus ``SAMPLING_SIGMAS`` sampling σ); elementwise on arrays
     (benchmarks/early_stop.py replays it with other ratios)."""
+    ratio = EARLY_STOP_RATIO if ratio is None else ratio  # at call time: rvio2_gtsam/options.py may rebind it
     c, d, c0, d0 = (np.asarray(x, dtype=float) for x in (c, d, c0, d0))
     with np.errstate(divide="ignore", invalid="ignore"):
         out = (d > 0) & (d0 > 0) & (c / d > ratio * c0 / d0 + SAMPLING_SIGMAS * np.sqrt(2.0 / np.minimum(d, d0)))
     return bool(out) if out.ndim == 0 else out
 
 
-def stops_early(c, d, c0, d0, d0_total, ratio: float = EARLY_STOP_RATIO, share: float = EARLY_STOP_MIN_SHARE):
+def stops_early(c, d, c0, d0, d0_total, ratio: float | None = None, share: float | None = None):
     """The early-stop rule: the base fit had used ``share`` of its ``d0_total`` landmark dof by this
     image (``d0``) and the refit is :func:`worse_than_reference`; elementwise on arrays."""
+    share = EARLY_STOP_MIN_SHARE if share is None else share  # at call time: rvio2_gtsam/options.py may rebind it
+    ratio = EARLY_STOP_RATIO if ratio is None else ratio  # at call time: rvio2_gtsam/options.py may rebind it
     out = (np.asarray(d0) >= share * d0_total) & worse_than_reference(c, d, c0, d0, ratio)
     return bool(out) if np.ndim(out) == 0 else out
 

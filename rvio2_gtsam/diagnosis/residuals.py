@@ -100,10 +100,11 @@ def cluster_se(y: np.ndarray, groups: np.ndarray | None = None) -> float:
     return float(np.sqrt(G / (G - 1) * np.sum(s ** 2)) / n)
 
 
-def binned_mean(x, y, edges, groups=None, min_count: int = MIN_BIN, func=None):
+def binned_mean(x, y, edges, groups=None, min_count: int | None = None, func=None):
     """Per bin of ``x`` (``edges``) with at least ``min_count`` points: the median ``x``, the mean of ``y``
     (``func(sel)`` instead, a scalar, when given), its standard error (``cluster_se``; NaN with ``func``) and
     the count. Returns four arrays."""
+    min_count = MIN_BIN if min_count is None else min_count  # at call time: rvio2_gtsam/options.py may rebind it
     x, y = np.asarray(x, float), np.asarray(y, float)
     idx = np.digitize(x, edges) - 1
     xs, ms, ses, ns = [], [], [], []
@@ -125,9 +126,10 @@ def binned_mean(x, y, edges, groups=None, min_count: int = MIN_BIN, func=None):
     return np.array(xs), np.array(ms), np.array(ses), np.array(ns, dtype=int)
 
 
-def apparent_tau_by_row(fit: FitRecord, H: float, bands: int = 10, min_count: int = MIN_BIN):
+def apparent_tau_by_row(fit: FitRecord, H: float, bands: int = 10, min_count: int | None = None):
     """The apparent time offset ``τ = −Σ(r·v)/Σ|v|²`` [s] per image-row band: ``(row, τ, se, n)``;
     the standard error by a landmark-clustered linearization of the ratio."""
+    min_count = MIN_BIN if min_count is None else min_count  # at call time: rvio2_gtsam/options.py may rebind it
     uv, r, v, lm = _obs(fit, with_landmark=True)
     edges = np.linspace(0, H, bands + 1)
     idx = np.clip(np.digitize(uv[:, 1], edges) - 1, 0, bands - 1)

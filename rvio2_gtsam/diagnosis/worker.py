@@ -25,10 +25,10 @@ def _job(args):
         return f"{type(err).__name__}: {err}"
 
 
-def _warm_up() -> None:
-    """A worker's start: import the filter and load the compiled kernels (about 1.5 s a process),
-    so that its first fit does not pay them. Ctrl-C is the parent's to answer: a worker ignores it
-    (the parent ends its workers), so that no worker prints a traceback."""
+def _warm_up(options=None) -> None:
+    """A worker's start: put the parent's ``options`` in force (rvio2_gtsam/options.py), import the filter and
+    load the compiled kernels (about 1.5 s a process), so that its first fit does not pay them. Ctrl-C is the
+    parent's to answer: a worker ignores it (the parent ends its workers), so that no worker prints a traceback."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -47,6 +47,10 @@ def _warm_up() -> None:
 
     camera_batch.load_kernels()
     imu_kernel.load()
+    if options is not None:
+        from ..options import apply
+
+        apply(options)
     atexit.register(_exit_now)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="parent watch", daemon=True).start()
 
@@ -67,10 +71,10 @@ def _exit_now() -> None:
     os._exit(0)
 
 
-def _warm_up_with_figures() -> None:
+def _warm_up_with_figures(options=None) -> None:
     """:func:`_warm_up` and matplotlib's import (about 1 s), for a pool that also renders the
     report's figures (``shared_pool``)."""
     from .figures import pyplot
 
-    _warm_up()
+    _warm_up(options)
     pyplot()

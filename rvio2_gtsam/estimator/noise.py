@@ -79,9 +79,10 @@ def innovation_statistics(result) -> tuple[float, float, float, int]:
     return sigma, float(np.mean(~inn["accepted"])), float(np.mean(np.abs(w) > TAIL_SIGMAS)), int(r.size)
 
 
-def measure_pixel_noise(dataset, model, window: int = 15, init: str = "rest", span_s: float = PIXEL_SPAN_S,
+def measure_pixel_noise(dataset, model, window: int = 15, init: str = "rest", span_s: float | None = None,
                         progress: bool = False) -> PixelNoise:
     """σ [px] from the pixel residuals of one filter fit at the probe σ (module docstring)."""
+    span_s = PIXEL_SPAN_S if span_s is None else span_s  # at call time: rvio2_gtsam/options.py may rebind it
     from .run import run_estimator
     from .steps import slice_dataset
 

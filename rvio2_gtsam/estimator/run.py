@@ -74,6 +74,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
     blocks = {f"{s.name}_{b}": result.extra[f"{s.name}_{b}"] for s in AIDING_SENSORS for b, _, _ in s.blocks
               if f"{s.name}_{b}" in result.extra}
     from . import coverage
+    from ..options_used import options_record
 
     a = ate_against_groundtruth(result, dataset)
     cam = extra_camera_chi2(result)
@@ -106,6 +107,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         **({"initialization": result.extra["init_notes"]} if result.extra.get("init_notes") else {}),
         **({"noise": noise} if noise else {}),
         "data_use": coverage.after_run(coverage.before_run(dataset, strict=False), dataset, result.t_ns),
+        "options": options_record(),
     }
 
 

@@ -54,8 +54,11 @@ class RobocentricFilter:
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
                  iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
-                 relinearize_above: float | None = RELINEARIZE_ABOVE, relinearize_relative: float | None = None,
-                 converged_decrement: float = CONVERGED_DECREMENT):
+                 relinearize_above: float | None | str = "default", relinearize_relative: float | None = None,
+                 converged_decrement: float | None = None):
+        # the defaults at call time (rvio2_gtsam/options.py may rebind them); relinearize_above=None: never iterate
+        relinearize_above = RELINEARIZE_ABOVE if relinearize_above == "default" else relinearize_above
+        converged_decrement = CONVERGED_DECREMENT if converged_decrement is None else converged_decrement
         from factors import imu_kernel
 
         from ..estimator.steps import with_steps

@@ -15,7 +15,7 @@ rotation between the two images (infinite depth) and given to KLT as its initial
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -26,29 +26,42 @@ from ..errors import DataError
 from ..types import CameraSensor, Tracks
 
 
-@dataclass
-class TrackerParams:
-    """The tracker's settings; defaults are R-VIO2's EuRoC configuration where it has one."""
+def _param(default, unit: str, why: str):
+    return field(default=default, metadata={"unit": unit, "why": why})
 
-    max_features: int = 200  # Tracker.nFeatures
-    quality_level: float = 0.01  # Tracker.nQualLvl
-    min_distance: float = 15.0  # Tracker.nMinDist [px]
-    block_size: tuple[int, int] = (150, 120)  # Tracker.nBlockSizeX/Y [px]
-    candidate_factor: float = 1.5  # R-VIO2 detects 1.5 × nFeatures candidates before the grid
-    subpix: bool = True  # cv2.cornerSubPix on new corners (R-VIO2's DetectWithSubPix)
-    equalize: str | None = "clahe"  # "clahe" (R-VIO2: clip 3.0, 5×5 tiles) | "hist" | None
-    clahe_clip: float = 3.0
-    clahe_tiles: tuple[int, int] = (5, 5)
-    win_size: tuple[int, int] = (21, 21)  # KLT window [px]
-    pyramid_levels: int = 3  # cv2 maxLevel (0-based, as R-VIO2 passes it)
-    klt_iterations: int = 30
-    klt_epsilon: float = 0.01
-    fb_max_px: float = 1.0  # forward–backward error bound [px]; None: no backward check
-    ransac_threshold_px: float | None = 1.0  # epipolar distance [px]; None: no RANSAC
-    ransac_confidence: float = 0.99
-    max_track_length: int = 15  # Tracker.nMaxTrackingLength (observations)
-    min_track_length: int = 2  # tracks with fewer observations are not output
-    border_px: float = 1.0  # a tracked point closer than this to the image edge is dropped
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """The front end's settings (frontend/tracker.py). Defaults are R-VIO2's EuRoC configuration where it has
+    one; the options' ``frontend`` group (rvio2_gtsam/options.py)."""
+
+    max_features: int = _param(200, "features", "features kept per image (R-VIO2 Tracker.nFeatures)")
+    quality_level: float = _param(0.01, "", "corner quality relative to the best (Tracker.nQualLvl)")
+    min_distance: float = _param(15.0, "px", "least distance between corners (Tracker.nMinDist)")
+    block_size: tuple[int, int] = _param((150, 120), "px", "the detection grid's cells (Tracker.nBlockSizeX/Y)")
+    candidate_factor: float = _param(1.5, "", "candidates detected per feature kept, before the grid (R-VIO2)")
+    subpix: bool = _param(True, "", "cv2.cornerSubPix on new corners (R-VIO2's DetectWithSubPix)")
+    equalize: str | None = _param("clahe", "", "clahe (R-VIO2: clip 3, 5×5 tiles), hist or null")
+    clahe_clip: float = _param(3.0, "", "CLAHE clip limit")
+    clahe_tiles: tuple[int, int] = _param((5, 5), "tiles", "CLAHE tile grid")
+    win_size: tuple[int, int] = _param((21, 21), "px", "KLT window")
+    pyramid_levels: int = _param(3, "levels", "KLT pyramid, cv2 maxLevel (0-based, as R-VIO2 passes it)")
+    klt_iterations: int = _param(30, "iterations", "KLT iterations per level")
+    klt_epsilon: float = _param(0.01, "px", "KLT convergence")
+    fb_max_px: float = _param(1.0, "px", "forward–backward error bound; null: no backward check")
+    ransac_threshold_px: float | None = _param(1.0, "px", "RANSAC's epipolar distance; null: no RANSAC")
+    ransac_confidence: float = _param(0.99, "", "RANSAC confidence")
+    max_track_length: int = _param(15, "observations", "a track is cut after this many (Tracker.nMaxTrackingLength)")
+    min_track_length: int = _param(2, "observations", "tracks with fewer observations are not output")
+    border_px: float = _param(1.0, "px", "a tracked point closer than this to the image edge is dropped")
+
+
+def _options_in_force() -> TrackerParams:
+    """The front end's options in force (rvio2_gtsam/options.py, loaded only by a run given --config)."""
+    import sys
+
+    options = sys.modules.get("rvio2_gtsam.options")
+    return TrackerParams() if options is None else options.current().frontend
 
 
 def load_image(image) -> np.ndarray:
@@ -151,7 +164,7 @@ class FeatureTracker:
     """The tracker's state between images; :func:`track_images` drives it."""
 
     def __init__(self, camera: CameraSensor | None = None, gyro=None, params: TrackerParams | None = None):
-        self.p = params or TrackerParams()
+        self.p = params or _options_in_force()
         self.cam = _Camera(camera) if camera is not None else None
         self.gyro = _gyro_arrays(gyro)
         if self.gyro is not None and self.cam is None:
@@ -305,7 +318,7 @@ def track_images(images: Iterable[tuple[int, object]] | Sequence[tuple[int, obje
     :class:`~rvio2_gtsam.types.Tracks` in raw pixels, grouped by time, ids never reused; tracks shorter
     than ``params.min_track_length`` are left out. ``gyro``: ImuSamples (or ``(t_ns, gyro)``) for the
     KLT initial guess, needs ``camera``. A missing image file raises DataError naming it."""
-    params = params or TrackerParams()
+    params = params or _options_in_force()
     tr = FeatureTracker(camera, gyro, params)
     ts, fids, uvs = [], [], []
     last_t = None

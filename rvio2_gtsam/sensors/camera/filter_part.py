@@ -26,10 +26,15 @@ from . import GATE_PROBABILITY  # the camera plugin's one gate
 INTRINSIC_EFFECTS = effects_where(projection=True)  # the registry's (factors/effects.py)
 
 
-@lru_cache(maxsize=256)
 def _gate(dof: int) -> float:
-    """The χ² gate of a landmark with ``dof`` residuals (``GATE_PROBABILITY`` quantile, rvio2_gtsam.chi2:
-    once per dof, not per landmark)."""
+    """The χ² gate of a landmark with ``dof`` residuals: the ``GATE_PROBABILITY`` quantile (read at call time:
+    rvio2_gtsam/options.py may rebind it)."""
+    return _gate_quantile(GATE_PROBABILITY, dof)
+
+
+@lru_cache(maxsize=256)
+def _gate_quantile(GATE_PROBABILITY: float, dof: int) -> float:
+    """The χ²(dof) quantile (rvio2_gtsam.chi2: once per probability and dof, not per landmark)."""
     return float(chi2.ppf(GATE_PROBABILITY, dof))
 
 

@@ -16,7 +16,7 @@ from . import GATE_PROBABILITY
 from .skips import SKIP_REASONS, skip_reason
 
 CHI2_GATE = 0.999  # landmarks whose triangulated residual exceeds this χ² quantile are rejected
-ROBUST_GATE = GATE_PROBABILITY  # the camera's one gate (sensors/camera/__init__.py): the Huber loss of a
+# The camera's one gate, GATE_PROBABILITY (sensors/camera/__init__.py), is the robust loss's: the Huber loss of a
 # camera factor is quadratic up to this χ²(2M − 3) quantile of its whitened norm, so both estimators weigh the
 # same inliers fully; beyond it the landmark is down-weighted, scored as a robust outlier and left out of χ²
 ROBUST_LOSS = True  # False: plain Gaussian camera factors (tests of the analytic Jacobians against GTSAM's)
@@ -93,7 +93,7 @@ class CameraSmootherPart:
         stamps[K.lam(j)] = t
         rel_keys = [(K.R_rel(i), K.p_rel(i)) for i in chain[1:]]
         cam_eff = {n: self.oracle.effect_key(n, k) for n in model.effects_of(CAMERA_EFFECTS)}
-        huber_k = float(np.sqrt(chi2_dist.ppf(ROBUST_GATE, max(2 * len(idx) - 3, 1)))) if ROBUST_LOSS else None
+        huber_k = float(np.sqrt(chi2_dist.ppf(GATE_PROBABILITY, max(2 * len(idx) - 3, 1)))) if ROBUST_LOSS else None
         self.oracle._add(graph, "camera", gf.camera_factor(track, frame_dt, rel_keys, K.lam(j), cam_eff, model,
                                                            row_rotations=rows, huber_k=huber_k))
         R = np.zeros((1, 3))
@@ -104,7 +104,7 @@ class CameraSmootherPart:
         """The χ² of one of its factors when it leaves the window: the unweighted one (robust loss),
         and whether it counts (beyond the Huber knee it is a robust outlier, left out of χ²)."""
         r = np.asarray(factor.unwhitenedError(est), dtype=float)
-        if r @ r > chi2_dist.ppf(ROBUST_GATE, max(factor.dim() - 3, 1)):
+        if r @ r > chi2_dist.ppf(GATE_PROBABILITY, max(factor.dim() - 3, 1)):
             self.skipped["robust_outlier"] += 1
             return 0.0, False
         return float(r @ r), True
