@@ -7,8 +7,7 @@ Each field names the module constant the code reads (``binds``: ``"module:NAME"`
 constant's value as the module defines it, next to the code that uses it and the measurement that chose it.
 :func:`apply` rebinds those constants for a run (``--config FILE.yaml``: :func:`from_yaml`), in this process
 and in the diagnosis's worker processes (diagnosis/pool.py), and :func:`current` says what is in force;
-summary.json and diagnosis.json record it (``options``: the fields that differ from the defaults, and the
-defaults' digest). ``rvio2 config`` prints :func:`to_yaml` of the defaults: a file that gives the same
+summary.json and diagnosis.json record it (``tunables``: the fields that differ from the defaults). ``rvio2 config`` prints :func:`to_yaml` of the defaults: a file that gives the same
 results as no file.
 
 The front end's settings are its own dataclass (rvio2_gtsam/frontend/tracker.py ``TrackerParams``), held here

@@ -107,8 +107,8 @@ def test_config_file_of_the_defaults_gives_the_same_run_and_a_change_is_recorded
         O.apply(O.DEFAULTS)  # the in-process CLI put the file's options in force
     timing = {"ms_per_step"}
     plain, same, gate = ({k: v for k, v in runs[n].items() if k not in timing} for n in ("plain", "defaults", "gate"))
-    assert same == plain and plain["options"] == {"changed": {}}
-    assert gate["options"] == {"changed": {"filter": {"gate_probability": 0.5}}}
+    assert same == plain and plain["tunables"] == {"changed": {}}
+    assert gate["tunables"] == {"changed": {"filter": {"gate_probability": 0.5}}}
     assert gate["skipped"]["chi2_gate"] > plain["skipped"]["chi2_gate"]
     assert (tmp_path / "plain" / "trajectory.tum").read_text() == (tmp_path / "defaults" / "trajectory.tum").read_text()
 

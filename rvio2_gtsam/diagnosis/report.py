@@ -197,7 +197,7 @@ def run_metadata(d: Diagnosis, command=None) -> dict:
                 "fits_stopped_early": sum(1 for t in d.candidates.tests if t.stopped_at is not None),
                 "drift_walks": sum(len(t.densities) for t in d.drift if t.conclusive),
                 "seconds": round(d.candidates.seconds, 1),
-                "options": options_record(),  # the tunables that differed from the defaults (--config)
+                "tunables": options_record(),  # the tunables that differed from the defaults (--config)
                 "written": datetime.datetime.now().isoformat(timespec="seconds")})
     return run
 

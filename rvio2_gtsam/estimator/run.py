@@ -107,7 +107,7 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         **({"initialization": result.extra["init_notes"]} if result.extra.get("init_notes") else {}),
         **({"noise": noise} if noise else {}),
         "data_use": coverage.after_run(coverage.before_run(dataset, strict=False), dataset, result.t_ns),
-        "options": options_record(),
+        "tunables": options_record(),  # the tunables that differed from the defaults (--config)
     }
 
 
