@@ -76,6 +76,8 @@ class Calibration:
       (factors.position_term: the measured point's lever arm in ``I``, and the time offset, the measurement
       stamped ``t`` at IMU time ``t + t_p``; also as the properties ``p_I_P``, ``t_p``), ``b_h`` [m] of an
       altimeter (factors.altimeter_term).
+    - ``imu_terms``: the parameters of the IMU-term effects it holds, by effect name (factors/effects.py
+      ``imu_term``: a correction of the corrected angular rate and specific force, docs/adding_an_effect.md).
     ``camera`` is ``None`` for a data set without a camera (IMU + position).
     """
 
@@ -90,6 +92,7 @@ class Calibration:
     R_aI: np.ndarray = field(default_factory=lambda: np.eye(3))
     gravity: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -9.81]))
     sensor_params: dict = field(default_factory=dict)
+    imu_terms: dict = field(default_factory=dict)
 
     @property
     def p_I_P(self) -> np.ndarray:
@@ -122,6 +125,7 @@ class Calibration:
             out.camera.dist = self.camera.dist.copy()
             out.camera.lens_terms = {k: v.copy() for k, v in self.camera.lens_terms.items()}
         out.sensor_params = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.sensor_params.items()}
+        out.imu_terms = {k: v.copy() for k, v in self.imu_terms.items()}
         return out
 
     @property

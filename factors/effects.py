@@ -66,6 +66,23 @@ class LensTerm:
         return None
 
 
+class ImuTerm:
+    """How an IMU-term effect enters the IMU model (CONVENTIONS §3): a correction of the signals the model takes
+    the sensor to mean, ``[ω'; a'] = [ω; a] + δ(ω, a; θ)``, with ``ω = D_w (ω_m − b_g − T_g a)`` and
+    ``a = R_aIᵀ D_a (a_m − b_a)`` the corrected angular rate and specific force (self-calibration paper
+    eqs. 14–15) and ``θ`` the effect's parameter vector. The preintegration (factors/imu_term.py: its
+    Jacobians and its noise carry ``∂δ/∂[ω; a]``), the rolling shutter's row rotations, the simulator and
+    ``rvio2 hide`` (factors/imu_model.py: its forward model inverts ``δ`` by Newton steps) call it; the
+    compiled recursion does not (a calibration holding an IMU term runs the numpy recursion, which computes
+    the same). The rest prior does not: an IMU term must not change what the sensor reads at rest by more
+    than the start's priors allow. A subclass defines :meth:`correction`; ``docs/adding_an_effect.md``."""
+
+    def correction(self, value: np.ndarray, omega: np.ndarray, accel: np.ndarray, jacobians: bool):
+        """``(δ (N,6), ∂δ/∂[ω; a] (N,6,6), ∂δ/∂θ (N,6,dim))`` at the corrected signals ``omega``, ``accel``
+        (N,3); ``δ = [δω; δa]``; the two Jacobians ``None`` when ``jacobians`` is false."""
+        raise NotImplementedError
+
+
 RATE_PRIOR_SECONDS = 10.0  # a linear drift's rate prior: one prior σ of the effect over this many seconds
 
 
@@ -93,6 +110,7 @@ class Effect:
     in_projection: tuple[str, int, int] | None = None  # a built-in intrinsic's columns of the projection's
     #   Jacobians (factors/camera_model.project_jacobians): ("intrinsics" | "dist", first, end)
     lens_term: LensTerm | None = None  # a lens-term effect's correction of the projection (LensTerm)
+    imu_term: ImuTerm | None = None  # an IMU-term effect's correction of the corrected signals (ImuTerm)
     study_value: tuple[float, ...] | None = None  # the realistic magnitude the tests and studies hide it at
     signature: str = ""  # the report's explanation of an effect defined outside this file (diagnosis/explanations.py)
 
@@ -276,6 +294,24 @@ def lens_term_effect(name: str, params: tuple[str, ...], meaning: str, term: Len
                   **fields)
 
 
+def imu_term_effect(name: str, params: tuple[str, ...], meaning: str, term: ImuTerm, prior_sigma: float,
+                    **fields) -> Effect:
+    """An effect that enters the IMU model as ``term`` (an :class:`ImuTerm`): its parameters live in
+    ``Calibration.imu_terms[name]`` (absent: zeros, the term's "effect absent"), and ``rvio2 hide`` puts it into
+    real IMU samples through the forward model (factors/imu_model.imu_measurement)."""
+    dim = len(params)
+
+    def get(c, n):
+        value = c.imu_terms.get(name)
+        return np.zeros(dim) if value is None else value
+
+    def set_(c, n, v):
+        c.imu_terms[name] = np.array(v, dtype=float).reshape(dim)
+
+    return Effect(name, tuple(params), fields.pop("units", ""), "imu", meaning, get, set_, prior_sigma=prior_sigma,
+                  enters=("imu",), hidden_in_real="imu", imu_term=term, **fields)
+
+
 def register(effect: Effect) -> None:
     """Add ``effect`` to the registry, after every effect already there (the built-ins keep their indices:
     the oracle's keys and the simulator's random streams are numbered by them)."""
@@ -285,6 +321,9 @@ def register(effect: Effect) -> None:
         raise ValueError(f"effect {effect.name!r} enters no measurement term (Effect.enters)")
     if effect.lens_term is not None and not (effect.projection and effect.enters == ("camera",)):
         raise ValueError(f"effect {effect.name!r}: a lens term enters the camera's projection only")
+    if effect.imu_term is not None and (effect.enters != ("imu",) or effect.at_rest):
+        raise ValueError(f"effect {effect.name!r}: an IMU term enters the IMU term only, and not the rest prior "
+                         f"(at_rest)")
     if effect.study_value is not None and len(effect.study_value) != effect.dim:
         raise ValueError(f"effect {effect.name!r}: study_value has {len(effect.study_value)} values, "
                          f"{effect.dim} parameters")
@@ -294,18 +333,33 @@ def register(effect: Effect) -> None:
 # Effects written as plugins: one module each in factors/effect_plugins/ defining ``EFFECT``
 # (docs/adding_an_effect.md). A new one is its file and its name here.
 PLUGINS: tuple[str, ...] = ("radial_k3",)
-
-
+# ... or, without editing the package, named in this environment variable (comma-separated: a module of
+# factors/effect_plugins/ by its name, or any importable module by its dotted path); read at import
+PLUGINS_VARIABLE = "RVIO2_EFFECT_PLUGINS"
 PLUGIN_EFFECTS: dict[str, str] = {}  # effect name -> its plugin module
+# a plugin named in the variable that could not be loaded: one line each (the command line refuses to run with
+# them, exit 2; get_effect of an unknown name says them too)
+PLUGIN_ERRORS: list[str] = []
 
 
 def _load_plugins() -> None:
     import importlib
+    import os
 
-    for module in PLUGINS:
+    extra = [m.strip() for m in os.environ.get(PLUGINS_VARIABLE, "").split(",") if m.strip()]
+    for module in PLUGINS:  # shipped: an error here is the package's
         effect = importlib.import_module(f"factors.effect_plugins.{module}").EFFECT
         register(effect)
         PLUGIN_EFFECTS[effect.name] = f"factors.effect_plugins.{module}"
+    for module in (m for m in extra if m not in PLUGINS):
+        path = module if "." in module else f"factors.effect_plugins.{module}"
+        try:
+            effect = importlib.import_module(path).EFFECT
+            register(effect)
+        except (ImportError, AttributeError, ValueError) as err:
+            PLUGIN_ERRORS.append(f"{PLUGINS_VARIABLE}: effect plugin {module!r} cannot be loaded: {err}")
+            continue
+        PLUGIN_EFFECTS[effect.name] = path
 
 
 _load_plugins()
@@ -327,7 +381,8 @@ def get_effect(name: str) -> Effect:
     try:
         return EFFECTS[name]
     except KeyError:
-        raise UnknownEffect(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)})") from None
+        not_loaded = f"; {'; '.join(PLUGIN_ERRORS)}" if PLUGIN_ERRORS else ""
+        raise UnknownEffect(f"unknown effect {name!r} (known: {', '.join(EFFECT_NAMES)}{not_loaded})") from None
 
 
 def apply_effects(nominal: Calibration, values: dict[str, np.ndarray]) -> Calibration:

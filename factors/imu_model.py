@@ -13,10 +13,40 @@ import numpy as np
 from .calibration import Calibration
 
 
+def _imu_terms(calib: Calibration):
+    """``(ImuTerm, value)`` of every IMU-term effect the calibration holds (factors/effects.py ``imu_term``)."""
+    if not calib.imu_terms:
+        return ()
+    from .effects import get_effect
+
+    return tuple((get_effect(n).imu_term, np.asarray(v, dtype=float)) for n, v in calib.imu_terms.items())
+
+
+def _without_imu_terms(calib: Calibration, omega_I, a_I, iterations: int = 20):
+    """``(ω, a)`` with ``[ω; a] + Σ δ(ω, a) = [ω_I; a_I]``: the signals before the IMU terms, by Newton steps
+    (the terms are small corrections: two or three steps reach round-off)."""
+    target = np.concatenate([np.atleast_2d(omega_I), np.atleast_2d(a_I)], axis=1)
+    x = target.copy()
+    for _ in range(iterations):
+        d, J = np.zeros_like(x), np.zeros((len(x), 6, 6))
+        for term, value in _imu_terms(calib):
+            dd, JJ, _ = term.correction(value, x[:, :3], x[:, 3:], True)
+            d, J = d + dd, J + JJ
+        e = x + d - target
+        if np.max(np.abs(e)) <= 1e-15 * (1.0 + np.max(np.abs(target))):
+            break
+        x = x - np.linalg.solve(np.eye(6) + J, e[..., None])[..., 0]
+    shape = np.shape(omega_I)
+    return x[:, :3].reshape(shape), x[:, 3:].reshape(shape)
+
+
 def imu_measurement(calib: Calibration, omega_I, a_I, b_g=0.0, b_a=0.0):
-    """Noise-free ``(ω_m, a_m)`` from true ``ω``, ``a`` in I (self-calibration paper eqs. 12–13)."""
+    """Noise-free ``(ω_m, a_m)`` from true ``ω``, ``a`` in I (self-calibration paper eqs. 12–13; the IMU terms
+    the calibration holds inverted first)."""
     omega_I = np.asarray(omega_I, dtype=float)
     a_I = np.asarray(a_I, dtype=float)
+    if calib.imu_terms:
+        omega_I, a_I = _without_imu_terms(calib, omega_I, a_I)
     omega_m = omega_I @ calib.T_w.T + a_I @ calib.T_g.T + b_g
     a_m = a_I @ (calib.T_a @ calib.R_aI).T + b_a
     return omega_m, a_m
@@ -26,4 +56,10 @@ def imu_correction(calib: Calibration, omega_m, a_m, b_g=0.0, b_a=0.0):
     """True ``(ω, a)`` in I from measurements and biases: the inverse of :func:`imu_measurement`."""
     a_I = (np.asarray(a_m, dtype=float) - b_a) @ (calib.R_aI.T @ calib.D_a).T
     omega_I = (np.asarray(omega_m, dtype=float) - b_g - a_I @ calib.T_g.T) @ calib.D_w.T
+    terms = _imu_terms(calib)
+    if terms:  # each term at the signals before any of them (factors/effects.ImuTerm)
+        shape = np.shape(omega_I)
+        w, a = np.atleast_2d(omega_I), np.atleast_2d(a_I)
+        d = sum(term.correction(value, w, a, False)[0] for term, value in terms)
+        omega_I, a_I = (w + d[:, :3]).reshape(shape), (a + d[:, 3:]).reshape(shape)
     return omega_I, a_I

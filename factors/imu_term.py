@@ -191,7 +191,45 @@ def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects, dgyro=None, 
         elif name == "gyro_g_sensitivity":  # ∂ω/∂t_k = −D_w E_k a
             dw = -np.einsum("ij,kjl,nl->nik", calib.D_w, _TG_BASIS, a)
             blocks.append(np.concatenate([dw, np.zeros((n, 3, 9))], axis=1))
+        else:  # an IMU-term effect: its columns are added with its correction (_with_imu_terms)
+            blocks.append(np.zeros((n, 6, get_effect(name).dim)))
     return np.concatenate(blocks, axis=2), U_bias
+
+
+def imu_terms(calib: Calibration, effects=()) -> tuple:
+    """``(name, ImuTerm, value)`` of every IMU-term effect the calibration holds or ``effects`` estimates (at its
+    value, zeros when absent: factors/effects.imu_term_effect)."""
+    names = list(calib.imu_terms) + [n for n in effects if get_effect(n).imu_term is not None and n not in calib.imu_terms]
+    return tuple((n, get_effect(n).imu_term, np.asarray(calib.imu_terms.get(n, np.zeros(get_effect(n).dim)), float))
+                 for n in names)
+
+
+def with_imu_terms(calib: Calibration, W: np.ndarray, A: np.ndarray):
+    """The corrected signals with every IMU term the calibration holds added, ``[ω; a] + Σ δ(ω, a)`` (each term
+    at the signals before any of them: factors/effects.ImuTerm)."""
+    terms = imu_terms(calib)
+    if not terms:
+        return W, A
+    delta = sum(term.correction(value, W, A, False)[0] for _, term, value in terms)
+    return W + delta[:, :3], A + delta[:, 3:]
+
+
+def _with_imu_terms(calib: Calibration, W, A, U, U_bias, effects, offsets):
+    """:func:`with_imu_terms` and the signal Jacobians through it: ``U ← (I + Σ ∂δ/∂[ω; a]) U`` (every bias and
+    effect column, and the noise's ``U_bias``, now per sub-step) plus each estimated term's ``∂δ/∂θ``."""
+    terms = imu_terms(calib, effects)
+    n = W.shape[0]
+    delta, J_signal, J_value = np.zeros((n, 6)), np.zeros((n, 6, 6)), {}
+    for name, term, value in terms:
+        d, J_s, J_v = term.correction(value, W, A, True)
+        delta, J_signal = delta + d, J_signal + J_s
+        J_value[name] = J_v
+    M = np.eye(6) + J_signal
+    U = M @ U
+    for i, name in enumerate(BIAS_BLOCKS + effects):
+        if name in J_value:
+            U[:, :, offsets[i]:offsets[i + 1]] += J_value[name]
+    return W + delta[:, :3], A + delta[:, 3:], U, M @ U_bias
 
 
 def _check_effects(effects) -> tuple[str, ...]:
@@ -232,6 +270,9 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     U, U_bias = _signal_jacobians(calib, w_raw, a_raw, A, effects, dgyro, daccel)
     dims = [3, 3] + [get_effect(e).dim for e in effects]
     offsets = np.concatenate([[0], np.cumsum(dims)])
+    if imu_terms(calib, effects):  # an IMU-term effect: the numpy recursion (the compiled one takes one U_bias)
+        W, A, U, U_bias = _with_imu_terms(calib, W, A, U, U_bias, effects, offsets)
+        kernel = False
     i_td = offsets[2 + effects.index("time_offset")] if "time_offset" in effects else None
 
     N, P = hs.size, offsets[-1]
@@ -290,7 +331,7 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     # [δω; δa] = U_bias [n_g; n_a]; bias errors drive the state through B U_bias; random walk σ_w² h
     F[:, 0:9, 9:15] = B @ U_bias
     Q = np.zeros((N, 15, 15))
-    Q[:, :9, :9] = B @ (U_bias @ np.diag(q_noise) @ U_bias.T) @ np.swapaxes(B, 1, 2) / h1
+    Q[:, :9, :9] = B @ (U_bias @ np.diag(q_noise) @ np.swapaxes(U_bias, -1, -2)) @ np.swapaxes(B, 1, 2) / h1
     Q[:, range(9, 15), range(9, 15)] = q_bias * hs[:, None]
 
     J = np.zeros((9, P))

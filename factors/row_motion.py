@@ -23,7 +23,7 @@ import numpy as np
 
 from . import so3
 from .calibration import Calibration
-from .imu_term import _corrected, _midpoint_steps
+from .imu_term import _corrected, _midpoint_steps, with_imu_terms
 
 __all__ = ["RowRotation", "chain_row_rotations", "corrections", "row_rotation"]
 
@@ -99,7 +99,8 @@ def row_rotation(t_ns, gyro, accel, t0_cam_ns: int, t1_cam_ns: int, calib: Calib
     steps = _midpoint_steps(t_ns, t0_cam_ns, t1_cam_ns, calib.t_d)
     gyro = np.asarray(gyro, dtype=float).reshape(-1, 3)
     accel = np.asarray(accel, dtype=float).reshape(-1, 3)
-    omega = _corrected(calib, steps.mean(gyro), steps.mean(accel), np.asarray(b_g, float), np.asarray(b_a, float))[0]
+    W, A = _corrected(calib, steps.mean(gyro), steps.mean(accel), np.asarray(b_g, float), np.asarray(b_a, float))[:2]
+    omega = with_imu_terms(calib, W, A)[0]
     return RowRotation(steps.h, omega)
 
 

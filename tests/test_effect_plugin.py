@@ -4,6 +4,9 @@ against OpenCV's fifth distortion coefficient, its fold, the registry's refusals
 and the estimators and the diagnosis finding it when it is hidden in simulated data."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -115,6 +118,10 @@ def test_the_registry_refuses_a_plugin_it_cannot_hold():
                  enters=("imu",), lens_term=Nothing())
     with pytest.raises(ValueError, match="lens term enters the camera's projection only"):
         register(odd)
+    from factors.effects import ImuTerm, imu_term_effect
+
+    with pytest.raises(ValueError, match="not the rest prior"):
+        register(imu_term_effect("not_registered", ("a",), "", ImuTerm(), prior_sigma=1.0, at_rest=True))
     assert "not_registered" not in EFFECTS
 
 
@@ -184,3 +191,83 @@ def test_the_diagnosis_names_a_hidden_radial_k3_first(hidden_k3):
     assert first.name == "radial_k3" and first.finding, first.name
     assert d.candidates.verdict == "add radial_k3" and d.after_name == "radial_k3", d.candidates.verdict
     assert abs(first.estimate[0] - K3_HIDDEN) < 3 * first.sigma[0]
+
+
+# ------------------------------------------------------------------------------ an IMU term, enabled by the variable
+IMU_PLUGIN = "gyro_scale_nonlinearity"  # factors/effect_plugins/, not in PLUGINS: RVIO2_EFFECT_PLUGINS enables it
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _with_imu_plugin(*args, timeout=900):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "RVIO2_EFFECT_PLUGINS": IMU_PLUGIN}
+    return subprocess.run([sys.executable, *args], env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_an_imu_term_plugin_passes_the_imu_terms_jacobian_tests():
+    """With the plugin enabled it is one of the IMU term's effects, and the preintegration's and the residual's
+    Jacobians (its ∂δ/∂θ, and ∂δ/∂[ω; a] carried into every other column and the noise) match central
+    differences at a non-zero value (tests/test_imu_term.py's random calibrations draw it)."""
+    assert IMU_PLUGIN not in EFFECTS  # not a default candidate
+    r = _with_imu_plugin("-c", "from factors.imu_term import IMU_EFFECTS; print(IMU_EFFECTS)")
+    assert r.returncode == 0 and IMU_PLUGIN in r.stdout, r.stderr[-1000:]
+    r = _with_imu_plugin("-m", "pytest", "-q", "-n0", "-p", "no:cacheprovider", "tests/test_imu_term.py",
+                         "-k", "jacobians_numerical or residual_is_zero")
+    assert r.returncode == 0 and "3 passed" in r.stdout, r.stdout[-2000:] + r.stderr[-1000:]
+
+
+SCRIPT = r"""
+import json, numpy as np
+from factors.effects import get_effect
+from factors.imu_model import imu_correction, imu_measurement
+from rvio2_gtsam.diagnosis.report import diagnose
+from rvio2_gtsam.estimator.model import model_for
+from rvio2_gtsam.estimator.run import ate_against_groundtruth, run_estimator
+from rvio2_gtsam.sim.simulate import SimConfig, simulate
+name = "gyro_scale_nonlinearity"
+e = get_effect(name)
+truth = np.array(e.study_value)
+sim = simulate(SimConfig(duration=8.0, seed=3, features=100, effects={name: truth.tolist()}))
+# the forward model inverts the term: the samples' correction gives the true signals back
+rng = np.random.default_rng(0)
+w, a = rng.normal(0, 2.0, (50, 3)), rng.normal(0, 5.0, (50, 3))
+w2, a2 = imu_correction(sim.truth, *imu_measurement(sim.truth, w, a))
+ds = sim.dataset
+base = run_estimator("filter", ds, model_for(ds))
+held = run_estimator("filter", ds, model_for(ds).with_effect(name))
+d = diagnose(ds, model_for(ds), workers=2, drift=False)
+print(json.dumps({"roundtrip": float(max(np.abs(w2 - w).max(), np.abs(a2 - a).max())),
+                  "estimate": held.effects[name][-1].tolist(), "sigma": held.effect_sigmas[name][-1].tolist(),
+                  "truth": truth.tolist(), "ate_base": ate_against_groundtruth(base, ds).rmse_m,
+                  "ate_held": ate_against_groundtruth(held, ds).rmse_m,
+                  "first": d.first.name, "verdict": d.candidates.verdict}))
+"""
+
+
+def test_an_imu_term_plugin_is_simulated_recovered_and_named_first():
+    """Hidden at its study magnitude in 8 s of simulated data: the filter recovers every parameter within 3σ and
+    the ATE falls, the diagnosis (its worker processes inherit the variable) names it first."""
+    r = _with_imu_plugin("-c", SCRIPT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["roundtrip"] < 1e-12
+    est, sigma, truth = (np.array(out[k]) for k in ("estimate", "sigma", "truth"))
+    assert np.all(np.abs(est - truth) < 3 * sigma) and np.all(sigma < 0.25 * np.abs(truth)), out
+    assert out["ate_held"] < 0.8 * out["ate_base"], out
+    assert out["first"] == IMU_PLUGIN and out["verdict"] == f"add {IMU_PLUGIN}", out
+
+
+def test_a_plugin_named_in_the_variable_that_cannot_be_loaded_is_one_error():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "RVIO2_EFFECT_PLUGINS": "no_such_plugin"}
+    r = subprocess.run([sys.executable, "-c", "from rvio2_gtsam.cli.main import entry; import sys; "
+                                              "sys.argv = ['rvio2', 'config']; entry()"],
+                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "effect plugin 'no_such_plugin' cannot be loaded" in r.stderr, \
+        r.stderr

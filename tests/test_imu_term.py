@@ -49,6 +49,10 @@ def random_calibration(rng, td_max=0.004) -> tuple[Calibration, Calibration]:
     c.D_a = upper_triangular_from_vector([1, 0, 1, 0, 0, 1] + rng.normal(0, 0.02, 6))
     c.T_g = rng.normal(0, 2e-3, (3, 3))
     c.R_aI = so3.exp(rng.normal(0, 0.01, 3))
+    for name in IMU_EFFECTS:  # an IMU-term plugin's (factors/effects.py imu_term, RVIO2_EFFECT_PLUGINS) at a prior σ
+        e = get_effect(name)
+        if e.imu_term is not None:
+            c = e.applied(c, nominal, rng.normal(0.0, e.prior_sigma, e.dim))
     return c, nominal
 
 
@@ -372,7 +376,7 @@ def test_preintegration_jacobians_numerical():
         args, pre, _ = random_case(1000 + seed)
         assert set(pre.jacobians) == {"b_g", "b_a", *IMU_EFFECTS}
         for block, J in pre.jacobians.items():
-            Jn = numerical_block_jacobian(args, pre, block, STEPS[block])
+            Jn = numerical_block_jacobian(args, pre, block, STEPS.get(block, 1e-6))
             assert J.shape == Jn.shape == (9, get_effect(block).dim if block in IMU_EFFECTS else 3)
             worst[block] = max(worst.get(block, 0.0), rel_err(J, Jn))
     # measured worst over 60 states: b_g 4.5e-9, b_a 4.3e-10, time_offset 1.4e-9 (its

@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     default_show = warnings.showwarning
     warnings.showwarning = show
     try:
+        from factors.effects import PLUGIN_ERRORS
+
+        if PLUGIN_ERRORS:  # an effect plugin named in RVIO2_EFFECT_PLUGINS that cannot be loaded
+            raise UsageError(PLUGIN_ERRORS[0])
         parser = build_parser(None if name == "rvio2" else name)
         args = parser.parse_args(argv)
         if getattr(args, "out_is_folder", False) and args.out is not None:  # before any work
