@@ -1,6 +1,6 @@
 """``rvio2 config``: every tunable of the front end, the initialization, the noise measurement, the filters,
 the smoother, the position sensor and the diagnosis, with its default, unit and reason, as one commented
-YAML file (rvio2_gtsam/options.py). Save it, edit what you want to change, and pass it with
+YAML file (docs/cli.md). Save it, edit what you want to change, and pass it with
 ``--config FILE.yaml`` to track, run, diagnose, crosscheck or demo; the file as printed gives the same results
 as no file. summary.json and diagnosis.json record the options that differed from the defaults."""
 from __future__ import annotations
