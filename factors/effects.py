@@ -334,7 +334,7 @@ def register(effect: Effect) -> None:
 # (docs/adding_an_effect.md). A new one is its file and its name here.
 PLUGINS: tuple[str, ...] = ("radial_k3",)
 # ... or, without editing the package, named in this environment variable (comma-separated: a module of
-# factors/effect_plugins/ by its name, or any importable module by its dotted path); read at import
+# factors/effect_plugins/ by its name, else any importable module by its name or dotted path); read at import
 PLUGINS_VARIABLE = "RVIO2_EFFECT_PLUGINS"
 PLUGIN_EFFECTS: dict[str, str] = {}  # effect name -> its plugin module
 # a plugin named in the variable that could not be loaded: one line each (the command line refuses to run with
@@ -344,6 +344,7 @@ PLUGIN_ERRORS: list[str] = []
 
 def _load_plugins() -> None:
     import importlib
+    import importlib.util
     import os
 
     extra = [m.strip() for m in os.environ.get(PLUGINS_VARIABLE, "").split(",") if m.strip()]
@@ -352,7 +353,11 @@ def _load_plugins() -> None:
         register(effect)
         PLUGIN_EFFECTS[effect.name] = f"factors.effect_plugins.{module}"
     for module in (m for m in extra if m not in PLUGINS):
-        path = module if "." in module else f"factors.effect_plugins.{module}"
+        # a module of factors/effect_plugins/ by its name, else any importable module (a dotted path, or a
+        # top-level module on PYTHONPATH)
+        path = module
+        if "." not in module and importlib.util.find_spec(f"factors.effect_plugins.{module}") is not None:
+            path = f"factors.effect_plugins.{module}"
         try:
             effect = importlib.import_module(path).EFFECT
             register(effect)
