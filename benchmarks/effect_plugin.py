@@ -80,8 +80,9 @@ def main() -> None:
             print(rows[-1], flush=True)
     text = "\n".join([
         "# Effect plugins end to end", "",
-        f"`python benchmarks/effect_plugin.py --workers {args.workers}` ({time.time() - t0:.0f} s wall): each plugin hidden at "
-        "its study magnitude in simulated data (`handheld`, 10 s, 100 features, seed 3, 1 px); the square-root filter "
+        f"`python benchmarks/effect_plugin.py --workers {args.workers} --seeds {args.seeds}` ({time.time() - t0:.0f} s wall): "
+        "each plugin hidden at its study magnitude in simulated data (`handheld`, 10 s, 100 features, 1 px, seeds "
+        f"{', '.join(str(3 + i) for i in range(args.seeds))}); the square-root filter "
         "without and with it; `diagnose` (no drift test). How a plugin is written: docs/adding_an_effect.md.", "",
         "| effect | seed | enabled by | truth | estimate ± σ | max \\|est − truth\\|/σ | ATE [cm] without → with | first ranked | verdict | candidates | diagnose [s] |",
         "|---|---:|---|---|---|---:|---|---|---|---:|---:|",

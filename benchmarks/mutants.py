@@ -157,6 +157,18 @@ CATALOGUE = [
     Mutant("consistent_ignores_location", "rvio2_gtsam/diagnosis/effect_tests.py",
            "        and not (location is not None and location.localized)\n", "        and True\n",
            "data called consistent although their residuals have a significant structure", ("tests/test_misfit_location.py",)),
+    # --- plugins and options
+    Mutant("lens_term_jacobian", "factors/effect_plugins/radial_k3.py", "        J_x[:, 0, 0] += k3 * r6\n",
+           "        J_x[:, 0, 0] -= k3 * r6\n", "a lens term's Jacobian ∂δ/∂x_n with one sign wrong",
+           ("tests/test_effect_plugin.py",)),
+    Mutant("imu_term_jacobian_ignored", "factors/imu_term.py", "    U = M @ U\n", "    U = U\n",
+           "the preintegration's Jacobians without an IMU term's ∂δ/∂[ω; a]", ("tests/test_effect_plugin.py",)),
+    Mutant("options_not_in_importers", "rvio2_gtsam/options.py",
+           "                if m is not module and getattr(m, name, None) is old:\n",
+           "                if False:\n", "an option left at its default where the constant was imported by name",
+           ("tests/test_options.py",)),
+    Mutant("config_file_ignored", "rvio2_gtsam/cli/main.py", "            apply(from_yaml(args.config))\n",
+           "            from_yaml(args.config)\n", "--config read but not put in force", ("tests/test_options.py",)),
 ]
 
 
