@@ -95,7 +95,7 @@ CATALOGUE = [
            "self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(dtype)",
            "self.init_mode, self.iterations, self.dtype = init, int(iterations), np.dtype(np.float64)",
            "float32 requested, float64 used", ("tests/test_filters.py", "tests/test_ekf.py")),
-    Mutant("gate_disabled", "rvio2_gtsam/sensors/camera/filter_part.py", "    return float(chi2.ppf(GATE_PROBABILITY, dof))",
+    Mutant("gate_disabled", "rvio2_gtsam/sensors/camera/filter_part.py", "    return float(chi2.ppf(probability, dof))",
            "    return float(\"inf\")", "χ² gate of the landmark innovations disabled", ("tests/test_filters.py",)),
     Mutant("zero_velocity_off", "rvio2_gtsam/filter/driver.py",
            "        if k in self.rest_steps:  # at rest", "        if False:  # at rest",

@@ -13,13 +13,26 @@ import numpy as np
 from .calibration import Calibration
 
 
-def _imu_terms(calib: Calibration):
-    """``(ImuTerm, value)`` of every IMU-term effect the calibration holds (factors/effects.py ``imu_term``)."""
-    if not calib.imu_terms:
+def imu_terms(calib: Calibration, effects=()) -> tuple:
+    """``(name, ImuTerm, value)`` of every IMU-term effect the calibration holds or ``effects`` estimates (at its
+    value, zeros when absent: factors/effects.imu_term_effect)."""
+    if not calib.imu_terms and not effects:
         return ()
     from .effects import get_effect
 
-    return tuple((get_effect(n).imu_term, np.asarray(v, dtype=float)) for n, v in calib.imu_terms.items())
+    names = list(calib.imu_terms) + [n for n in effects if get_effect(n).imu_term is not None and n not in calib.imu_terms]
+    return tuple((n, get_effect(n).imu_term, np.asarray(calib.imu_terms.get(n, np.zeros(get_effect(n).dim)), float))
+                 for n in names)
+
+
+def with_imu_terms(calib: Calibration, W: np.ndarray, A: np.ndarray):
+    """The corrected signals (N,3) with every IMU term the calibration holds added, ``[ω; a] + Σ δ(ω, a)`` (each
+    term at the signals before any of them: factors/effects.ImuTerm)."""
+    terms = imu_terms(calib)
+    if not terms:
+        return W, A
+    delta = sum(term.correction(value, W, A, False)[0] for _, term, value in terms)
+    return W + delta[:, :3], A + delta[:, 3:]
 
 
 def _without_imu_terms(calib: Calibration, omega_I, a_I, iterations: int = 20):
@@ -29,7 +42,7 @@ def _without_imu_terms(calib: Calibration, omega_I, a_I, iterations: int = 20):
     x = target.copy()
     for _ in range(iterations):
         d, J = np.zeros_like(x), np.zeros((len(x), 6, 6))
-        for term, value in _imu_terms(calib):
+        for _, term, value in imu_terms(calib):
             dd, JJ, _ = term.correction(value, x[:, :3], x[:, 3:], True)
             d, J = d + dd, J + JJ
         e = x + d - target
@@ -56,10 +69,8 @@ def imu_correction(calib: Calibration, omega_m, a_m, b_g=0.0, b_a=0.0):
     """True ``(ω, a)`` in I from measurements and biases: the inverse of :func:`imu_measurement`."""
     a_I = (np.asarray(a_m, dtype=float) - b_a) @ (calib.R_aI.T @ calib.D_a).T
     omega_I = (np.asarray(omega_m, dtype=float) - b_g - a_I @ calib.T_g.T) @ calib.D_w.T
-    terms = _imu_terms(calib)
-    if terms:  # each term at the signals before any of them (factors/effects.ImuTerm)
+    if calib.imu_terms:
         shape = np.shape(omega_I)
-        w, a = np.atleast_2d(omega_I), np.atleast_2d(a_I)
-        d = sum(term.correction(value, w, a, False)[0] for term, value in terms)
-        omega_I, a_I = (w + d[:, :3]).reshape(shape), (a + d[:, 3:]).reshape(shape)
+        w, a = with_imu_terms(calib, np.atleast_2d(omega_I), np.atleast_2d(a_I))
+        omega_I, a_I = w.reshape(shape), a.reshape(shape)
     return omega_I, a_I

@@ -55,6 +55,7 @@ import numpy as np
 
 from . import imu_kernel, so3
 from .calibration import Calibration
+from .imu_model import imu_terms
 from .effects import entering, get_effect, upper_triangular_from_vector
 
 IMU_EFFECTS: tuple[str, ...] = entering("imu")  # the registry's (factors/effects.py)
@@ -196,28 +197,10 @@ def _signal_jacobians(calib: Calibration, w_raw, a_raw, a, effects, dgyro=None, 
     return np.concatenate(blocks, axis=2), U_bias
 
 
-def imu_terms(calib: Calibration, effects=()) -> tuple:
-    """``(name, ImuTerm, value)`` of every IMU-term effect the calibration holds or ``effects`` estimates (at its
-    value, zeros when absent: factors/effects.imu_term_effect)."""
-    names = list(calib.imu_terms) + [n for n in effects if get_effect(n).imu_term is not None and n not in calib.imu_terms]
-    return tuple((n, get_effect(n).imu_term, np.asarray(calib.imu_terms.get(n, np.zeros(get_effect(n).dim)), float))
-                 for n in names)
-
-
-def with_imu_terms(calib: Calibration, W: np.ndarray, A: np.ndarray):
-    """The corrected signals with every IMU term the calibration holds added, ``[ω; a] + Σ δ(ω, a)`` (each term
-    at the signals before any of them: factors/effects.ImuTerm)."""
-    terms = imu_terms(calib)
-    if not terms:
-        return W, A
-    delta = sum(term.correction(value, W, A, False)[0] for _, term, value in terms)
-    return W + delta[:, :3], A + delta[:, 3:]
-
-
-def _with_imu_terms(calib: Calibration, W, A, U, U_bias, effects, offsets):
-    """:func:`with_imu_terms` and the signal Jacobians through it: ``U ← (I + Σ ∂δ/∂[ω; a]) U`` (every bias and
-    effect column, and the noise's ``U_bias``, now per sub-step) plus each estimated term's ``∂δ/∂θ``."""
-    terms = imu_terms(calib, effects)
+def _with_imu_terms(terms, W, A, U, U_bias, effects, offsets):
+    """imu_model.with_imu_terms for ``terms`` (imu_model.imu_terms) and the signal Jacobians through it:
+    ``U ← (I + Σ ∂δ/∂[ω; a]) U`` (every bias and effect column, and the noise's ``U_bias``, now per sub-step)
+    plus each estimated term's ``∂δ/∂θ``."""
     n = W.shape[0]
     delta, J_signal, J_value = np.zeros((n, 6)), np.zeros((n, 6, 6)), {}
     for name, term, value in terms:
@@ -270,8 +253,9 @@ def _integrate(gyro, accel, hs, dhs, dgyro, daccel, dt: float, calib: Calibratio
     U, U_bias = _signal_jacobians(calib, w_raw, a_raw, A, effects, dgyro, daccel)
     dims = [3, 3] + [get_effect(e).dim for e in effects]
     offsets = np.concatenate([[0], np.cumsum(dims)])
-    if imu_terms(calib, effects):  # an IMU-term effect: the numpy recursion (the compiled one takes one U_bias)
-        W, A, U, U_bias = _with_imu_terms(calib, W, A, U, U_bias, effects, offsets)
+    terms = imu_terms(calib, effects)
+    if terms:  # an IMU-term effect: the numpy recursion (the compiled one takes one U_bias)
+        W, A, U, U_bias = _with_imu_terms(terms, W, A, U, U_bias, effects, offsets)
         kernel = False
     i_td = offsets[2 + effects.index("time_offset")] if "time_offset" in effects else None
 

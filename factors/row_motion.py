@@ -23,7 +23,8 @@ import numpy as np
 
 from . import so3
 from .calibration import Calibration
-from .imu_term import _corrected, _midpoint_steps, with_imu_terms
+from .imu_model import with_imu_terms
+from .imu_term import _corrected, _midpoint_steps
 
 __all__ = ["RowRotation", "chain_row_rotations", "corrections", "row_rotation"]
 

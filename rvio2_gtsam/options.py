@@ -16,9 +16,7 @@ as the ``frontend`` group.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import importlib
-import json
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -268,11 +266,6 @@ def differences(options: Options) -> dict:
     mine, base = as_dict(options), as_dict(DEFAULTS)
     out = {g: {k: v for k, v in fs.items() if base[g][k] != v} for g, fs in mine.items()}
     return {g: fs for g, fs in out.items() if fs}
-
-
-def digest(options: Options) -> str:
-    """A short digest of every value of ``options`` (the same options, the same digest)."""
-    return hashlib.blake2b(json.dumps(as_dict(options), sort_keys=True).encode(), digest_size=8).hexdigest()
 
 
 def record() -> dict:

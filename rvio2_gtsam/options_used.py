@@ -6,6 +6,13 @@ from __future__ import annotations
 import sys
 
 
+def options_in_force():
+    """The options in force (rvio2_gtsam/options.py ``Options``), or None when the options module is not loaded:
+    then the defaults are."""
+    module = sys.modules.get("rvio2_gtsam.options")
+    return None if module is None else module.current()
+
+
 def options_record() -> dict:
     """``{"changed": {group: {field: value}}}``: the tunables that differ from their defaults (empty: none)."""
     module = sys.modules.get("rvio2_gtsam.options")

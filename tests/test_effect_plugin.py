@@ -198,13 +198,18 @@ IMU_PLUGIN = "gyro_scale_nonlinearity"  # factors/effect_plugins/, not in PLUGIN
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _with_imu_plugin(*args, timeout=900):
+def _with_plugins(variable: str, *args, timeout=900):
+    """``python ARGS`` in a process whose RVIO2_EFFECT_PLUGINS is ``variable``."""
     import os
     import subprocess
     import sys
 
-    env = {**os.environ, "RVIO2_EFFECT_PLUGINS": IMU_PLUGIN}
+    env = {**os.environ, "RVIO2_EFFECT_PLUGINS": variable}
     return subprocess.run([sys.executable, *args], env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _with_imu_plugin(*args, timeout=900):
+    return _with_plugins(IMU_PLUGIN, *args, timeout=timeout)
 
 
 def test_an_imu_term_plugin_passes_the_imu_terms_jacobian_tests():
@@ -261,13 +266,7 @@ def test_an_imu_term_plugin_is_simulated_recovered_and_named_first():
 
 
 def test_a_plugin_named_in_the_variable_that_cannot_be_loaded_is_one_error():
-    import os
-    import subprocess
-    import sys
-
-    env = {**os.environ, "RVIO2_EFFECT_PLUGINS": "no_such_plugin"}
-    r = subprocess.run([sys.executable, "-c", "from rvio2_gtsam.cli.main import entry; import sys; "
-                                              "sys.argv = ['rvio2', 'config']; entry()"],
-                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = _with_plugins("no_such_plugin", "-c", "from rvio2_gtsam.cli.main import entry; import sys; "
+                                              "sys.argv = ['rvio2', 'config']; entry()", timeout=300)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "effect plugin 'no_such_plugin' cannot be loaded" in r.stderr, \
         r.stderr

@@ -18,10 +18,10 @@ def _pool(workers: int, figures: bool = False):
     # pool) can deadlock the children; measured under pytest. The environment (one BLAS thread,
     # factors/_threads.py) is inherited.
     # options other than the defaults (rvio2_gtsam/options.py: --config) are put in force in each worker too
-    import sys
+    from ..options_used import options_in_force
 
-    opts = sys.modules.get("rvio2_gtsam.options")
-    changed = None if opts is None or opts.current() is opts.DEFAULTS else opts.current()
+    options = options_in_force()
+    changed = None if options is None or options == type(options)() else options
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_warm_up_with_figures if figures else _warm_up, initargs=(changed,))
 

@@ -58,10 +58,10 @@ class TrackerParams:
 
 def _options_in_force() -> TrackerParams:
     """The front end's options in force (rvio2_gtsam/options.py, loaded only by a run given --config)."""
-    import sys
+    from ..options_used import options_in_force
 
-    options = sys.modules.get("rvio2_gtsam.options")
-    return TrackerParams() if options is None else options.current().frontend
+    options = options_in_force()
+    return TrackerParams() if options is None else options.frontend
 
 
 def load_image(image) -> np.ndarray:

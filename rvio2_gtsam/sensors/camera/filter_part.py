@@ -33,9 +33,9 @@ def _gate(dof: int) -> float:
 
 
 @lru_cache(maxsize=256)
-def _gate_quantile(GATE_PROBABILITY: float, dof: int) -> float:
+def _gate_quantile(probability: float, dof: int) -> float:
     """The χ²(dof) quantile (rvio2_gtsam.chi2: once per probability and dof, not per landmark)."""
-    return float(chi2.ppf(GATE_PROBABILITY, dof))
+    return float(chi2.ppf(probability, dof))
 
 
 _SCHEDULES: dict = {}  # data digest, window, delay, camera -> (schedule, rays): the last few of this process
