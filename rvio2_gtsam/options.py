@@ -160,6 +160,9 @@ class DiagnosisOptions:
                                   "a finding an earlier head explains to this share is absorbed by it")
     comparable_fraction: float = tunable("rvio2_gtsam.diagnosis.effect_tests:COMPARABLE_FRACTION", "",
                                          "two refits' predictive gains are compared when they share this much")
+    needed_share: float = tunable("rvio2_gtsam.diagnosis.effect_tests:NEEDED_SHARE", "",
+                                  "nothing localized, χ²/dof in the band: a recommendation removes this share "
+                                  "of the excess χ²/dof")
     sampling_sigmas: float = tunable("rvio2_gtsam.diagnosis.recording:SAMPLING_SIGMAS", "σ",
                                      "every χ²/dof comparison allows this many sampling σ, √(2/dof) each")
     early_stop_min_share: float = tunable("rvio2_gtsam.diagnosis.recording:EARLY_STOP_MIN_SHARE", "",

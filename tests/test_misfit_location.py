@@ -210,6 +210,42 @@ def test_consistent_needs_no_location():
     assert is_consistent(base, [], (0.83, 1.17), SimpleNamespace(localized=False))
 
 
+
+def test_a_significant_refit_that_removes_none_of_a_small_unlocalized_excess_is_not_needed():
+    """A lens beyond radial_distortion, round 2 (radial_distortion held): nothing localized, χ²/dof 1.007 inside
+    the band, focal_length significant with χ²/dof 1.007 → 1.007: "significant, not needed", and the data are
+    consistent. A hidden accelerometer scale leaves no location either but takes 1.011 → 1.001 (91 % of the
+    excess): still "add accel_intrinsics". With a location or outside the band the rule does not apply."""
+    band, none = (0.85, 1.15), SimpleNamespace(localized=False)
+    base = SimpleNamespace(chi2_per_dof_ungated=1.007)
+    focal = _rec("focal_length", [], chi2_per_dof_ungated=1.0069)
+    focal.excess_removed = et.excess_removed(base, focal_fit := SimpleNamespace(chi2_per_dof_ungated=1.0069))
+    assert 0.0 < focal.excess_removed < 0.05
+    et.demote_not_needed([focal], base, band, none)
+    assert focal.not_needed and not focal.recommended
+    assert is_consistent(base, [focal], band, none) and verdict([focal], consistent=True) == "consistent"
+    # the rule broken (no demotion): the wrong effect is the verdict
+    kept = _rec("focal_length", [], excess_removed=focal.excess_removed)
+    assert verdict([kept], consistent=False) == "add focal_length"
+
+    base = SimpleNamespace(chi2_per_dof_ungated=1.011)
+    accel = _rec("accel_intrinsics", [], excess_removed=et.excess_removed(base, SimpleNamespace(chi2_per_dof_ungated=1.001)))
+    assert accel.excess_removed == pytest.approx(10 / 11)
+    et.demote_not_needed([accel], base, band, none)
+    assert accel.recommended and not accel.not_needed
+    assert verdict([accel], consistent=False) == "add accel_intrinsics"
+    # no excess to remove (χ²/dof ≤ 1): nothing is needed
+    flat = _rec("principal_point", [], excess_removed=et.excess_removed(SimpleNamespace(chi2_per_dof_ungated=0.99),
+                                                                       focal_fit))
+    et.demote_not_needed([flat], SimpleNamespace(chi2_per_dof_ungated=0.99), band, none)
+    assert flat.not_needed
+    # outside the band, or with a location, the rule is not this one
+    for b, loc in ((SimpleNamespace(chi2_per_dof_ungated=1.3), none),
+                   (SimpleNamespace(chi2_per_dof_ungated=1.007), SimpleNamespace(localized=True))):
+        t = _rec("focal_length", [], excess_removed=0.0)
+        et.demote_not_needed([t], b, band, loc)
+        assert t.recommended and not t.not_needed
+
 def test_recommended_heads_are_ordered_by_predictive_gain_not_the_third_decimal_of_chi2():
     """A camera clock drifting 200 ppm: time_offset χ²/dof 0.998, gain +386; rolling_shutter 0.999, +9.9 —
     ordered by χ²/dof the rolling shutter came first; by the evidence the time offset does."""

@@ -66,6 +66,14 @@ support only when it is sure. A significant effect whose refit predicts worse is
 it does not explain. When no finding is recommended the verdict is "no candidate explains the
 misfit". Why these rules, measured: docs/diagnosis.md "Design notes".
 
+Significant, not needed (``demote_not_needed``). When the base fit has nothing to explain — its ungated
+χ²/dof inside the band and no location of the misfit — a recommendation must still remove a real part of
+what little misfit there is: at least ``NEEDED_SHARE`` of the base's excess χ²/dof (``c₀ − 1``), else it
+is "significant, not needed" (``not_needed``) and the data are consistent. A significant Wald test on
+56 000 observations can be a parameter absorbing a sliver of an unmodelled effect (a lens beyond
+radial_distortion: focal_length at 1.007 → 1.007); a hidden accelerometer scale error leaves no location
+either but takes 91 % of the excess (1.011 → 1.001) and stays recommended.
+
 Grouping (``group_findings``). When a model misses one effect, most candidates are findings: each
 absorbs part of the same misfit (with a hidden 10 ms time offset on 30 s of handheld data, a rolling
 shutter, the extrinsic translation, the principal point and both distortions are significant too).
@@ -136,6 +144,7 @@ DIVERGED_RATIO = 1.02  # a refit whose ungated χ²/dof exceeds the base's by th
 GAIN_CAP_QUANTILE = 0.999  # the predictive gain's robust cap of each innovation's d²
 ABSORB_SHARE = 0.5  # a finding whose explained residual an earlier head removes to this share is absorbed
 COMPARABLE_FRACTION = 0.5  # two refits' predictive gains are compared when both share this much of the model's innovations
+NEEDED_SHARE = 0.5  # nothing localized and χ²/dof in the band: a recommended refit removes this share of the excess
 
 
 def decision_threshold(alpha: float, n_candidates: int) -> float:
@@ -213,6 +222,8 @@ class EffectTest:
     misfit_location: object = None  # the refit's misfit_location.MisfitLocation (what structure it leaves)
     removes: list = field(default_factory=list)  # per base location: (no longer significant, share removed)
     leaves_misfit: bool = False  # passed every test of a recommendation, but its refit leaves the localized misfit
+    excess_removed: float = float("nan")  # share of the base fit's excess χ²/dof (c₀ − 1) the refit removes
+    not_needed: bool = False  # passed every test of a recommendation, but the base had nothing for it to explain
 
 
 @dataclass
@@ -723,6 +734,10 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
         # (measured while the misfit was in the residuals); the report says so
         t.explains_data = bool(t.error is None and not t.diverged and t.chi2_per_dof_ungated <= band[1])
     location = locate_misfit(dataset, model, base, refits, tests, alpha)
+    for t in tests:
+        if t.error is None and t.name in refits:
+            t.excess_removed = excess_removed(base, refits[t.name])
+    demote_not_needed(tests, base, band, location)
     group_findings(tests, base, refits)
     consistent = is_consistent(base, tests, band, location)
     ranked = rank(tests)
@@ -764,6 +779,29 @@ def locate_misfit(dataset, model: Model, base: FitRecord, refits: dict, tests: l
             t.removes = [removes(refits[t.name], loc, camera, t_img, t0, t.misfit_location)
                          for loc in location.locations]
     return location
+
+
+def excess_removed(base: FitRecord, refit: FitRecord) -> float:
+    """The share of the base fit's excess ungated χ²/dof, ``c₀ − 1``, that the refit removes:
+    ``(c₀ − c₁) / (c₀ − 1)``; NaN when the base has no excess (``c₀ ≤ 1``)."""
+    c0, c1 = base.chi2_per_dof_ungated, refit.chi2_per_dof_ungated
+    if not (np.isfinite(c0) and np.isfinite(c1)) or c0 <= 1.0:
+        return float("nan")
+    return float((c0 - c1) / (c0 - 1.0))
+
+
+def demote_not_needed(tests: list, base: FitRecord, band: tuple, location=None, share: float | None = None) -> None:
+    """Significant, not needed (module docstring): when the base fit's ungated χ²/dof is inside ``band`` and
+    its misfit has no location, a recommended test whose refit removes less than ``share`` (``NEEDED_SHARE``)
+    of the base's excess χ²/dof (``excess_removed``; none when the base has no excess) is not recommended
+    (``not_needed``)."""
+    share = NEEDED_SHARE if share is None else share  # at call time: rvio2_gtsam/options.py may rebind it
+    c0 = base.chi2_per_dof_ungated
+    if not (band[0] <= c0 <= band[1]) or (location is not None and location.localized):
+        return
+    for t in tests:
+        if t.recommended and not (np.isfinite(t.excess_removed) and t.excess_removed >= share):
+            t.recommended, t.not_needed = False, True
 
 
 def demote_leaving(tests: list, unexplained: list) -> None:

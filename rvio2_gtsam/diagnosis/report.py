@@ -224,6 +224,8 @@ def diagnosis_json(d: Diagnosis, figures: dict | None = None, camera=None, comma
                                      "ate_ratio": _f(t.ate_ratio), "ate_p": _f(getattr(t, "ate_p", None))},
                  "explains_data": bool(t.explains_data), "diverged": bool(t.diverged), "plausible": bool(t.plausible),
                  "leaves_misfit": bool(getattr(t, "leaves_misfit", False)),
+                 "not_needed": bool(getattr(t, "not_needed", False)),
+                 "excess_removed": _f(getattr(t, "excess_removed", None)),
                  "likelihood_ratio": {"statistic": _f(t.lr_statistic), "log10_p": _f(t.lr_log10_p),
                                       "common_fraction": _f(t.lr_common_fraction),
                                       **({"withheld": matched_words(t.lr_common_fraction)}

@@ -9,7 +9,7 @@ import math
 import numpy as np
 from factors.effects import get_effect
 
-from .effect_tests import COMPARABLE_FRACTION, Candidates, ate_worse
+from .effect_tests import COMPARABLE_FRACTION, NEEDED_SHARE, Candidates, ate_worse
 from .outcome import Diagnosis
 
 
@@ -107,6 +107,12 @@ def status_words(t, c: Candidates) -> str:
         where = "" if u is None else f" at {u.words().split(':')[0]}"
         pct = "" if not np.isfinite(share) else f", removing {100 * share:.0f} % of it"
         return f"significant and predicts better, but its refit leaves the misfit{where}{pct}: not the explanation"
+    if getattr(t, "not_needed", False):
+        share = getattr(t, "excess_removed", float("nan"))
+        pct = (f"its refit removes {100 * share:.0f} % of the base fit's excess χ²/dof" if np.isfinite(share)
+               else "the base fit has no excess χ²/dof to remove")
+        return (f"significant, not needed: nothing is localized and χ²/dof is inside the band; {pct} "
+                f"({c.base.chi2_per_dof_ungated:.3f} → {t.chi2_per_dof_ungated:.3f})")
     if t.recommended:
         return "recommended: explains the data" if t.explains_data else "recommended: explains part of the misfit"
     if t.finding:
@@ -144,7 +150,11 @@ def _verdict_words(d: Diagnosis, js: dict) -> str:
     if v == "consistent":
         tests = (js.get("misfit_location_tests") or {}).get("tests")
         where = f", and the residuals show no structure in any of {tests} bins along time and the image" if tests else ""
-        return f"Consistent: no candidate effect is recommended, χ²/dof {chi:.3f} is inside {band}{where}."
+        spare = [e["name"] for e in js["effects"] if e.get("not_needed")]
+        but = (f" {', '.join(spare)} {'are' if len(spare) > 1 else 'is'} significant but not needed: "
+               f"{'their refits remove' if len(spare) > 1 else 'its refit removes'} less than "
+               f"{100 * NEEDED_SHARE:.0f} % of the small excess χ²/dof there is." if spare else "")
+        return f"Consistent: no candidate effect is recommended, χ²/dof {chi:.3f} is inside {band}{where}.{but}"
     if v.startswith("add ") and "after" in js:
         name, a = js["after"]["added"], js["after"]
         absorbed = [e["name"] for e in js["effects"] if e.get("absorbed_by") == name]
