@@ -90,6 +90,11 @@ class InitialState:
     notes: list = field(default_factory=list)
     rest: "RestPeriod | None" = None  # the rest initialized from (zero-velocity updates, IMU noise at rest)
     rest_mean: "tuple[np.ndarray, np.ndarray] | None" = None  # (ω̄_m, ā_m) averaged there, when b_g, g_R0 come from it
+    # a joint prior of start blocks, (block names among "g", "v", "b_g", "b_a", upper-triangular L with LᵀL =
+    # the information): replaces their σ (the initializer in motion, estimator/motion_init.py)
+    information: "tuple[tuple[str, ...], np.ndarray] | None" = None
+    sensor_setups: dict = field(default_factory=dict)  # sensor name -> SensorSetup given by the initializer
+    motion: dict = field(default_factory=dict)  # what the initializer in motion measured (summary.json)
 
     def prior_notes(self, effects, gravity) -> list[str]:
         """What the start prior holds beyond R-VIO's, for the notes a run prints (``summary.json``
@@ -113,6 +118,14 @@ class InitialState:
         from factors.rest_prior import rest_coupling
 
         return rest_coupling(calib, *self.rest_mean, self.b_g, self.b_a, effects)
+
+
+class NoRest(DataError):
+    """The data have no rest to initialize from (``reason``: why, in words with numbers)."""
+
+    def __init__(self, where: str, reason: str, advice: str):
+        super().__init__(where, f"{reason}{advice}")
+        self.reason = reason
 
 
 @dataclass
@@ -253,10 +266,10 @@ def find_rest(dataset: Dataset, calib: Calibration | None = None) -> RestPeriod:
     if later:
         t0, t1 = later[0]
         start = np.ceil(s(t0) * 10 - 1e-6) / 10
-        raise DataError(_imu_file(dataset), f"{why}; the IMU is at rest from {s(t0):.1f} s to {s(t1):.1f} s after the "
-                                            f"first sample: run with --start {start:.1f}, or with --init groundtruth")
-    raise DataError(_imu_file(dataset), f"{why}, and no rest of {REST_S:g} s or more follows: "
-                                        f"initialize with --init groundtruth")
+        raise NoRest(_imu_file(dataset), why, f"; the IMU is at rest from {s(t0):.1f} s to {s(t1):.1f} s after the "
+                                              f"first sample: run with --start {start:.1f}, or with --init motion")
+    raise NoRest(_imu_file(dataset), why, f", and no rest of {REST_S:g} s or more follows: "
+                                          f"initialize with --init motion")
 
 
 def rest_average(dataset: Dataset, rest: RestPeriod) -> tuple[int, np.ndarray, np.ndarray, int]:
@@ -368,16 +381,31 @@ def initialize_from_groundtruth(dataset: Dataset, calib: Calibration) -> Initial
     return state
 
 
-INIT_MODES = ("rest", "groundtruth", "sampled")
+INIT_MODES = ("auto", "rest", "motion", "groundtruth", "sampled")
 
 
-def initialize(mode: str, dataset: Dataset, calib: Calibration, seed: int = 0) -> InitialState:
-    """``rest`` (R-VIO §II-F), ``groundtruth`` (the true state), or ``sampled``: the true state plus an
-    error drawn from the prior (so that Monte Carlo NEES studies start consistent)."""
-    if mode == "rest":
-        return initialize_from_rest(dataset, calib)
+def initialize(mode, dataset: Dataset, calib: Calibration, seed: int = 0, model=None) -> InitialState:
+    """``auto`` (the default: at a rest when the data have one, else in motion), ``rest`` (R-VIO §II-F),
+    ``motion`` (the dynamic initializer, estimator/motion_init.py; ``model``: the run's model, which its batch
+    fits), ``groundtruth`` (the true state), or ``sampled``: the true state plus an error drawn from the prior
+    (so that Monte Carlo NEES studies start consistent). An InitialState is returned as it is."""
+    if isinstance(mode, InitialState):
+        return mode
     if mode not in INIT_MODES:
         raise UsageError(f"unknown initialization {mode!r} (known: {', '.join(INIT_MODES)})")
+    if mode == "rest":
+        return initialize_from_rest(dataset, calib)
+    if mode in ("auto", "motion"):
+        from .model import model_for
+        from .motion_init import initialize_in_motion
+
+        model = model if model is not None else model_for(dataset)
+        if mode == "motion":
+            return initialize_in_motion(dataset, calib, model)
+        try:
+            return initialize_from_rest(dataset, calib)
+        except NoRest as err:
+            return initialize_in_motion(dataset, calib, model, why=f"{err.reason}: initialized in motion")
     state = initialize_from_groundtruth(dataset, calib)
     if mode == "sampled":
         from factors.so3 import exp

@@ -59,7 +59,7 @@ class AidingFilterPart:
         """Its schedule and state blocks ``[(key, value, σ)]`` (after the global state: composition
         leaves them unchanged)."""
         self.measurements = self.sensor.schedule(self.filt.ds, calib)
-        self.setup = self.sensor.setup(self.filt.ds, init, calib)
+        self.setup = init.sensor_setups.get(self.name) or self.sensor.setup(self.filt.ds, init, calib)
         return [(block_key(self.sensor, b), np.asarray(self.setup.values[b], dtype=float),
                  np.asarray(self.setup.sigmas[b], dtype=float)) for b, _, _ in self.sensor.blocks]
 

@@ -173,7 +173,8 @@ class RobocentricFilter:
     def _initial_state(self) -> FilterState:
         model = self.model
         calib = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
-        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
+        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed, model=model)
+        self.init = init
         self.k0 = k = init.k0
         self.init_notes = list(init.notes) + init.prior_notes(self.model.effects, self.model.nominal.gravity)
         self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
@@ -194,16 +195,24 @@ class RobocentricFilter:
         for n in model.drifts:  # a linear drift's rate, after the effects (composition leaves both unchanged)
             st.add(("effect_rate", n), np.zeros(get_effect(n).dim))
             sig += [get_effect(n).rate_prior_sigma] * get_effect(n).dim
+        joint = init.information[0] if init.information is not None else ()
         for key, val, sg in [(("v", k), init.v_I0, s["v"]), (("b_g", k), init.b_g, s["b_g"]),
                              (("b_a", k), init.b_a, s["b_a"])]:
             st.add(key, val)
             sig += [sg] * 3
         self.state = st
+        block_key = {"g": ("g",), "v": ("v", k), "b_g": ("b_g", k), "b_a": ("b_a", k)}
+        rows = []
+        if joint:  # a joint prior (the initializer in motion): its rows replace the blocks' σ
+            cols = st.columns([block_key[b] for b in joint])
+            sig = np.asarray(sig, dtype=float)
+            sig[cols] = np.inf
+            rows.append((cols, init.information[1]))
         coupled = []  # the rest measured b_g + T_g a, not b_g alone (factors/rest_prior.py)
         for n, J in init.coupling(calib, model.effects).items():
             if np.any(J != 0):
                 coupled.append((st.columns([("b_g", k)]), st.columns([("effect", n)]), J / s["b_g"]))
-        rows = []  # with D_a estimated, the known |g| holds the metric scale (factors/gravity_magnitude.py)
+        # with D_a estimated, the known |g| holds the metric scale (factors/gravity_magnitude.py)
         if holds_scale(model.effects):
             g_known = float(np.linalg.norm(model.nominal.gravity))
             st.values[("g",)] = combined_start(st.values[("g",)], s["g"], g_known)  # the combined prior's mean

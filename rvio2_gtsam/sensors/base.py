@@ -47,6 +47,12 @@ class Sensor:
         """Diagnosis figures of this sensor for ``{label: FitRecord}``: ``{name: file}``."""
         return {}
 
+    def motion_start(self, dataset, calib, model, chain):
+        """Its part of the initialization in motion (estimator/motion_init.py): a MotionStart (velocity and
+        gravity in ``I_0`` from its measurements over the window's keyframes, ``chain``: the IMU's
+        motion between them), or None when it cannot tell them."""
+        return None
+
 
 @dataclass
 class SensorSetup:

@@ -27,7 +27,7 @@ class AidingSmootherPart:
         """Its schedule, blocks and their priors."""
         ds = self.oracle.ds
         self.measurements = self.sensor.schedule(ds, calib)
-        self.setup = self.sensor.setup(ds, init, calib)
+        self.setup = init.sensor_setups.get(self.name) or self.sensor.setup(ds, init, calib)
         for b, key in self._block_keys().items():
             value = np.asarray(self.setup.values[b], dtype=float)
             sigma = np.broadcast_to(np.asarray(self.setup.sigmas[b], dtype=float), value.shape)

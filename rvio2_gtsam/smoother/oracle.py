@@ -85,7 +85,8 @@ class OracleSmoother:
     # ------------------------------------------------------------------ initialization
     def _initialize(self):
         calib = self.model.calibration({n: self.model.initial_effect_value(n) for n in self.model.effects})
-        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed)
+        init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed, model=self.model)
+        self.init = init
         self.k0 = k = init.k0
         self.init_notes = list(init.notes) + init.prior_notes(self.model.effects, self.model.nominal.gravity)
         self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
@@ -106,7 +107,17 @@ class OracleSmoother:
         # the rest measured b_g + T_g a, not b_g alone: its prior row reaches T_g (factors/rest_prior.py),
         # as the filter's
         coupling = {n: J for n, J in init.coupling(calib, self.model.effects).items() if np.any(J != 0)}
+        joint = {}
+        if init.information is not None:  # a joint prior (the initializer in motion) replaces the blocks' σ
+            by_name = {"g": K.g(k), "v": K.v(k), "b_g": K.b_g(k), "b_a": K.b_a(k)}
+            names, L = init.information
+            joint = {by_name[n]: n for n in names}
+            jkeys = [by_name[n] for n in names]
+            jmeans = [next(m for kk, _, m, _ in blocks if kk == key) for key in jkeys]
+            self._add(graph, "prior", gf.prior_factor(L, np.zeros(L.shape[0]), jkeys, [gf.VEC] * len(jkeys), jmeans))
         for key, kind, mean, sigma in blocks:  # the prior is centred on the starting values, as the filter's
+            if key in joint:
+                continue
             if key != K.b_g(k) or not coupling:
                 self._add(graph, "prior", gf.diagonal_prior([key], [kind], [mean], [sigma]))
                 continue

@@ -29,5 +29,10 @@ class Camera(Sensor):
 
         return CameraSmootherPart(oracle)
 
+    def motion_start(self, dataset, calib, model, chain):
+        from .motion_start import camera_motion_start
+
+        return camera_motion_start(dataset, calib, model, chain)
+
 
 CAMERA = Camera()

@@ -75,6 +75,11 @@ class Position(AidingSensor):
         frame, sigma = initialize_position_frame(dataset, init, calib)
         return SensorSetup(values={"frame": np.asarray(frame, dtype=float)}, sigmas={"frame": np.asarray(sigma, dtype=float)})
 
+    def motion_start(self, dataset, calib, model, chain):
+        from .motion_start import position_motion_start
+
+        return position_motion_start(dataset, calib, chain)
+
     def residual(self, meas, imu, x, setup, calib, effects, jacobians=True):
         return position_residual(meas, imu, x["R_G"], x["p_G"], x["g"], x["v"], x["b_g"], x["b_a"], x["frame"],
                                  calib, effects=effects, jacobians=jacobians)
