@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from factors.effects import get_effect
+from ..estimator.initialization import INIT_MODES
 
 from .help import HelpFormatter, effects_help, plain
 from .options import add_config_argument, add_out_argument, nonnegative, number, positive
@@ -32,8 +33,11 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--calib", type=Path, metavar="CAMCHAIN", help="Kalibr camchain-imucam.yaml replacing cam0/sensor.yaml")
     p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
     p.add_argument("--window", type=number(int, 2), default=15, metavar="N", help="image steps in the window (default 15)")
-    p.add_argument("--init", choices=["rest", "groundtruth", "sampled"], default="rest",
-                   help="rest: from a period at rest found at the start (gravity, gyro bias; R-VIO's static start); groundtruth: the true state of the ground truth; sampled: the truth plus a draw from the prior")
+    p.add_argument("--init", choices=list(INIT_MODES), default="auto",
+                   help="auto (default): at a rest when the data have one, else in motion; rest: from a period at rest "
+                        "(gravity, gyro bias; R-VIO's static start); motion: the dynamic initializer over the first "
+                        "2 s of images (5 s of positions without a camera; docs/estimators.md); groundtruth: the true "
+                        "state of the ground truth; sampled: the truth plus a draw from the prior")
     p.add_argument("--groundtruth", type=Path, metavar="FILE.tum",
                    help="ground truth as a TUM trajectory (IMU poses, IMU clock), replacing state_groundtruth_estimate0")
     p.add_argument("--start", type=nonnegative, default=None, metavar="S",
@@ -87,6 +91,7 @@ def load(args):
         from ..io.tum import read_tum
 
         ds.groundtruth = read_tum(args.groundtruth)
+    recording = ds  # the whole recording: its rest measures the IMU noise when the span fitted has none
     if getattr(args, "start", None) is not None or getattr(args, "end", None) is not None:
         from ..estimator.steps import slice_dataset
 
@@ -122,7 +127,8 @@ def load(args):
     from ..estimator.noise import noise_model
 
     model, args.noise_report = noise_model(ds, model, pixel, getattr(args, "imu_noise", "auto"),
-                                           window=getattr(args, "window", 15), init=getattr(args, "init", "rest"))
+                                           window=getattr(args, "window", 15), init=getattr(args, "init", "auto"),
+                                           recording=recording)
     for line in noise_lines(args.noise_report):
         print(line, file=sys.stderr)
     return ds, model
@@ -133,7 +139,7 @@ def dataset_options(args) -> list[str]:
     printed ``next:`` command repeats so that it fits the same data the same way."""
     out = []
     for flag, attr, default in (("--calib", "calib", None), ("--imu-calib", "imu_calib", None), ("--window", "window", 15),
-                                ("--init", "init", "rest"), ("--groundtruth", "groundtruth", None),
+                                ("--init", "init", "auto"), ("--groundtruth", "groundtruth", None),
                                 ("--start", "start", None), ("--end", "end", None),
                                 ("--position-noise", "position_noise", None), ("--imu-noise-scale", "imu_noise_scale", None),
                                 ("--imu-noise", "imu_noise", "auto")):
@@ -208,7 +214,8 @@ def noise_lines(report: dict) -> list[str]:
         out.append(f"IMU noise at rest ({imu['rest_s']:.1f} s, {1e3 * imu['interval_s']:.0f} ms means): gyro "
                    f"{imu['gyro_density']:.2g} rad/s/√Hz, accel {imu['accel_density']:.2g} m/s²/√Hz = "
                    f"{imu['scale_measured'][0]:.2g}×, {imu['scale_measured'][1]:.2g}× imu0/sensor.yaml; "
-                   f"applied {imu['scale_applied'][0]:.2g}×, {imu['scale_applied'][1]:.2g}×")
+                   f"applied {imu['scale_applied'][0]:.2g}×, {imu['scale_applied'][1]:.2g}×"
+                   + ("" if imu["source"] == "measured at rest" else f" ({imu['source']})"))
     return out
 
 
@@ -230,6 +237,9 @@ def add_parser(sub) -> None:
                         "expectation under the linear model (default: off, the absolute threshold alone; "
                         "docs/estimators.md)")
     p.add_argument("--float32", action="store_true", help="filter/ekf: float32 linear algebra (as R-VIO2 runs)")
+    p.add_argument("--allow-inconsistent", action="store_true",
+                   help="exit 0 even when the fit failed (a term's χ²/dof far above 1; summary.json still says "
+                        "\"consistent\": false; docs/estimators.md)")
     add_dataset_arguments(p)
 
 
@@ -266,7 +276,23 @@ def run(args) -> int:
             print(f"warning: {line}", file=sys.stderr)
     print("\n".join(run_lines(summary)))
     print(f"wrote {args.out}/trajectory.tum, summary.json and covariance.csv")
-    return 0
+    return fit_failed_status(summary, args)
+
+
+FIT_FAILED_STATUS = 4  # the exit code of a run whose fit failed (estimator/fit_check.py)
+
+
+def fit_failed_status(summary: dict, args) -> int:
+    """0, or after a warning per reason FIT_FAILED_STATUS when the fit failed, unless ``--allow-inconsistent``."""
+    if summary.get("consistent", True):
+        return 0
+    for reason in summary["inconsistent_because"]:
+        print(f"warning: the fit failed: {reason}; its effect estimates are not trustworthy "
+              "(summary.json: \"consistent\": false)", file=sys.stderr)
+    if getattr(args, "allow_inconsistent", False):
+        return 0
+    print(f"exit status {FIT_FAILED_STATUS}: the fit failed (--allow-inconsistent to accept it)", file=sys.stderr)
+    return FIT_FAILED_STATUS
 
 
 def run_lines(summary: dict) -> list[str]:
@@ -286,6 +312,9 @@ def run_lines(summary: dict) -> list[str]:
         lines.append(f"{summary['steps']} steps, {summary['ms_per_step']:.1f} ms/step")
     for name, e in summary.get("effects", {}).items():
         unit = get_effect(name).units
+        if e.get("trustworthy") is False:
+            lines.append(f"{name} = {', '.join(f'{v:.4g}' for v in e['value'])} {unit} (not trustworthy: the fit failed)")
+            continue
         lines.append(f"{name} = {', '.join(fmt_pm(v, s) for v, s in zip(e['value'], e['sigma']))} {unit} (±1σ)"
                      + (f", drifting {', '.join(fmt_pm(v, s) for v, s in zip(e['rate'], e['rate_sigma']))} {unit}/s"
                         if "rate" in e else ""))

@@ -290,7 +290,7 @@ class Speculation:
     results: dict = field(default_factory=dict)  # key -> the fit (FitRecord, or what _job returned)
 
 
-def run_fits(dataset, models: list[Model], window: int = 15, init: str = "rest", workers: int | None = None,
+def run_fits(dataset, models: list[Model], window: int = 15, init: str = "auto", workers: int | None = None,
              options: dict | None = None, progress: bool = False, base_first: bool = False, say=None,
              speculation: Speculation | None = None) -> list:
     """Fit every model (recording filter), on ``workers`` local processes (default: every core).
@@ -658,7 +658,7 @@ def rank(tests: list[EffectTest]) -> list[EffectTest]:
     return out
 
 
-def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
+def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "auto", workers: int | None = None,
                  options: dict | None = None, alpha: float | None = None, progress: bool = False,
                  base: FitRecord | None = None, speculation: Speculation | None = None) -> Candidates:
     """The base fit and one refit per candidate effect (in parallel), tested and ranked.
@@ -689,8 +689,15 @@ def run_effect_tests(dataset, model: Model, window: int = 15, init: str = "rest"
 
         raise DataError(dataset.root, f"the fit of the model failed, so no candidate can be tested: {base}")
     from ..estimator.coverage import check_camera_used
+    from ..estimator.fit_check import failure_reasons
 
     check_camera_used(dataset, base.result)  # a camera data set whose camera gave the fit nothing
+    failed = failure_reasons(base.result)
+    if failed:  # a failed fit's residuals say nothing about a missing effect
+        from ..errors import DataError
+
+        raise DataError(dataset.root, f"the fit of the model failed ({'; '.join(failed)}), so no candidate is "
+                                      "tested: a missing effect cannot be told on it; fix the start or the noise model first")
     refits, tests = {}, []
     for name, f in zip(names, fits):
         if isinstance(f, RefitDiverged):  # the estimate and σ where it stopped, no test

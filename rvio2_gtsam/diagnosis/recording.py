@@ -366,6 +366,6 @@ def _logdet(S: np.ndarray) -> float:
     return float(ld) if sign > 0 else float("nan")
 
 
-def fit(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options) -> FitRecord:
+def fit(dataset, model, window: int = 15, init: str = "auto", progress: bool = False, **options) -> FitRecord:
     """Run the recording square-root filter (``run_estimator("filter", ...)`` plus the records)."""
     return RecordingFilter(dataset, model, window, init, **options).run_recorded(progress=progress)

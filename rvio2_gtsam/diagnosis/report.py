@@ -54,7 +54,7 @@ from .residuals import signature
 from .words import _f, _few_matched, headline, matched_words, status_words
 
 
-def diagnose(dataset, model: Model, window: int = 15, init: str = "rest", workers: int | None = None,
+def diagnose(dataset, model: Model, window: int = 15, init: str = "auto", workers: int | None = None,
              options: dict | None = None, truth: dict | None = None, progress: bool = False,
              drift: bool = True) -> Diagnosis:
     """Fit, test every candidate effect, pick the verdict's effect (the first recommended finding

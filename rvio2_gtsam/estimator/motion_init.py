@@ -46,8 +46,10 @@ from ..errors import DataError
 from ..types import Dataset, ImageStamps, ImuSamples, SensorRecording, Tracks
 
 WINDOW_S = 2.0  # seconds of images the initializer uses, with a camera
-POSITION_WINDOW_S = 5.0  # without a camera (position measurements: no depth, weaker on rotation)
-KEYFRAMES = 11  # keyframes across the window (the batch's steps)
+POSITION_WINDOW_S = 10.0  # without a camera (position measurements: no depth, weaker on rotation)
+KEYFRAMES = 11  # keyframes across the window (the batch's steps), with a camera
+POSITION_KEYFRAMES = 21  # without: the position term is cheap, and the gyro bias needs them
+IMU_MARGIN_S = 0.5  # IMU kept before and after the keyframes in the batch [s]
 BATCH_FEATURES = 60  # the longest tracks of the window the batch keeps (its cost grows with them)
 START_SIGMA = {"g": 1.0, "v": 1.0}  # prior σ of the linear start in the batch (m/s² per axis, m/s)
 MAX_TILT_SIGMA_DEG = 1.5  # refused above: gravity's direction is not determined
@@ -69,6 +71,8 @@ class ImuChain:
     pre: list
     b_g: np.ndarray
     b_a: np.ndarray
+    again: object = None  # again(b_g, b_a) -> the chain preintegrated with other biases
+
 
     @property
     def rotation_deg(self) -> float:
@@ -85,7 +89,9 @@ class MotionStart:
     v0: np.ndarray
     g: np.ndarray
     b_g: np.ndarray | None = None
+    b_a: np.ndarray | None = None  # the accelerometer bias, when the sensor's start fits it
     setups: dict = field(default_factory=dict)
+    effect_values: dict = field(default_factory=dict)  # effects of the model the start measured (the batch starts there)
     excitation: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
@@ -105,7 +111,8 @@ def imu_chain(dataset: Dataset, calib: Calibration, model, t_ns: np.ndarray, b_g
         R[i] = R[i - 1] @ pre.dR
         pres.append(pre)
     T = (np.asarray(t_ns, dtype=np.int64) - int(t_ns[0])) * 1e-9
-    return ImuChain(np.asarray(t_ns, dtype=np.int64), T, R, alpha, beta, pres, np.asarray(b_g, float), np.asarray(b_a, float))
+    return ImuChain(np.asarray(t_ns, dtype=np.int64), T, R, alpha, beta, pres, np.asarray(b_g, float), np.asarray(b_a, float),
+                    again=lambda bg, ba=b_a: imu_chain(dataset, calib, model, t_ns, bg, ba))
 
 
 def keyframes(dataset: Dataset, k0: int, window_s: float, count: int) -> np.ndarray:
@@ -122,10 +129,11 @@ def keyframe_dataset(dataset: Dataset, kf: np.ndarray, calib: Calibration) -> Da
     """The data set of the batch: the keyframe images, their tracks, the IMU and aiding measurements
     of the window (the ground truth is dropped: the initializer never sees it)."""
     t_kf = dataset.images.t_ns[kf]
-    lo = int(t_kf[0]) + int(round(calib.t_d * 1e9)) - 50_000_000
-    hi = int(t_kf[-1]) + int(round(calib.t_d * 1e9)) + 50_000_000
+    lo = int(t_kf[0]) + int(round(calib.t_d * 1e9))
+    hi = int(t_kf[-1]) + int(round(calib.t_d * 1e9))
     imu = dataset.imu
-    m = (imu.t_ns >= lo) & (imu.t_ns <= hi)
+    margin = int(IMU_MARGIN_S * 1e9)  # IMU beyond the keyframes: aiding stamps move with their estimated clock offsets
+    m = (imu.t_ns >= lo - margin) & (imu.t_ns <= hi + margin)
     names = [dataset.images.filenames[i] for i in kf] if dataset.images.filenames else []
     out = replace(dataset, imu=ImuSamples(imu.t_ns[m], imu.gyro[m], imu.accel[m]),
                   images=ImageStamps(t_kf.copy(), names), groundtruth=None)
@@ -137,7 +145,7 @@ def keyframe_dataset(dataset: Dataset, kf: np.ndarray, calib: Calibration) -> Da
         mt &= np.isin(tr.feature_id, longest)
         out.tracks = Tracks(tr.t_ns[mt], tr.feature_id[mt], tr.uv[mt])
     out.aiding = {name: SensorRecording(rec.config, rec.measurements.selected(
-        (rec.measurements.t_ns >= lo - 200_000_000) & (rec.measurements.t_ns <= hi + 200_000_000)))
+        (rec.measurements.t_ns >= lo) & (rec.measurements.t_ns <= hi)))
         for name, rec in dataset.aiding.items()}
     return out
 
@@ -168,7 +176,7 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     k0 = first_image(dataset, calib) if k0 is None else k0
     sensors = [p for p in sensor_parts(dataset, model, lambda s: s)]
     camera = dataset.tracks is not None and len(dataset.tracks) > 0
-    kf = keyframes(dataset, k0, WINDOW_S if camera else POSITION_WINDOW_S, KEYFRAMES)
+    kf = keyframes(dataset, k0, WINDOW_S if camera else POSITION_WINDOW_S, KEYFRAMES if camera else POSITION_KEYFRAMES)
     span = (int(dataset.images.t_ns[kf[-1]]) - int(dataset.images.t_ns[kf[0]])) * 1e-9
     where = f"{dataset.root}: initialization in motion"
     if len(kf) < 4 or span < 0.5 * (WINDOW_S if camera else POSITION_WINDOW_S):
@@ -185,10 +193,11 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
         _, w_mean, _, _ = rest_average(dataset, RestPeriod(t0, t1))
         b_g, b_g_note = w_mean, "b_g started from the mean gyroscope of the nearest quiet segment"
     chain = imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3))
-    start = None
+    start, by = None, None
     for sensor in sensors:
         start = sensor.motion_start(dataset, calib, model, chain)
         if start is not None:
+            by = sensor
             break
     if start is None:
         raise DataError(where, "no sensor of this data set can start the estimators in motion "
@@ -196,19 +205,21 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     if start.b_g is not None:  # the sensor measured the gyro bias: the chain again with it
         b_g = start.b_g
         chain = imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3))
-        start = next(s for s in (sensor.motion_start(dataset, calib, model, chain) for sensor in sensors) if s is not None)
-        b_g_note = "b_g from the tracks' rotations"
+        start = by.motion_start(dataset, calib, model, chain) or start
+        b_g_note = f"b_g from the {by.name}"
     # the batch: the oracle over the keyframes, from the linear start
     from ..smoother import keys as K
     from ..smoother.marginals import WindowMarginals
     from ..smoother.oracle import OracleSmoother
 
     ds_kf = keyframe_dataset(dataset, kf, calib)
-    batch_init = InitialState(0, _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, np.zeros(3),
+    b_a0 = np.zeros(3) if start.b_a is None else np.asarray(start.b_a, dtype=float)
+    batch_init = InitialState(0, _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, b_a0,
                               bias_source="motion", sensor_setups=dict(start.setups))
     batch_init.sigma.update({"g": START_SIGMA["g"], "v": START_SIGMA["v"], "b_g": BIAS_RANGE_GYRO,
                              "b_a": BIAS_RANGE_ACCEL})
-    oracle = OracleSmoother(ds_kf, replace(model, walks={}, drifts=()), window=len(kf) + 1, init=batch_init)
+    batch_model = replace(model, walks={}, drifts=(), initial_values={**model.initial_values, **start.effect_values})
+    oracle = OracleSmoother(ds_kf, batch_model, window=len(kf) + 1, init=batch_init)
     res = oracle.run()
     est = oracle.smoother.calculateEstimate()
     k = len(res.t_ns) - 1

@@ -79,7 +79,7 @@ def innovation_statistics(result) -> tuple[float, float, float, int]:
     return sigma, float(np.mean(~inn["accepted"])), float(np.mean(np.abs(w) > TAIL_SIGMAS)), int(r.size)
 
 
-def measure_pixel_noise(dataset, model, window: int = 15, init: str = "rest", span_s: float | None = None,
+def measure_pixel_noise(dataset, model, window: int = 15, init: str = "auto", span_s: float | None = None,
                         progress: bool = False) -> PixelNoise:
     """σ [px] from the pixel residuals of one filter fit at the probe σ (module docstring)."""
     span_s = PIXEL_SPAN_S if span_s is None else span_s  # at call time: rvio2_gtsam/options.py may rebind it
@@ -152,31 +152,42 @@ def imu_noise_at_rest(imu, t0_ns: int, t1_ns: int, interval_s: float, declared: 
                           tuple(p))
 
 
-def noise_model(dataset, model, pixel_noise="auto", imu_noise="auto", window: int = 15, init: str = "rest",
-                progress: bool = False):
+def noise_model(dataset, model, pixel_noise="auto", imu_noise="auto", window: int = 15, init: str = "auto",
+                progress: bool = False, recording=None):
     """``(model, report)``: ``model`` with the pixel and IMU noise the data call for, ``report`` (for
     summary.json ``noise``) saying what was measured and used. ``pixel_noise``: ``"auto"`` (measured unless
     cam0/sensor.yaml declares ``pixel_noise``), ``"measure"`` (always) or a number [px]. ``imu_noise``:
-    ``"auto"`` (measured at the rest, module docstring) or ``"declared"``."""
+    ``"auto"`` (measured at the rest, module docstring) or ``"declared"``. ``recording``: the whole recording
+    ``dataset`` was cut from (``--start``/``--end``); when the span has no rest, the IMU noise is measured at the
+    recording's (the same sensor, the report says where)."""
     from .initialization import find_rest
 
     report = {}
-    if imu_noise == "auto" and model.imu_noise_scale == (1.0, 1.0) and init == "rest":
+    if imu_noise == "auto" and model.imu_noise_scale == (1.0, 1.0) and init in ("auto", "rest"):
+        source, imu_data = "measured at rest", dataset
         try:
             rest = find_rest(dataset, model.nominal)
         except Exception:  # noqa: BLE001  (no rest: the initialization itself will say so)
             rest = None
+        if rest is None and recording is not None and recording is not dataset:
+            try:
+                rest = find_rest(recording, model.nominal)
+                t0 = int(recording.imu.t_ns[0])
+                source, imu_data = (f"measured at rest {(rest.t0_ns - t0) * 1e-9:.1f}–{(rest.t1_ns - t0) * 1e-9:.1f} s of "
+                                    "the recording, outside the span fitted"), recording
+            except Exception:  # noqa: BLE001
+                rest = None
         dt_img = (float(np.median(np.diff(dataset.images.t_ns))) * 1e-9
                   if dataset.images is not None and len(dataset.images) > 1 else 0.05)
         n0 = model.imu_noise
         at_rest = None if rest is None else imu_noise_at_rest(
-            dataset.imu, rest.t0_ns, rest.t1_ns, dt_img,
+            imu_data.imu, rest.t0_ns, rest.t1_ns, dt_img,
             (n0.gyro_noise_density / model.imu_noise_scale[0], n0.accel_noise_density / model.imu_noise_scale[1]))
         if at_rest is not None:
             k_g, k_a = at_rest.applied
             model = replace(model, imu_noise=replace(n0, gyro_noise_density=n0.gyro_noise_density * k_g,
                                                      accel_noise_density=n0.accel_noise_density * k_a), imu_noise_scale=(k_g, k_a))
-            report["imu"] = {"source": "measured at rest", **at_rest.as_json()}
+            report["imu"] = {"source": source, **at_rest.as_json()}
         else:
             report["imu"] = {"source": "declared (no rest to measure it on)"}
     else:

@@ -17,7 +17,7 @@ from .result import EstimatorResult
 ESTIMATORS = ("smoother", "filter", "ekf")
 
 
-def run_estimator(name: str, dataset: Dataset | str | Path, model: Model | None = None, window: int = 15, init: str = "rest",
+def run_estimator(name: str, dataset: Dataset | str | Path, model: Model | None = None, window: int = 15, init: str = "auto",
                   progress: bool = False, **options) -> EstimatorResult:
     """Run ``smoother`` (the GTSAM oracle), ``filter`` (square-root R-VIO2) or ``ekf`` (R-VIO) on
     ``dataset`` (a Dataset or its folder) with ``model`` (a Model; None: the data set's nominal model)."""
@@ -76,10 +76,15 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
     from . import coverage
     from ..options_used import options_record
 
+    from .fit_check import failure_reasons
+
     a = ate_against_groundtruth(result, dataset)
     cam = extra_camera_chi2(result)
     finite = lambda x: None if x is None or not np.isfinite(x) else float(x)  # noqa: E731
+    failed = failure_reasons(result)  # a failed fit's σ would pretend a precision it does not have
     return {
+        "consistent": not failed,
+        **({"inconsistent_because": failed} if failed else {}),
         "estimator": result.estimator,
         "model": list(result.model_effects),
         "chi2_per_dof": finite(result.chi2_per_dof),
@@ -87,7 +92,9 @@ def summary_json(result: EstimatorResult, dataset: Dataset, noise: dict | None =
         "ate_m": None if a is None else float(a.rmse_m),
         "ate_deg": None if a is None else float(a.rmse_deg),
         "ms_per_step": finite(result.ms_per_step),
-        "effects": {n: {"value": result.effects[n][-1].tolist(), "sigma": result.effect_sigmas[n][-1].tolist(),
+        "effects": {n: {"value": result.effects[n][-1].tolist(),
+                        "sigma": None if failed else result.effect_sigmas[n][-1].tolist(),
+                        **({"trustworthy": False} if failed else {}),
                         **({"rate": result.extra["effect_rates"][n]["rate"],
                             "rate_sigma": result.extra["effect_rates"][n]["sigma"]}
                            if n in result.extra.get("effect_rates", {}) else {})}

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 
-def run_filter(name: str, dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options):
+def run_filter(name: str, dataset, model, window: int = 15, init: str = "auto", progress: bool = False, **options):
     """``name`` = ``"filter"`` (square-root, R-VIO2) or ``"ekf"`` (covariance form, R-VIO)."""
     if name == "filter":
         from .srf import run_srf

@@ -52,7 +52,7 @@ class RobocentricFilter:
 
     name = "filter"
 
-    def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
+    def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "auto",
                  iterations: int = 0, dtype=np.float64, max_features: int | None = None, init_seed: int = 0,
                  relinearize_above: float | None | str = "default", relinearize_relative: float | None = None,
                  converged_decrement: float | None = None):

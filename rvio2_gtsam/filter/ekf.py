@@ -79,7 +79,7 @@ class RobocentricEKF(RobocentricFilter):
 
     name = "ekf"
 
-    def __init__(self, dataset, model, window: int = 15, init: str = "rest", iterations: int = 0,
+    def __init__(self, dataset, model, window: int = 15, init: str = "auto", iterations: int = 0,
                  dtype=np.float64, max_features: int | None = None, compress: bool = True, init_seed: int = 0,
                  **options):
         super().__init__(dataset, model, window=window, init=init, iterations=iterations, dtype=dtype,
@@ -245,7 +245,7 @@ class RobocentricEKF(RobocentricFilter):
         return (0.5 * (S + np.swapaxes(S, 1, 2)) + np.eye(J.shape[1], dtype=self.dtype)).astype(float)
 
 
-def run_ekf(dataset, model, window: int = 15, init: str = "rest", progress: bool = False,
+def run_ekf(dataset, model, window: int = 15, init: str = "auto", progress: bool = False,
             **options) -> EstimatorResult:
     """Run R-VIO's covariance EKF. Options: ``iterations`` (IEKF re-linearizations, default 0),
     ``dtype`` (np.float64 or np.float32), ``max_features``, ``compress`` (QR compression, default

@@ -205,6 +205,6 @@ class SquareRootFilter(RobocentricFilter):
         return Y @ np.swapaxes(Y, 1, 2) + np.eye(m)
 
 
-def run_srf(dataset, model, window: int = 15, init: str = "rest", progress: bool = False, **options):
+def run_srf(dataset, model, window: int = 15, init: str = "auto", progress: bool = False, **options):
     """Run the square-root filter (R-VIO2)."""
     return SquareRootFilter(dataset, model, window, init, **options).run(progress=progress)

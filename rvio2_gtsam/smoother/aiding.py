@@ -32,7 +32,7 @@ class AidingSmootherPart:
             value = np.asarray(self.setup.values[b], dtype=float)
             sigma = np.broadcast_to(np.asarray(self.setup.sigmas[b], dtype=float), value.shape)
             values.insert(key, value)
-            stamps[key] = 0.0
+            stamps[key] = self.oracle._time(self.oracle.k0)  # the first step's time (older: marginalized at once)
             self.oracle._add(graph, "prior", gf.prior_factor(np.diag(1.0 / sigma), np.zeros(value.size), [key],
                                                              [gf.VEC], [value]))
 

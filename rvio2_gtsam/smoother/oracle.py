@@ -36,7 +36,7 @@ COMPOSITION_SIGMA = (1e-5, 1e-5, 1e-4)  # composition as an equality up to (rad,
 class OracleSmoother:
     """Fixed-lag smoother on one data set with one model. ``run()`` returns an EstimatorResult."""
 
-    def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "rest",
+    def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "auto",
                  lm_iterations: int = 10, init_seed: int = 0, qr: bool = True):
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
@@ -103,7 +103,7 @@ class OracleSmoother:
             part.start(init, calib, graph, values, stamps)
         for key, kind, mean, sigma in blocks:
             values.insert(key, gtsam.Rot3(mean) if kind == gf.ROT else np.asarray(mean, dtype=float))
-            stamps[key] = 0.0
+            stamps[key] = self._time(k)  # the first step's time: older stamps would leave the window at once
         # the rest measured b_g + T_g a, not b_g alone: its prior row reaches T_g (factors/rest_prior.py),
         # as the filter's
         coupling = {n: J for n, J in init.coupling(calib, self.model.effects).items() if np.any(J != 0)}
@@ -314,7 +314,7 @@ def _chi2(terms, keys, k0, model):
     return total, sum(d for _, _, d in terms) - n_var, by
 
 
-def run_smoother(dataset: Dataset, model: Model, window: int = 15, init: str = "rest", progress=False,
+def run_smoother(dataset: Dataset, model: Model, window: int = 15, init: str = "auto", progress=False,
                  max_steps=None) -> EstimatorResult:
     """Run the oracle on a data set."""
     return OracleSmoother(dataset, model, window, init).run(progress=progress, max_steps=max_steps)

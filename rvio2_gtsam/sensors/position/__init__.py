@@ -78,7 +78,7 @@ class Position(AidingSensor):
     def motion_start(self, dataset, calib, model, chain):
         from .motion_start import position_motion_start
 
-        return position_motion_start(dataset, calib, chain)
+        return position_motion_start(dataset, calib, chain, model)
 
     def residual(self, meas, imu, x, setup, calib, effects, jacobians=True):
         return position_residual(meas, imu, x["R_G"], x["p_G"], x["g"], x["v"], x["b_g"], x["b_a"], x["frame"],
