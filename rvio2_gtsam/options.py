@@ -61,6 +61,52 @@ class InitializationOptions:
 
 
 @dataclass(frozen=True)
+class MotionInitOptions:
+    """The initialization in motion (estimator/motion_init.py; OpenVINS's dynamic initializer) and its sensors'
+    parts (sensors/camera/motion_start.py, sensors/position/motion_start.py)."""
+
+    window_s: float = tunable("rvio2_gtsam.estimator.motion_init:WINDOW_S", "s", "seconds of images the initializer uses")
+    position_window_s: float = tunable("rvio2_gtsam.estimator.motion_init:POSITION_WINDOW_S", "s",
+                                       "seconds of position measurements without a camera")
+    keyframes: int = tunable("rvio2_gtsam.estimator.motion_init:KEYFRAMES", "", "keyframes across the window (camera)")
+    position_keyframes: int = tunable("rvio2_gtsam.estimator.motion_init:POSITION_KEYFRAMES", "",
+                                      "keyframes across the window without a camera")
+    imu_margin_s: float = tunable("rvio2_gtsam.estimator.motion_init:IMU_MARGIN_S", "s",
+                                  "IMU kept around the keyframes for the batch")
+    batch_features: int = tunable("rvio2_gtsam.estimator.motion_init:BATCH_FEATURES", "",
+                                  "the longest tracks the batch keeps")
+    max_tilt_sigma_deg: float = tunable("rvio2_gtsam.estimator.motion_init:MAX_TILT_SIGMA_DEG", "deg",
+                                        "refused above: gravity's direction is not determined")
+    max_velocity_sigma: float = tunable("rvio2_gtsam.estimator.motion_init:MAX_VELOCITY_SIGMA", "m/s",
+                                        "refused above: the velocity is not determined")
+    max_chi2_dof: float = tunable("rvio2_gtsam.estimator.motion_init:MAX_CHI2_DOF", "",
+                                  "refused above: the batch does not fit the window")
+    min_sightings: int = tunable("rvio2_gtsam.sensors.camera.motion_start:MIN_SIGHTINGS", "",
+                                 "keyframes a feature must be seen in for the linear system")
+    max_features: int = tunable("rvio2_gtsam.sensors.camera.motion_start:MAX_FEATURES", "",
+                                "the longest-tracked features of the linear system")
+    min_pair_points: int = tunable("rvio2_gtsam.sensors.camera.motion_start:MIN_PAIR_POINTS", "",
+                                   "points an essential matrix between two keyframes needs")
+    ransac_px: float = tunable("rvio2_gtsam.sensors.camera.motion_start:RANSAC_PX", "px",
+                               "the essential matrix's RANSAC threshold")
+    prior_scale_m: float = tunable("rvio2_gtsam.sensors.position.motion_start:PRIOR_SCALE_M", "m",
+                                   "the biases' prior rows weighted as positions of this σ")
+    min_spread_m: float = tunable("rvio2_gtsam.sensors.position.motion_start:MIN_SPREAD_M", "m",
+                                  "the positions must spread this much about a uniform motion")
+
+
+@dataclass(frozen=True)
+class FitCheckOptions:
+    """When a fit has failed (estimator/fit_check.py)."""
+
+    failed_chi2_dof: float = tunable("rvio2_gtsam.estimator.fit_check:FAILED_CHI2_DOF", "",
+                                     "a term's χ²/dof above this: the fit failed")
+    min_dof: int = tunable("rvio2_gtsam.estimator.fit_check:MIN_DOF", "", "terms with fewer dimensions are not judged")
+    max_gated_fraction: float = tunable("rvio2_gtsam.estimator.fit_check:MAX_GATED_FRACTION", "",
+                                        "more landmarks gated out than this share: the fit failed")
+
+
+@dataclass(frozen=True)
 class NoiseOptions:
     """Measuring the noise on the data (estimator/noise.py)."""
 
@@ -214,6 +260,8 @@ class Options:
 
     frontend: object = field(default_factory=_frontend_default)
     initialization: InitializationOptions = field(default_factory=InitializationOptions)
+    motion_init: MotionInitOptions = field(default_factory=MotionInitOptions)
+    fit_check: FitCheckOptions = field(default_factory=FitCheckOptions)
     noise: NoiseOptions = field(default_factory=NoiseOptions)
     filter: FilterOptions = field(default_factory=FilterOptions)
     smoother: SmootherOptions = field(default_factory=SmootherOptions)
@@ -395,6 +443,7 @@ NOT_OPTIONS: dict[str, str] = {
     "rvio2_gtsam.sensors.altimeter.sim:": "the simulated altimeter (rate, noise): part of the simulator",
     "rvio2_gtsam.baseline.": "GTSAM's own VIO baselines, configured as their examples are (comparisons, not ours to tune)",
     "rvio2_gtsam.io.": "properties of the file formats and of the EuRoC hardware (ranges, resolution, rates)",
+    "rvio2_gtsam.cli.run_cmd:FIT_FAILED_STATUS": "an exit code of the command line (docs/cli.md), not a tunable",
     "rvio2_gtsam.types:DEFAULT_POSITION_NOISE": "a data default: the Leica MS50's σ when leica0/sensor.yaml has none",
     "rvio2_gtsam.estimator.noise:MAD_TO_SIGMA": "a constant of the Gaussian (σ = 1.4826 MAD)",
     "rvio2_gtsam.evaluation.": "the evaluation's association of stamps (evo's max_diff), not the estimators'",
