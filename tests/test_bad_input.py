@@ -62,8 +62,9 @@ def test_a_simulated_data_set_passes_its_own_check(tmp_path):
 # ------------------------------------------------------------------ no silent degradation
 def test_images_partly_outside_the_imu_span_are_said_with_the_numbers(tmp_path, small_dataset):
     ds = _shifted(small_dataset, tmp_path / "shifted", 1.0)
+    # the images' clock moved by 1 s against the IMU's: the fit fails (exit 4), its outputs written and marked
     r = rvio2("run", ds, "--estimator", "filter", "--out", tmp_path / "run")
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 4 and "warning: the fit failed" in r.stderr, r.stderr
     warn = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
     assert warn and "19 of 79 images" in warn[0] and "after the last" in warn[0], r.stderr
     use = json.loads((tmp_path / "run" / "summary.json").read_text())["data_use"]["images"]

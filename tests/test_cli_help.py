@@ -32,7 +32,7 @@ def test_help_is_plain(capsys, command):
 def test_defaults_and_effects_are_shown(capsys):
     text = _help(capsys, ["run"])
     assert "(default: smoother)" in text or "default: smoother" in text
-    assert "(default: rest)" in text
+    assert "(default: auto)" in text
     for name, e in EFFECTS.items():
         assert f"{name}: {e.dim} value" in text
     assert "time_offset: 1 value (t_d) [s]" in text

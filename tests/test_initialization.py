@@ -81,7 +81,7 @@ def test_slow_motion_is_not_rest(rot_amp_deg, pos_amp):
         ini.initialize_from_rest(ds, Calibration())
     text = str(e.value)
     assert text.startswith("synthetic/mav0/imu0/data.csv: the data do not start at rest")
-    assert "--init groundtruth" in text
+    assert "--init motion" in text
 
 
 def test_rest_later_in_the_data_names_the_start():

@@ -328,7 +328,7 @@ def test_the_next_command_holds_the_model_of_the_after_as_the_drift_test_chose_a
     assert model_options(d, True) == ["--with radial_distortion", "--walk altimeter_bias=0.05", "--drift time_offset",
                                       "--pixel-noise 0.2717287545762496"]
     assert model_options(d, False)[-1] == "--drift time_offset"
-    args = Namespace(dataset="my data", out="diag", window=20, init="rest", start=2.5, end=None, calib=None,
+    args = Namespace(dataset="my data", out="diag", window=20, init="auto", start=2.5, end=None, calib=None,
                      imu_calib=None, groundtruth=None, position_noise=None, imu_noise_scale=None, imu_noise="auto",
                      sensor_noise=[], position_lever_arm_from_yaml=False,
                      noise_report={"pixel": {"sigma_px": 0.27, "source": "measured"}})

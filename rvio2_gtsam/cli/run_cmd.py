@@ -34,7 +34,7 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--imu-calib", type=Path, metavar="IMU_YAML", help="Kalibr imu.yaml replacing imu0/sensor.yaml")
     p.add_argument("--window", type=number(int, 2), default=15, metavar="N", help="image steps in the window (default 15)")
     p.add_argument("--init", choices=list(INIT_MODES), default="auto",
-                   help="auto (default): at a rest when the data have one, else in motion; rest: from a period at rest "
+                   help="auto: at a rest when the data have one, else in motion; rest: from a period at rest "
                         "(gravity, gyro bias; R-VIO's static start); motion: the dynamic initializer over the first "
                         "2 s of images (5 s of positions without a camera; docs/estimators.md); groundtruth: the true "
                         "state of the ground truth; sampled: the truth plus a draw from the prior")

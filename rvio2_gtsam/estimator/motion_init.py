@@ -219,7 +219,9 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     batch_init.sigma.update({"g": START_SIGMA["g"], "v": START_SIGMA["v"], "b_g": BIAS_RANGE_GYRO,
                              "b_a": BIAS_RANGE_ACCEL})
     batch_model = replace(model, walks={}, drifts=(), initial_values={**model.initial_values, **start.effect_values})
-    oracle = OracleSmoother(ds_kf, batch_model, window=len(kf) + 1, init=batch_init)
+    # |g| known: without it the batch trades the accelerometer bias along gravity for |g| whenever the rig
+    # turns only about the vertical (simulated planar: v 0.3 m/s off at σ 0.02, b_a's vertical 0.5 m/s² off)
+    oracle = OracleSmoother(ds_kf, batch_model, window=len(kf) + 1, init=batch_init, known_gravity=True)
     res = oracle.run()
     est = oracle.smoother.calculateEstimate()
     k = len(res.t_ns) - 1

@@ -37,13 +37,14 @@ class OracleSmoother:
     """Fixed-lag smoother on one data set with one model. ``run()`` returns an EstimatorResult."""
 
     def __init__(self, dataset: Dataset, model: Model, window: int = 15, init: str = "auto",
-                 lm_iterations: int = 10, init_seed: int = 0, qr: bool = True):
+                 lm_iterations: int = 10, init_seed: int = 0, qr: bool = True, known_gravity: bool = False):
         from ..estimator.steps import with_steps
         from ..sensors import sensor_parts
 
         dataset = with_steps(dataset)  # without a camera: one step per measurement of the first aiding sensor
         self.ds, self.model, self.window = dataset, model, window
         self.init_mode, self.init_seed = init, init_seed
+        self.known_gravity = known_gravity  # |g| held at the nominal gravity's (the initializer's batch), as with D_a
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(lm_iterations)
         params.setRelativeErrorTol(1e-6)
@@ -126,7 +127,7 @@ class OracleSmoother:
             keys = [key] + [self.effect_key(n, k) for n in names]
             means = [mean] + [self.model.initial_effect_value(n) for n in names]
             self._add(graph, "prior", gf.prior_factor(R, np.zeros(3), keys, [gf.VEC] * len(keys), means))
-        if holds_scale(self.model.effects):  # with D_a estimated the known |g| holds the scale, as in the filter
+        if self.known_gravity or holds_scale(self.model.effects):  # with D_a estimated the known |g| holds the scale, as in the filter
             self._add(graph, "prior", gf.gravity_magnitude_factor(K.g(k), float(np.linalg.norm(self.model.nominal.gravity))))
         self._update(graph, values, stamps)
 
