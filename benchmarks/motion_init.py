@@ -27,6 +27,7 @@ TRAJECTORIES = ("handheld", "planar", "one_axis")
 
 def one_run(args):
     import rvio2_gtsam  # noqa: F401  (one BLAS thread)
+    from rvio2_gtsam.errors import DataError
     from rvio2_gtsam.estimator.initialization import initialize
     from rvio2_gtsam.estimator.model import model_for
     from rvio2_gtsam.estimator.run import ate_against_groundtruth, run_estimator
@@ -42,7 +43,10 @@ def one_run(args):
     model = model_for(ds)
     calib = model.calibration({})
     t0 = time.perf_counter()
-    init = initialize("motion", with_steps(ds), calib, model=model)
+    try:
+        init = initialize("motion", with_steps(ds), calib, model=model)
+    except DataError as err:
+        return dict(trajectory=trajectory, seed=seed, refused=str(err))
     init_s = time.perf_counter() - t0
     moving = run_estimator("filter", ds, model, init=init)
     # the same span from the true state at the same image
@@ -125,6 +129,10 @@ def main() -> None:
              "| trajectory | seed | rotation in the window [°] | tilt σ [°] | v σ [m/s] | batch χ²/dof | initializer [s] | "
              "ATE from the initializer [m] | ATE from the true state [m] | ratio | χ²/dof |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    refusals = [r for r in runs if "refused" in r]
+    runs = [r for r in runs if "refused" not in r]
+    for r in refusals:
+        lines.append(f"| {r['trajectory']} | {r['seed']} | refused: {r['refused']} | | | | | | | | |")
     for r in runs:
         m = r["motion"]
         assert r["first_ns"] == r["first_true"], "the two runs must start at the same image"
@@ -136,7 +144,8 @@ def main() -> None:
     no = np.mean([r["nees_o"][1:n] for r in runs], axis=0)
     npos = np.mean([r["nees_p"][1:n] for r in runs], axis=0)
     lo, hi = nees_bounds(3, len(runs))
-    lines += ["", f"ATE ratio: median {np.median(ratios):.2f}, largest {ratios.max():.2f} (of {len(runs)} runs). "
+    lines += ["", f"Refused: {len(refusals)} of {len(refusals) + len(runs)} runs cut in motion. "
+              f"ATE ratio: median {np.median(ratios):.2f}, largest {ratios.max():.2f} (of {len(runs)} runs). "
               f"Mean NEES over the {len(runs)} runs and the steps: orientation {no.mean():.2f}, position {npos.mean():.2f} "
               f"(95 % bounds of the mean over {len(runs)} runs: [{lo:.2f}, {hi:.2f}]; steps outside: orientation "
               f"{np.mean((no < lo) | (no > hi)):.0%}, position {np.mean((npos < lo) | (npos > hi)):.0%}).", "",

@@ -20,6 +20,9 @@ class DataError(Exception):
             where = f"{where}:{line}"
         super().__init__(f"{where}: {problem}")
 
+    def __reduce__(self):  # picklable: raised in a worker process, reported in the parent
+        return DataError, (self.path, self.problem, self.line)
+
 
 class UsageError(ValueError):
     """A bad option or argument (a value out of range, options that exclude each other, an effect a data

@@ -89,6 +89,8 @@ class MotionInitOptions:
                                    "points an essential matrix between two keyframes needs")
     ransac_px: float = tunable("rvio2_gtsam.sensors.camera.motion_start:RANSAC_PX", "px",
                                "the essential matrix's RANSAC threshold")
+    pair_span: int = tunable("rvio2_gtsam.sensors.camera.motion_start:PAIR_SPAN", "",
+                             "keyframe pairs up to this many keyframes apart enter the gyro bias fit")
     scales: tuple = tunable("rvio2_gtsam.sensors.camera.motion_start:SCALES", "",
                             "the scales the reprojection refinement starts the linear solution at")
     prior_scale_m: float = tunable("rvio2_gtsam.sensors.position.motion_start:PRIOR_SCALE_M", "m",

@@ -128,3 +128,17 @@ def test_a_run_from_a_planted_wrong_start_warns_exits_non_zero_and_says_so(tmp_p
     write_dataset(clean, sim.dataset)
     r = rvio2("run", clean, "--estimator", "filter", "--init", "groundtruth", "--out", tmp_path / "out4")
     assert r.returncode == 0 and json.loads((tmp_path / "out4" / "summary.json").read_text())["consistent"] is True
+
+
+def test_groundtruth_without_biases_and_without_rest_fits_them_to_its_motion_over_the_first_window(moving):
+    ds = copy.deepcopy(moving)
+    gt = ds.groundtruth
+    true_b_g = gt.b_w.copy()
+    ds.groundtruth = GroundTruth(gt.t_ns, gt.p, gt.q_wxyz, gt.v)  # a pose file: no biases
+    model = model_for(ds)
+    init = initialize("groundtruth", with_steps(ds), model.calibration({}), model=model)
+    assert init.bias_source == "groundtruth" and "fitted to the ground truth's motion" in init.notes[0], init.notes
+    i = int(np.searchsorted(gt.t_ns, int(ds.images.t_ns[init.k0])))
+    assert np.linalg.norm(init.b_g - true_b_g[i]) < 1e-3, (init.b_g, true_b_g[i])  # zero would be |b_g| off
+    assert np.linalg.norm(true_b_g[i]) > 4e-3
+    assert np.linalg.norm(init.b_a - gt.b_a[i]) < 0.1, (init.b_a, gt.b_a[i])

@@ -36,7 +36,7 @@ def add_dataset_arguments(p) -> None:
     p.add_argument("--init", choices=list(INIT_MODES), default="auto",
                    help="auto: at a rest when the data have one, else in motion; rest: from a period at rest "
                         "(gravity, gyro bias; R-VIO's static start); motion: the dynamic initializer over the first "
-                        "2 s of images (5 s of positions without a camera; docs/estimators.md); groundtruth: the true "
+                        "3 s of images (10 s of positions without a camera; docs/estimators.md); groundtruth: the true "
                         "state of the ground truth; sampled: the truth plus a draw from the prior")
     p.add_argument("--groundtruth", type=Path, metavar="FILE.tum",
                    help="ground truth as a TUM trajectory (IMU poses, IMU clock), replacing state_groundtruth_estimate0")

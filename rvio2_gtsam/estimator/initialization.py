@@ -95,6 +95,7 @@ class InitialState:
     information: "tuple[tuple[str, ...], np.ndarray] | None" = None
     sensor_setups: dict = field(default_factory=dict)  # sensor name -> SensorSetup given by the initializer
     motion: dict = field(default_factory=dict)  # what the initializer in motion measured (summary.json)
+    effect_values: dict = field(default_factory=dict)  # effect -> starting value the initializer measured (t_p)
 
     def prior_notes(self, effects, gravity) -> list[str]:
         """What the start prior holds beyond R-VIO's, for the notes a run prints (``summary.json``
@@ -125,7 +126,10 @@ class NoRest(DataError):
 
     def __init__(self, where: str, reason: str, advice: str):
         super().__init__(where, f"{reason}{advice}")
-        self.reason = reason
+        self.reason, self.advice = reason, advice
+
+    def __reduce__(self):
+        return NoRest, (self.path, self.reason, self.advice)
 
 
 @dataclass
@@ -353,10 +357,11 @@ def rest_biases(dataset: Dataset, gravity, near_ns: int) -> tuple[np.ndarray, np
     return w_mean - omega, a_mean - f_I, f"b_g, b_a from the {where}, ground-truth motion removed"
 
 
-def initialize_from_groundtruth(dataset: Dataset, calib: Calibration) -> InitialState:
+def initialize_from_groundtruth(dataset: Dataset, calib: Calibration, model=None) -> InitialState:
     """The true state at the first image (for studies of consistency). Biases: the ground truth's; else from a
-    rest period of the data (:func:`rest_biases`); else zero with the sensor's bias range as prior σ
-    (``BIAS_RANGE_*``). Never zero with a tight σ."""
+    rest period of the data (:func:`rest_biases`); else fitted to the ground truth's own motion over the first
+    window (motion_init.groundtruth_biases; ``model`` the run's); else zero with the sensor's bias range as
+    prior σ (``BIAS_RANGE_*``). Never zero with a tight σ."""
     k0 = first_image(dataset, calib, after_ns=int(dataset.groundtruth.t_ns[0]) if dataset.groundtruth else 0)
     t = int(dataset.images.t_ns[k0] + round(calib.t_d * 1e9))
     R, p, v, b_g, b_a = groundtruth_at(dataset, t)
@@ -371,11 +376,26 @@ def initialize_from_groundtruth(dataset: Dataset, calib: Calibration) -> Initial
                 b_a, sigma["b_a"] = np.zeros(3), BIAS_RANGE_ACCEL
                 notes.append(f"b_a = 0 with prior σ {BIAS_RANGE_ACCEL} m/s² (the sensor's bias range)")
         except DataError:
-            b_g, b_a = np.zeros(3), np.zeros(3)
-            sigma.update({"b_g": BIAS_RANGE_GYRO, "b_a": BIAS_RANGE_ACCEL})
-            source = "prior"
-            notes = [f"no biases in the ground truth and no rest in the data: b_g = b_a = 0 with prior σ "
-                     f"{BIAS_RANGE_GYRO} rad/s, {BIAS_RANGE_ACCEL} m/s² (the sensor's bias range)"]
+            from .model import model_for
+            from .motion_init import groundtruth_biases
+
+            found = groundtruth_biases(dataset, calib, model if model is not None else model_for(dataset), k0)
+            if found is not None:
+                b_g, b_a = found
+                sigma["b_g"] = 1e-3  # as with the ground truth's own biases
+                if b_a is None:
+                    b_a, sigma["b_a"] = np.zeros(3), BIAS_RANGE_ACCEL
+                source = "groundtruth"
+                notes = [f"no biases in the ground truth and no rest in the data: b_g = {np.array2string(b_g, precision=4)} "
+                         f"rad/s, b_a = {np.array2string(b_a, precision=3)} m/s² fitted to the ground truth's motion over "
+                         f"the first window (the IMU chain of the initializer in motion), prior σ {sigma['b_g']:g} rad/s, "
+                         f"{sigma['b_a']:g} m/s²"]
+            else:
+                b_g, b_a = np.zeros(3), np.zeros(3)
+                sigma.update({"b_g": BIAS_RANGE_GYRO, "b_a": BIAS_RANGE_ACCEL})
+                source = "prior"
+                notes = [f"no biases in the ground truth and no rest in the data: b_g = b_a = 0 with prior σ "
+                         f"{BIAS_RANGE_GYRO} rad/s, {BIAS_RANGE_ACCEL} m/s² (the sensor's bias range)"]
     state = InitialState(k0, R, -R.T @ p, R.T @ calib.gravity, R.T @ v, b_g, b_a, bias_source=source, notes=notes)
     state.sigma.update(sigma)
     return state
@@ -406,7 +426,7 @@ def initialize(mode, dataset: Dataset, calib: Calibration, seed: int = 0, model=
             return initialize_from_rest(dataset, calib)
         except NoRest as err:
             return initialize_in_motion(dataset, calib, model, why=f"{err.reason}: initialized in motion")
-    state = initialize_from_groundtruth(dataset, calib)
+    state = initialize_from_groundtruth(dataset, calib, model)
     if mode == "sampled":
         from factors.so3 import exp
 

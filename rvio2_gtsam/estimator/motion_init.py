@@ -45,7 +45,7 @@ from factors.imu_term import IMU_EFFECTS, preintegrate
 from ..errors import DataError
 from ..types import Dataset, ImageStamps, ImuSamples, SensorRecording, Tracks
 
-WINDOW_S = 2.0  # seconds of images the initializer uses, with a camera
+WINDOW_S = 3.0  # seconds of images the initializer uses, with a camera (2 s: ATE ratio median 1.45, docs/results/motion_init.md)
 POSITION_WINDOW_S = 10.0  # without a camera (position measurements: no depth, weaker on rotation)
 KEYFRAMES = 11  # keyframes across the window (the batch's steps), with a camera
 POSITION_KEYFRAMES = 21  # without: the position term is cheap, and the gyro bias needs them
@@ -92,6 +92,9 @@ class MotionStart:
     b_a: np.ndarray | None = None  # the accelerometer bias, when the sensor's start fits it
     setups: dict = field(default_factory=dict)
     effect_values: dict = field(default_factory=dict)  # effects of the model the start measured (the batch starts there)
+    # False: no batch; the estimators start at the window's first step from this start with weak priors
+    # (START_SIGMA, the bias ranges) and refine it themselves (the position sensor's reason: its docstring)
+    refine: bool = True
     excitation: list = field(default_factory=list)
     notes: list = field(default_factory=list)
 
@@ -163,6 +166,35 @@ def _information_sqrt(cov: np.ndarray) -> np.ndarray:
     return np.linalg.cholesky(0.5 * (info + info.T)).T
 
 
+def groundtruth_biases(dataset: Dataset, calib: Calibration, model, k0: int):
+    """``(b_g, b_a)`` over the first window from image ``k0`` when the ground truth has poses but no biases
+    (a TUM file): ``b_g`` by least squares of ``J_Rb δb = Log(ΔR(b)ᵀ R_true)`` between consecutive keyframes
+    (the preintegration's bias Jacobian, the ground truth's relative rotations), then ``b_a`` by the position
+    sensor's start (sensors/position/motion_start.py) on the ground truth's positions (lever arm and time
+    offset zero); None when the ground truth does not cover the window."""
+    from ..sensors.position.motion_start import position_motion_start
+    from ..types import PositionMeasurements
+    from .initialization import _groundtruth_poses
+
+    kf = keyframes(dataset, k0, POSITION_WINDOW_S, POSITION_KEYFRAMES)
+    t_kf = dataset.images.t_ns[kf]
+    try:
+        R_true, p_true, _ = _groundtruth_poses(dataset, t_kf + int(round(calib.t_d * 1e9)))
+    except DataError:
+        return None
+    b_g = np.zeros(3)
+    for _ in range(3):  # Gauss–Newton: the chain again at each estimate
+        chain = imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3))
+        A = [pre.jacobians["b_g"][0:3] for pre in chain.pre]
+        r = [so3.log(pre.dR.T @ R_true[i].T @ R_true[i + 1]) for i, pre in enumerate(chain.pre)]
+        b_g = b_g + np.linalg.lstsq(np.vstack(A), np.concatenate(r), rcond=None)[0]
+    gt = dataset.groundtruth
+    as_positions = replace(dataset, aiding={"position": SensorRecording(None, PositionMeasurements(gt.t_ns, gt.p))})
+    plain = replace(calib, sensor_params={k: v for k, v in calib.sensor_params.items() if k not in ("p_I_P", "t_p")})
+    start = position_motion_start(as_positions, plain, imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3)))
+    return b_g, (None if start is None else start.b_a)
+
+
 def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | None = None, why: str = ""):
     """The dynamic initializer (module docstring): an InitialState at the last keyframe of the window
     starting at image ``k0`` (default: the first image inside the IMU data), with the posterior's joint
@@ -202,11 +234,25 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     if start is None:
         raise DataError(where, "no sensor of this data set can start the estimators in motion "
                                f"({', '.join(s.name for s in sensors)}); start at a rest (--start) or --init groundtruth")
-    if start.b_g is not None:  # the sensor measured the gyro bias: the chain again with it
+    if start.b_g is not None:  # the sensor measured the gyro bias (its start used it): the chain again with it
         b_g = start.b_g
         chain = imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3))
-        start = by.motion_start(dataset, calib, model, chain) or start
         b_g_note = f"b_g from the {by.name}"
+    s = lambda t: (t - int(dataset.imu.t_ns[0])) * 1e-9  # noqa: E731
+    motion = f"rotation {chain.rotation_deg:.1f}° over {span:.1f} s" + "".join(f", {e}" for e in start.excitation)
+    if not start.refine:
+        b_a0 = np.zeros(3) if start.b_a is None else np.asarray(start.b_a, dtype=float)
+        state = InitialState(int(kf[0]), _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, b_a0,
+                             bias_source="motion", sensor_setups=dict(start.setups),
+                             effect_values=dict(start.effect_values))
+        state.sigma.update({"g": START_SIGMA["g"], "v": START_SIGMA["v"], "b_g": BIAS_RANGE_GYRO, "b_a": BIAS_RANGE_ACCEL})
+        state.notes = ([why] if why else []) + [
+            f"initialized in motion from {len(kf)} steps {s(int(t_kf[0])):.2f}–{s(int(t_kf[-1])):.2f} s ({motion}; "
+            f"{'; '.join(start.notes + [b_g_note])}): |v| = {np.linalg.norm(start.v0):.3f} m/s; the estimators start "
+            f"at step {int(kf[0])} with weak priors (σ {START_SIGMA['g']:g} m/s², {START_SIGMA['v']:g} m/s, the bias "
+            f"ranges {BIAS_RANGE_GYRO:g} rad/s, {BIAS_RANGE_ACCEL:g} m/s²) and refine it themselves"]
+        state.motion = {"keyframes": [int(i) for i in kf], "rotation_deg": chain.rotation_deg, "refined_by": "estimator"}
+        return state
     # the batch: the oracle over the keyframes, from the linear start
     from ..smoother import keys as K
     from ..smoother.marginals import WindowMarginals
@@ -236,7 +282,6 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     tilt_sigma = float(np.degrees(np.sqrt(np.linalg.eigvalsh(P_perp @ cov[:3, :3] @ P_perp).max()) / np.linalg.norm(g)))
     v_sigma = float(np.sqrt(np.linalg.eigvalsh(cov[3:6, 3:6]).max()))
     chi2_dof = res.chi2 / max(res.dof, 1)
-    motion = f"rotation {chain.rotation_deg:.1f}° over {span:.1f} s" + "".join(f", {e}" for e in start.excitation)
     problems = []
     if tilt_sigma > MAX_TILT_SIGMA_DEG:
         problems.append(f"gravity's direction is not determined (σ {tilt_sigma:.1f}° > {MAX_TILT_SIGMA_DEG:g}°: "
@@ -252,7 +297,6 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     # the start: G re-defined gravity-aligned at the last keyframe, its origin there
     R_G_new = _align_gravity(g)
     k_start = int(kf[-1])
-    s = lambda t: (t - int(dataset.imu.t_ns[0])) * 1e-9  # noqa: E731
     sig = np.sqrt(np.diag(cov))
     notes = ([why] if why else []) + [
         f"initialized in motion over {len(kf)} keyframes {s(int(t_kf[0])):.2f}–{s(int(t_kf[-1])):.2f} s ({motion}; "
@@ -266,5 +310,5 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     state.sigma.update({n: float(np.sqrt(np.linalg.eigvalsh(cov[3 * i:3 * i + 3, 3 * i:3 * i + 3]).max()))
                         for i, n in enumerate(("g", "v", "b_g", "b_a"))})
     state.motion = {"keyframes": [int(i) for i in kf], "chi2_dof": chi2_dof, "tilt_sigma_deg": tilt_sigma,
-                    "velocity_sigma": v_sigma, "rotation_deg": chain.rotation_deg}
+                    "velocity_sigma": v_sigma, "rotation_deg": chain.rotation_deg, "refined_by": "batch"}
     return state

@@ -13,6 +13,7 @@ MIN_SIGHTINGS = 3  # a feature enters the linear system when seen in this many k
 MAX_FEATURES = 100  # the longest-tracked features used
 MIN_PAIR_POINTS = 12  # points an essential matrix between two keyframes needs
 RANSAC_PX = 1.0  # the essential matrix's RANSAC threshold [px]
+PAIR_SPAN = 3  # keyframe pairs up to this many keyframes apart enter the gyro bias fit
 SCALES = (1.0, 2.0, 4.0)  # the scales the reprojection refinement starts the linear solution at
 
 
@@ -60,20 +61,23 @@ def gyro_bias(obs, calib, chain) -> np.ndarray | None:
             by_kf[i][f] = x
     f_px = float(calib.camera.fu)
     A, b = [], []
-    for i in range(n - 1):
-        common = sorted(set(by_kf[i]) & set(by_kf[i + 1]))
-        if len(common) < MIN_PAIR_POINTS:
-            continue
-        x0 = np.array([by_kf[i][f] for f in common])
-        x1 = np.array([by_kf[i + 1][f] for f in common])
-        E, inl = cv2.findEssentialMat(x0, x1, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=RANSAC_PX / f_px)
-        if E is None or E.shape != (3, 3):
-            continue
-        _, R_10, _, _ = cv2.recoverPose(E, x0, x1, np.eye(3), mask=inl)  # x_C1 = R_10 x_C0 + t
-        R_vis_I = calib.R_IC @ R_10.T @ calib.R_IC.T  # R_{I_i I_{i+1}} seen by the camera
-        pre = chain.pre[i]
-        A.append(pre.jacobians["b_g"][0:3])
-        b.append(so3.log(pre.dR.T @ R_vis_I))
+    for a in range(n - 1):
+        for bb in range(a + 1, min(a + 1 + PAIR_SPAN, n)):  # longer baselines: less rotation–translation ambiguity
+            common = sorted(set(by_kf[a]) & set(by_kf[bb]))
+            if len(common) < MIN_PAIR_POINTS:
+                continue
+            x0 = np.array([by_kf[a][f] for f in common])
+            x1 = np.array([by_kf[bb][f] for f in common])
+            E, inl = cv2.findEssentialMat(x0, x1, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=RANSAC_PX / f_px)
+            if E is None or E.shape != (3, 3):
+                continue
+            _, R_10, _, _ = cv2.recoverPose(E, x0, x1, np.eye(3), mask=inl)  # x_C1 = R_10 x_C0 + t
+            R_vis_I = calib.R_IC @ R_10.T @ calib.R_IC.T  # R_{I_a I_b} seen by the camera
+            R_ab = chain.R[a].T @ chain.R[bb]
+            # ∂Log(R_ab)/∂b_g: each interval's bias Jacobian carried to the pair's end, Exp(φ) R = R Exp(Rᵀ φ)
+            J = sum((chain.R[bb].T @ chain.R[j + 1]) @ chain.pre[j].jacobians["b_g"][0:3] for j in range(a, bb))
+            A.append(J)
+            b.append(so3.log(R_ab.T @ R_vis_I))
     if len(A) < 2:
         return None
     delta, *_ = np.linalg.lstsq(np.vstack(A), np.concatenate(b), rcond=None)
@@ -219,6 +223,8 @@ def camera_motion_start(dataset, calib, model, chain):
     if len(obs) < 10:
         return None
     b_g = gyro_bias(obs, calib, chain)
+    if b_g is not None:  # the linear system on the chain with the measured gyro bias
+        chain = chain.again(b_g, chain.b_a)
     g_norm = float(np.linalg.norm(calib.gravity))
     v0, g, _, p_f = linear_start(obs, calib, chain, g_norm)
     v0, g, rms = refine_reprojection(obs, calib, chain, v0, g, p_f, g_norm)

@@ -31,7 +31,10 @@ def _fit(z, T, g_W, chain, ell):
 
 def position_motion_start(dataset, calib, chain, model=None):
     """The position sensor's MotionStart, or None when its measurements do not cover the window or
-    barely move. Positions tell the gyro bias too (the rotation turns the IMU's accelerations): it is
+    barely move. Not refined by the initializer's batch (``refine=False``): over sparse keyframes, the oracle
+    moved EuRoC MH_01's accelerometer bias from this start's (−0.04, 0.22, 0.07) to (0.04, 0.97, −0.11) ±
+    (0.21, 0.07, 0.12) m/s² at 70 s, where the filter run from the rest at 22 s has (−0.23, 0.09, −0.04) ±
+    (0.06, 0.03, 0.03); the estimators start from it with weak priors instead. Positions tell the gyro bias too (the rotation turns the IMU's accelerations): it is
     fitted with the rest by nonlinear least squares over ``b_g`` alone, the chain preintegrated again at
     each trial (scipy.optimize.least_squares), the rest being linear given it."""
     from scipy.optimize import least_squares
@@ -83,6 +86,7 @@ def position_motion_start(dataset, calib, chain, model=None):
     frame = SensorSetup(values={"frame": np.r_[psi, p_W]}, sigmas={"frame": np.asarray(FRAME_SIGMA, dtype=float)})
     effect_values = {"position_time_offset": np.array([calib.t_p + dt_p])} if fit_t_p else {}
     return MotionStart(v0=R_WI0.T @ u, g=g, b_g=b_g, b_a=b_a, setups={"position": frame}, effect_values=effect_values,
+                       refine=False,
                        excitation=[f"the position sensor's points spread {100 * spread:.0f} cm about a uniform motion"],
                        notes=[f"linear start from {len(T)} positions, b_g, b_a" + (f" and t_p ({1e3 * (calib.t_p + dt_p):.1f} ms)" if fit_t_p else "")
                               + f" fitted with it (residual {100 * rms:.1f} cm)"])
