@@ -382,9 +382,11 @@ def initialize_from_groundtruth(dataset: Dataset, calib: Calibration, model=None
             found = groundtruth_biases(dataset, calib, model if model is not None else model_for(dataset), k0)
             if found is not None:
                 b_g, b_a = found
-                sigma["b_g"] = 1e-3  # as with the ground truth's own biases
+                # b_g from the true rotations is as good as a ground truth's own; b_a from positions (its second
+                # derivative, with the lever arm and clock offset unknown) is a start, not a measurement
+                sigma["b_g"], sigma["b_a"] = 1e-3, BIAS_RANGE_ACCEL
                 if b_a is None:
-                    b_a, sigma["b_a"] = np.zeros(3), BIAS_RANGE_ACCEL
+                    b_a = np.zeros(3)
                 source = "groundtruth"
                 notes = [f"no biases in the ground truth and no rest in the data: b_g = {np.array2string(b_g, precision=4)} "
                          f"rad/s, b_a = {np.array2string(b_a, precision=3)} m/s² fitted to the ground truth's motion over "
