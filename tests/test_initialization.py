@@ -104,7 +104,7 @@ def test_groundtruth_without_biases_takes_them_from_rest_or_a_wide_prior():
     np.testing.assert_allclose(state.b_g, B_G, atol=5e-4)
     np.testing.assert_allclose(state.b_a, B_A, atol=0.01)  # the mean accel minus R_GIᵀ(−g)
     moving = synthetic(duration=6.0, motion_at=0.0, rot_amp_deg=3.0, pos_amp=0.03)
-    state = ini.initialize("groundtruth", moving, Calibration())
+    state = ini.initialize("groundtruth", moving, Calibration())  # the IMU alone: no steps to fit them over
     assert state.bias_source == "prior"
     np.testing.assert_array_equal(state.b_g, 0.0)
     assert state.sigma["b_g"] == ini.BIAS_RANGE_GYRO and state.sigma["b_a"] == ini.BIAS_RANGE_ACCEL

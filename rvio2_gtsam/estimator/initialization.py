@@ -379,7 +379,11 @@ def initialize_from_groundtruth(dataset: Dataset, calib: Calibration, model=None
             from .model import model_for
             from .motion_init import groundtruth_biases
 
-            found = groundtruth_biases(dataset, calib, model if model is not None else model_for(dataset), k0)
+            try:  # the estimators' steps over the first window: none in a data set of the IMU alone
+                found = None if dataset.images is None else groundtruth_biases(
+                    dataset, calib, model if model is not None else model_for(dataset), k0)
+            except DataError:
+                found = None
             if found is not None:
                 b_g, b_a = found
                 # b_g from the true rotations is as good as a ground truth's own; b_a from positions (its second

@@ -9,22 +9,23 @@ the velocity and gravity with the gyro bias taken as zero, refined by a Ceres ba
 the same in three steps, each sensor offering its part (``Sensor.motion_start``):
 
 1. **IMU chain.** The window's keyframes (``KEYFRAMES`` images across ``WINDOW_S``, or
-   ``POSITION_WINDOW_S`` without a camera) are chained by the same preintegration the estimators use
-   (factors.imu_term): ``R_{I0 Ik}``, and ``p_Ik = v_0 T_k + ½ g T_k² + α_k``, ``v_Ik = v_0 + g T_k + β_k``
-   in ``I_0`` (from ``p_rel = v Δt + ½ g Δt² + Δp``, ``v' = R_relᵀ (v + g Δt + Δv)``), linear in the
-   unknown ``v_0`` and ``g`` (gravity in ``I_0``).
-2. **Linear start.** The camera: the gyro bias from the tracks' relative rotations between keyframes
-   (OpenCV's essential matrix; a least-squares fit of ``Log(ΔR(b_g)ᵀ R_IC R_vis R_ICᵀ) = 0`` through the
-   preintegration's bias Jacobian, as VINS-Mono's ``solveGyroscopeBias``: OpenVINS's zero gyro bias
-   leaves V1_01's 0.08 rad/s, 9° over 2 s), then OpenVINS's linear system in ``[v_0, g, p_f]`` (each
-   observation's bearing ``b`` gives ``[b]×_{1:2} R_{I0Ck}ᵀ (p_f − p_Ck) = 0``), ``|g|`` fixed to the data
-   set's gravity by rescaling and one more solve. The position sensor: ``z_k − ½ g_W T_k² = p_W + u T_k +
-   R_WI0 (α_k + R_{I0Ik} ℓ)``, ``[p_W, u]`` projected out and ``R_WI0`` by Kabsch (its tilt gives ``g``).
-3. **Refinement.** The oracle (smoother.oracle: GTSAM's Levenberg–Marquardt on the factors/ terms of the
-   run's model) over the keyframes, started at the linear solution with weak priors (``START_SIGMA``
-   and the sensor's bias range, initialization.BIAS_RANGE_*). Its posterior at the last keyframe, the
-   joint covariance of ``[g, v, b_g, b_a]`` from GTSAM's marginals, is the estimators' start: they begin
-   at that image, ``G`` re-defined gravity-aligned there, so no datum is used twice.
+   ``POSITION_KEYFRAMES`` steps across ``POSITION_WINDOW_S`` without a camera) are chained by the same
+   preintegration the estimators use (factors.imu_term): ``R_{I0 Ik}``, and ``p_Ik = v_0 T_k + ½ g T_k² + α_k``,
+   ``v_Ik = v_0 + g T_k + β_k`` in ``I_0`` (from ``p_rel = v Δt + ½ g Δt² + Δp``, ``v' = R_relᵀ (v + g Δt + Δv)``),
+   linear in the unknown ``v_0`` and ``g`` (gravity in ``I_0``).
+2. **Linear start** (sensors/camera/motion_start.py, sensors/position/motion_start.py). The camera: the gyro
+   bias from the tracks' relative rotations (OpenCV's essential matrix; VINS-Mono's ``solveGyroscopeBias``:
+   OpenVINS's zero gyro bias leaves V1_01's 0.08 rad/s, 9° over 2 s), OpenVINS's linear system in
+   ``[v_0, g, p_f]``, then Gauss–Newton on the reprojection error. The position sensor: ``z_k − ½ g_W T_k² =
+   p_W + u T_k + R_WI0 (α_k + R_{I0Ik} ℓ)``, Kabsch's ``R_WI0`` (its tilt gives ``g``) with the biases and
+   ``t_p`` fitted around it.
+3. **Refinement.** With a camera, the oracle (smoother.oracle: GTSAM's Levenberg–Marquardt on the factors/
+   terms of the run's model, ``|g|`` held) over the keyframes, started at the linear solution with weak priors
+   (``START_SIGMA`` and the sensor's bias range, initialization.BIAS_RANGE_*). Its posterior at the last
+   keyframe, the joint covariance of ``[g, v, b_g, b_a]`` from GTSAM's marginals, is the estimators' start:
+   they begin at that image, ``G`` re-defined gravity-aligned there, so no datum is used twice. A sensor whose
+   start says ``refine=False`` (the position sensor, its docstring says why) is not refined here: the
+   estimators start at the window's first step from it with the weak priors and refine it themselves.
 
 **Refused, with the numbers**, when the window does not determine the start: the posterior tilt σ above
 ``MAX_TILT_SIGMA_DEG`` (too little rotation: gravity and the accel bias are one vector when the IMU does
@@ -177,6 +178,8 @@ def groundtruth_biases(dataset: Dataset, calib: Calibration, model, k0: int):
     from .initialization import _groundtruth_poses
 
     kf = keyframes(dataset, k0, POSITION_WINDOW_S, POSITION_KEYFRAMES)
+    if len(kf) < 4:
+        return None
     t_kf = dataset.images.t_ns[kf]
     try:
         R_true, p_true, _ = _groundtruth_poses(dataset, t_kf + int(round(calib.t_d * 1e9)))
