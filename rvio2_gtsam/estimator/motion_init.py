@@ -46,14 +46,14 @@ from factors.imu_term import IMU_EFFECTS, preintegrate
 from ..errors import DataError
 from ..types import Dataset, ImageStamps, ImuSamples, SensorRecording, Tracks
 
-WINDOW_S = 3.0  # seconds of images the initializer uses, with a camera (2 s: ATE ratio median 1.45, docs/results/motion_init.md)
+WINDOW_S = 3.0  # seconds of images the initializer uses, with a camera (2 s: ATE ratio median 1.45; docs/results/motion_init.md)
 POSITION_WINDOW_S = 10.0  # without a camera (position measurements: no depth, weaker on rotation)
 KEYFRAMES = 11  # keyframes across the window (the batch's steps), with a camera
 POSITION_KEYFRAMES = 21  # without: the position term is cheap, and the gyro bias needs them
 IMU_MARGIN_S = 0.5  # IMU kept before and after the keyframes in the batch [s]
 BATCH_FEATURES = 60  # the longest tracks of the window the batch keeps (its cost grows with them)
 START_SIGMA = {"g": 1.0, "v": 1.0}  # prior σ of the linear start in the batch (m/s² per axis, m/s)
-MAX_TILT_SIGMA_DEG = 1.5  # refused above: gravity's direction is not determined
+MAX_TILT_SIGMA_DEG = 2.0  # refused above: gravity's direction is not determined (the bias range alone: 2.9°)
 MAX_VELOCITY_SIGMA = 0.2  # refused above [m/s]: the velocity (the scale) is not determined
 MAX_CHI2_DOF = 5.0  # refused above: the batch does not fit the window (χ²/dof)
 
