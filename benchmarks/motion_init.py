@@ -153,6 +153,8 @@ def main() -> None:
               "| data | what the initializer says |", "|---|---|",
               f"| pure translation (`constant_acceleration`, seed {args.first_seed}) | {bad[0]} |",
               f"| hover (1° wobble in place, seed {args.first_seed}) | {bad[1]} |"]
+    lines += ["", "The window's length: [motion_init_window.md](motion_init_window.md). Real recordings cut in flight: "
+              "[motion_init_real.md](motion_init_real.md)."]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -81,6 +81,12 @@ class MotionInitOptions:
                                         "refused above: the velocity is not determined")
     max_chi2_dof: float = tunable("rvio2_gtsam.estimator.motion_init:MAX_CHI2_DOF", "",
                                   "refused above: the batch does not fit the window")
+    growth: tuple = tunable("rvio2_gtsam.estimator.motion_init:GROWTH", "",
+                            "the camera's window, × window_s, while the start has not settled")
+    settled_tilt_sigma_deg: float = tunable("rvio2_gtsam.estimator.motion_init:SETTLED_TILT_SIGMA_DEG", "deg",
+                                            "the window stops growing when gravity's direction σ is below this")
+    settled_velocity_sigma: float = tunable("rvio2_gtsam.estimator.motion_init:SETTLED_VELOCITY_SIGMA", "m/s",
+                                            "... and the velocity's σ below this")
     min_sightings: int = tunable("rvio2_gtsam.sensors.camera.motion_start:MIN_SIGHTINGS", "",
                                  "keyframes a feature must be seen in for the linear system")
     max_features: int = tunable("rvio2_gtsam.sensors.camera.motion_start:MAX_FEATURES", "",

@@ -56,6 +56,9 @@ START_SIGMA = {"g": 1.0, "v": 1.0}  # prior σ of the linear start in the batch 
 MAX_TILT_SIGMA_DEG = 2.0  # refused above: gravity's direction is not determined (the bias range alone: 2.9°)
 MAX_VELOCITY_SIGMA = 0.2  # refused above [m/s]: the velocity (the scale) is not determined
 MAX_CHI2_DOF = 5.0  # refused above: the batch does not fit the window (χ²/dof)
+GROWTH = (1.0, 1.5, 2.0)  # the camera's window, × WINDOW_S, while the start has not settled
+SETTLED_TILT_SIGMA_DEG = 0.3  # settled: gravity's direction σ at most this [deg] ...
+SETTLED_VELOCITY_SIGMA = 0.02  # ... and the velocity's at most this [m/s]
 
 
 @dataclass
@@ -202,21 +205,43 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     """The dynamic initializer (module docstring): an InitialState at the last keyframe of the window
     starting at image ``k0`` (default: the first image inside the IMU data), with the posterior's joint
     covariance of ``[g, v, b_g, b_a]``; DataError with the numbers when the window does not determine it.
-    ``why``: why the data needed it (a note)."""
+    ``why``: why the data needed it (a note). With a camera the window grows (``WINDOW_S`` × ``GROWTH``,
+    the keyframes with it) while its start has not settled (gravity's direction σ above
+    ``SETTLED_TILT_SIGMA_DEG`` or the velocity's above ``SETTLED_VELOCITY_SIGMA``), as OpenVINS waits for
+    enough excitation: weakly excited motion (simulated planar: 13° of yaw in 3 s) then starts later and
+    better; the longest window's answer (or refusal) stands."""
+    if dataset.images is None:
+        raise DataError(dataset.root, "initialization in motion needs the estimators' steps (with_steps)")
+    camera = dataset.tracks is not None and len(dataset.tracks) > 0
+    if not camera:
+        return _initialize_window(dataset, calib, model, k0, why, POSITION_WINDOW_S, POSITION_KEYFRAMES)
+    out, refusal = None, None
+    for factor in GROWTH:
+        try:
+            out = _initialize_window(dataset, calib, model, k0, why, WINDOW_S * factor, int(round(KEYFRAMES * factor)))
+        except DataError as err:
+            refusal, out = err, None
+            continue
+        if out.motion["tilt_sigma_deg"] <= SETTLED_TILT_SIGMA_DEG and out.motion["velocity_sigma"] <= SETTLED_VELOCITY_SIGMA:
+            return out
+    if out is None:
+        raise refusal
+    return out
+
+
+def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str, window_s: float, n_keyframes: int):
+    """:func:`initialize_in_motion` over one window of ``window_s`` with ``n_keyframes``."""
     from ..sensors import sensor_parts
     from .initialization import BIAS_RANGE_ACCEL, BIAS_RANGE_GYRO, InitialState, first_image
 
-    if dataset.images is None:
-        raise DataError(dataset.root, "initialization in motion needs the estimators' steps (with_steps)")
     k0 = first_image(dataset, calib) if k0 is None else k0
     sensors = [p for p in sensor_parts(dataset, model, lambda s: s)]
-    camera = dataset.tracks is not None and len(dataset.tracks) > 0
-    kf = keyframes(dataset, k0, WINDOW_S if camera else POSITION_WINDOW_S, KEYFRAMES if camera else POSITION_KEYFRAMES)
+    kf = keyframes(dataset, k0, window_s, n_keyframes)
     span = (int(dataset.images.t_ns[kf[-1]]) - int(dataset.images.t_ns[kf[0]])) * 1e-9
     where = f"{dataset.root}: initialization in motion"
-    if len(kf) < 4 or span < 0.5 * (WINDOW_S if camera else POSITION_WINDOW_S):
+    if len(kf) < 4 or span < 0.5 * window_s:
         raise DataError(where, f"the first window has {len(kf)} steps over {span:.2f} s; at least 4 over "
-                               f"{0.5 * (WINDOW_S if camera else POSITION_WINDOW_S):g} s are needed")
+                               f"{0.5 * window_s:g} s are needed")
     t_kf = dataset.images.t_ns[kf]
     # gyro bias: a quiet segment elsewhere gives a first value; a sensor may give a better one
     b_g, b_g_note = np.zeros(3), "b_g = 0 to start"
