@@ -209,24 +209,27 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
     the keyframes with it) while its start has not settled (gravity's direction σ above
     ``SETTLED_TILT_SIGMA_DEG`` or the velocity's above ``SETTLED_VELOCITY_SIGMA``), as OpenVINS waits for
     enough excitation: weakly excited motion (simulated planar: 13° of yaw in 3 s) then starts later and
-    better; the longest window's answer (or refusal) stands."""
+    better. The start with the smallest gravity σ of the windows tried stands; refused when all are, with
+    the shortest window's reason."""
     if dataset.images is None:
         raise DataError(dataset.root, "initialization in motion needs the estimators' steps (with_steps)")
     camera = dataset.tracks is not None and len(dataset.tracks) > 0
     if not camera:
         return _initialize_window(dataset, calib, model, k0, why, POSITION_WINDOW_S, POSITION_KEYFRAMES)
-    out, refusal = None, None
+    best, refusal = None, None
     for factor in GROWTH:
         try:
             out = _initialize_window(dataset, calib, model, k0, why, WINDOW_S * factor, int(round(KEYFRAMES * factor)))
-        except DataError as err:
-            refusal, out = err, None
+        except DataError as err:  # a longer window can fail where a shorter one did not (tracks end): keep that
+            refusal = refusal or err
             continue
+        if best is None or out.motion["tilt_sigma_deg"] < best.motion["tilt_sigma_deg"]:
+            best = out
         if out.motion["tilt_sigma_deg"] <= SETTLED_TILT_SIGMA_DEG and out.motion["velocity_sigma"] <= SETTLED_VELOCITY_SIGMA:
             return out
-    if out is None:
-        raise refusal
-    return out
+    if best is None:
+        raise refusal  # the shortest window's reason
+    return best
 
 
 def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str, window_s: float, n_keyframes: int):
