@@ -230,4 +230,6 @@ def camera_motion_start(dataset, calib, model, chain):
     v0, g, rms = refine_reprojection(obs, calib, chain, v0, g, p_f, g_norm)
     parallax = median_parallax_px(dataset, chain.t_ns)
     return MotionStart(v0=v0, g=g, b_g=b_g, excitation=[f"tracks' median displacement {parallax:.0f} px"],
-                       notes=[f"linear start from {len(obs)} features (residual {rms * calib.camera.fu:.2f} px)"])
+                       notes=[f"linear start from {len(obs)} features (reprojection residual {rms * calib.camera.fu:.2f} px)"
+                              if np.isfinite(rms) else f"linear start from {len(obs)} features (its reprojection "
+                              "refinement left points behind the camera: the linear solution kept)"])
