@@ -97,6 +97,7 @@ def test_rest_mode_still_refuses_data_without_rest(moving):
 
 def test_the_failed_fit_rule_reads_each_term():
     class Result:
+        extra: dict = {}  # no camera innovations recorded
         chi2_by_term = {"camera": (1.2 * 1000, 1000), "position": ((FAILED_CHI2_DOF + 0.1) * 500, 500),
                         "altimeter": (100.0 * 5, 5)}  # too few dimensions to judge
 

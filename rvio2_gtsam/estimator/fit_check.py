@@ -37,7 +37,7 @@ def failure_reasons(result) -> list[str]:
                        "wrong noise model)")
     from .run import extra_camera_chi2
 
-    cam = extra_camera_chi2(result) if hasattr(result, "extra") else None
+    cam = extra_camera_chi2(result)
     if cam and cam["gated_fraction"] > MAX_GATED_FRACTION and cam["ungated"] is not None and cam["ungated"] > FAILED_CHI2_DOF:
         out.append(f"the camera's χ² gate rejected {100 * cam['gated_fraction']:.0f} % of the landmarks (above "
                    f"{100 * MAX_GATED_FRACTION:.0f} %: the estimate does not fit its own measurements; χ²/dof over all "

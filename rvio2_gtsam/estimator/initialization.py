@@ -97,6 +97,14 @@ class InitialState:
     motion: dict = field(default_factory=dict)  # what the initializer in motion measured (summary.json)
     effect_values: dict = field(default_factory=dict)  # effect -> starting value the initializer measured (t_p)
 
+    def effect_start(self, model, name: str) -> np.ndarray:
+        """The starting value of effect ``name`` of ``model``: what the initializer measured, else the model's."""
+        return np.asarray(self.effect_values.get(name, model.initial_effect_value(name)), dtype=float)
+
+    def start_calibration(self, model) -> Calibration:
+        """``model``'s calibration at the effects' starting values (:meth:`effect_start`)."""
+        return model.calibration({n: self.effect_start(model, n) for n in model.effects})
+
     def prior_notes(self, effects, gravity) -> list[str]:
         """What the start prior holds beyond R-VIO's, for the notes a run prints (``summary.json``
         ``initialization``): the coupled gyro bias and the magnitude of ``gravity`` (the nominal g_G), when the
@@ -211,6 +219,18 @@ def _quiet_segments(dataset: Dataset) -> list[tuple[int, int]]:
     return out
 
 
+def median_track_displacement(feature_id: np.ndarray, uv: np.ndarray) -> tuple[float, int]:
+    """``(median, n)``: the median displacement [px] of the tracks seen twice or more in ``(feature_id, uv)``
+    (rows in time order), first to last sighting, and how many they are (``nan`` when none)."""
+    _, first = np.unique(feature_id, return_index=True)
+    _, last = np.unique(feature_id[::-1], return_index=True)
+    last = len(feature_id) - 1 - last
+    seen = last > first
+    if not seen.any():
+        return float("nan"), 0
+    return float(np.median(np.linalg.norm(uv[last[seen]] - uv[first[seen]], axis=1))), int(seen.sum())
+
+
 def _camera_vote(dataset: Dataset, calib: Calibration | None, t0: int, t1: int) -> tuple[bool | None, str]:
     """Tracks across ``[t0, t1]``: still when their median displacement (first to last sighting) is small."""
     tr = dataset.tracks
@@ -218,15 +238,10 @@ def _camera_vote(dataset: Dataset, calib: Calibration | None, t0: int, t1: int) 
         return None, ""
     t = tr.t_ns + int(round((calib.t_d if calib is not None else 0.0) * 1e9))
     m = (t >= t0) & (t <= t1)
-    fid, uv = tr.feature_id[m], tr.uv[m]
-    ids, first = np.unique(fid, return_index=True)
-    _, last = np.unique(fid[::-1], return_index=True)
-    last = len(fid) - 1 - last
-    seen = last > first
-    if seen.sum() < 5:
+    d, n = median_track_displacement(tr.feature_id[m], tr.uv[m])
+    if n < 5:
         return None, ""
-    d = float(np.median(np.linalg.norm(uv[last[seen]] - uv[first[seen]], axis=1)))
-    return d <= MAX_REST_PIXELS, f"cam0 tracks move {d:.1f} px (median of {int(seen.sum())})"
+    return d <= MAX_REST_PIXELS, f"cam0 tracks move {d:.1f} px (median of {n})"
 
 
 def _position_vote(dataset: Dataset, t0: int, t1: int) -> tuple[bool | None, str]:

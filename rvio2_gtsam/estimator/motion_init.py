@@ -45,6 +45,8 @@ from factors.imu_term import IMU_EFFECTS, preintegrate
 
 from ..errors import DataError
 from ..types import Dataset, ImageStamps, ImuSamples, SensorRecording, Tracks
+from .initialization import (BIAS_RANGE_ACCEL, BIAS_RANGE_GYRO, InitialState, RestPeriod, _align_gravity,
+                             _groundtruth_poses, _quiet_segments, first_image, rest_average)
 
 WINDOW_S = 3.0  # seconds of images the initializer uses, with a camera (2 s: ATE ratio median 1.45; docs/results/motion_init.md)
 POSITION_WINDOW_S = 10.0  # without a camera (position measurements: no depth, weaker on rotation)
@@ -77,6 +79,18 @@ class ImuChain:
     b_a: np.ndarray
     again: object = None  # again(b_g, b_a) -> the chain preintegrated with other biases
 
+
+    def gyro_bias_row(self, a: int, b: int, R_ab_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(J, r)`` of ``J δb_g = r = Log(R_abᵀ R_ab_seen)`` for keyframes ``a < b``: ``R_ab_seen`` the rotation
+        another source measured (the camera, a ground truth), ``J`` each interval's bias Jacobian carried to
+        ``b`` (``Exp(φ) R = R Exp(Rᵀ φ)``)."""
+        J = sum((self.R[b].T @ self.R[j + 1]) @ self.pre[j].jacobians["b_g"][0:3] for j in range(a, b))
+        return J, so3.log((self.R[a].T @ self.R[b]).T @ R_ab_seen)
+
+    @staticmethod
+    def gyro_bias_step(rows: list) -> np.ndarray:
+        """The least-squares ``δb_g`` of the rows of :meth:`gyro_bias_row` (VINS-Mono's ``solveGyroscopeBias``)."""
+        return np.linalg.lstsq(np.vstack([J for J, _ in rows]), np.concatenate([r for _, r in rows]), rcond=None)[0]
 
     @property
     def rotation_deg(self) -> float:
@@ -157,12 +171,6 @@ def keyframe_dataset(dataset: Dataset, kf: np.ndarray, calib: Calibration) -> Da
     return out
 
 
-def _align_gravity(g: np.ndarray) -> np.ndarray:
-    from .initialization import _align_gravity as align
-
-    return align(g)
-
-
 def _information_sqrt(cov: np.ndarray) -> np.ndarray:
     """Upper-triangular ``L`` with ``LᵀL = cov⁻¹``."""
     cov = 0.5 * (cov + cov.T)
@@ -178,22 +186,20 @@ def groundtruth_biases(dataset: Dataset, calib: Calibration, model, k0: int):
     offset zero); None when the ground truth does not cover the window."""
     from ..sensors.position.motion_start import position_motion_start
     from ..types import PositionMeasurements
-    from .initialization import _groundtruth_poses
 
     kf = keyframes(dataset, k0, POSITION_WINDOW_S, POSITION_KEYFRAMES)
     if len(kf) < 4:
         return None
     t_kf = dataset.images.t_ns[kf]
     try:
-        R_true, p_true, _ = _groundtruth_poses(dataset, t_kf + int(round(calib.t_d * 1e9)))
+        R_true, _, _ = _groundtruth_poses(dataset, t_kf + int(round(calib.t_d * 1e9)))
     except DataError:
         return None
     b_g = np.zeros(3)
     for _ in range(3):  # Gauss–Newton: the chain again at each estimate
         chain = imu_chain(dataset, calib, model, t_kf, b_g, np.zeros(3))
-        A = [pre.jacobians["b_g"][0:3] for pre in chain.pre]
-        r = [so3.log(pre.dR.T @ R_true[i].T @ R_true[i + 1]) for i, pre in enumerate(chain.pre)]
-        b_g = b_g + np.linalg.lstsq(np.vstack(A), np.concatenate(r), rcond=None)[0]
+        b_g = b_g + chain.gyro_bias_step([chain.gyro_bias_row(i, i + 1, R_true[i].T @ R_true[i + 1])
+                                          for i in range(len(kf) - 1)])
     gt = dataset.groundtruth
     as_positions = replace(dataset, aiding={"position": SensorRecording(None, PositionMeasurements(gt.t_ns, gt.p))})
     plain = replace(calib, sensor_params={k: v for k, v in calib.sensor_params.items() if k not in ("p_I_P", "t_p")})
@@ -235,10 +241,9 @@ def initialize_in_motion(dataset: Dataset, calib: Calibration, model, k0: int | 
 def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str, window_s: float, n_keyframes: int):
     """:func:`initialize_in_motion` over one window of ``window_s`` with ``n_keyframes``."""
     from ..sensors import sensor_parts
-    from .initialization import BIAS_RANGE_ACCEL, BIAS_RANGE_GYRO, InitialState, first_image
 
     k0 = first_image(dataset, calib) if k0 is None else k0
-    sensors = [p for p in sensor_parts(dataset, model, lambda s: s)]
+    sensors = sensor_parts(dataset, model, lambda s: s)
     kf = keyframes(dataset, k0, window_s, n_keyframes)
     span = (int(dataset.images.t_ns[kf[-1]]) - int(dataset.images.t_ns[kf[0]])) * 1e-9
     where = f"{dataset.root}: initialization in motion"
@@ -248,8 +253,6 @@ def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str
     t_kf = dataset.images.t_ns[kf]
     # gyro bias: a quiet segment elsewhere gives a first value; a sensor may give a better one
     b_g, b_g_note = np.zeros(3), "b_g = 0 to start"
-    from .initialization import _quiet_segments, rest_average, RestPeriod
-
     segments = _quiet_segments(dataset)
     if segments:
         t0, t1 = min(segments, key=lambda s: abs(s[0] - int(t_kf[0])))
@@ -271,12 +274,16 @@ def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str
         b_g_note = f"b_g from the {by.name}"
     s = lambda t: (t - int(dataset.imu.t_ns[0])) * 1e-9  # noqa: E731
     motion = f"rotation {chain.rotation_deg:.1f}° over {span:.1f} s" + "".join(f", {e}" for e in start.excitation)
-    if not start.refine:
-        b_a0 = np.zeros(3) if start.b_a is None else np.asarray(start.b_a, dtype=float)
-        state = InitialState(int(kf[0]), _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, b_a0,
-                             bias_source="motion", sensor_setups=dict(start.setups),
-                             effect_values=dict(start.effect_values))
+    b_a0 = np.zeros(3) if start.b_a is None else np.asarray(start.b_a, dtype=float)
+
+    def weak_start(k: int, **extra) -> InitialState:  # the linear start with the weak priors
+        state = InitialState(k, _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, b_a0,
+                             bias_source="motion", sensor_setups=dict(start.setups), **extra)
         state.sigma.update({"g": START_SIGMA["g"], "v": START_SIGMA["v"], "b_g": BIAS_RANGE_GYRO, "b_a": BIAS_RANGE_ACCEL})
+        return state
+
+    if not start.refine:
+        state = weak_start(int(kf[0]), effect_values=dict(start.effect_values))
         state.notes = ([why] if why else []) + [
             f"initialized in motion from {len(kf)} steps {s(int(t_kf[0])):.2f}–{s(int(t_kf[-1])):.2f} s ({motion}; "
             f"{'; '.join(start.notes + [b_g_note])}): |v| = {np.linalg.norm(start.v0):.3f} m/s; the estimators start "
@@ -290,11 +297,7 @@ def _initialize_window(dataset: Dataset, calib: Calibration, model, k0, why: str
     from ..smoother.oracle import OracleSmoother
 
     ds_kf = keyframe_dataset(dataset, kf, calib)
-    b_a0 = np.zeros(3) if start.b_a is None else np.asarray(start.b_a, dtype=float)
-    batch_init = InitialState(0, _align_gravity(start.g), np.zeros(3), start.g, start.v0, b_g, b_a0,
-                              bias_source="motion", sensor_setups=dict(start.setups))
-    batch_init.sigma.update({"g": START_SIGMA["g"], "v": START_SIGMA["v"], "b_g": BIAS_RANGE_GYRO,
-                             "b_a": BIAS_RANGE_ACCEL})
+    batch_init = weak_start(0)
     batch_model = replace(model, walks={}, drifts=(), initial_values={**model.initial_values, **start.effect_values})
     # |g| known: without it the batch trades the accelerometer bias along gravity for |g| whenever the rig
     # turns only about the vertical (simulated planar: v 0.3 m/s off at σ 0.02, b_a's vertical 0.5 m/s² off)

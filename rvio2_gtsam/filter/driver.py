@@ -174,9 +174,7 @@ class RobocentricFilter:
         model = self.model
         calib = model.calibration({n: model.initial_effect_value(n) for n in model.effects})
         init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed, model=model)
-        self.init = init
-        if init.effect_values:  # the initializer measured some effects (t_p): the run starts there, schedules included
-            calib = model.calibration({n: init.effect_values.get(n, model.initial_effect_value(n)) for n in model.effects})
+        calib = init.start_calibration(model)  # effects the initializer measured (t_p) start the run and its schedules
         self.k0 = k = init.k0
         self.init_notes = list(init.notes) + init.prior_notes(self.model.effects, self.model.nominal.gravity)
         self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
@@ -192,7 +190,7 @@ class RobocentricFilter:
                 st.add(key, value)
                 sig += list(np.broadcast_to(sigma, value.shape))
         for n in model.effects:
-            st.add(("effect", n), np.asarray(init.effect_values.get(n, model.initial_effect_value(n)), dtype=float))
+            st.add(("effect", n), init.effect_start(model, n))
             sig += [get_effect(n).prior_sigma] * get_effect(n).dim
         for n in model.drifts:  # a linear drift's rate, after the effects (composition leaves both unchanged)
             st.add(("effect_rate", n), np.zeros(get_effect(n).dim))

@@ -87,9 +87,7 @@ class OracleSmoother:
     def _initialize(self):
         calib = self.model.calibration({n: self.model.initial_effect_value(n) for n in self.model.effects})
         init = initialize(self.init_mode, self.ds, calib, seed=self.init_seed, model=self.model)
-        self.init = init
-        if init.effect_values:  # the initializer measured some effects (t_p): the run starts there, schedules included
-            calib = self.model.calibration({n: init.effect_values.get(n, self.model.initial_effect_value(n)) for n in self.model.effects})
+        calib = init.start_calibration(self.model)  # effects the initializer measured (t_p) start the run and its schedules
         self.k0 = k = init.k0
         self.init_notes = list(init.notes) + init.prior_notes(self.model.effects, self.model.nominal.gravity)
         self.rest_steps = rest_steps(self.ds.images, init, calib.t_d)
@@ -99,8 +97,7 @@ class OracleSmoother:
                   (K.g(k), gf.VEC, init.g_R0, s["g"]), (K.v(k), gf.VEC, init.v_I0, s["v"]),
                   (K.b_g(k), gf.VEC, init.b_g, s["b_g"]), (K.b_a(k), gf.VEC, init.b_a, s["b_a"])]
         for name in self.model.effects:
-            start = np.asarray(init.effect_values.get(name, self.model.initial_effect_value(name)), dtype=float)
-            blocks.append((self.effect_key(name, k), gf.VEC, start, get_effect(name).prior_sigma))
+            blocks.append((self.effect_key(name, k), gf.VEC, init.effect_start(self.model, name), get_effect(name).prior_sigma))
         for name in self.model.drifts:  # a linear drift's rate, prior N(0, rate_prior_sigma²) as in the filter
             blocks.append((K.effect_rate(name), gf.VEC, np.zeros(get_effect(name).dim), get_effect(name).rate_prior_sigma))
         for part in self.parts:  # the sensors' own blocks and their priors (e.g. T_WG)

@@ -37,16 +37,12 @@ def _observations(dataset, calib, t_kf):
 
 def median_parallax_px(dataset, t_kf) -> float:
     """Median displacement [px] of the tracks from their first to their last keyframe in the window."""
+    from ...estimator.initialization import median_track_displacement
+
     tr = dataset.tracks
     m = np.isin(tr.t_ns, t_kf)
-    fid, uv = tr.feature_id[m], tr.uv[m]
-    if fid.size == 0:
-        return 0.0
-    _, first = np.unique(fid, return_index=True)
-    _, last = np.unique(fid[::-1], return_index=True)
-    last = len(fid) - 1 - last
-    seen = last > first
-    return float(np.median(np.linalg.norm(uv[last[seen]] - uv[first[seen]], axis=1))) if seen.any() else 0.0
+    d, n = median_track_displacement(tr.feature_id[m], tr.uv[m])
+    return d if n else 0.0
 
 
 def gyro_bias(obs, calib, chain) -> np.ndarray | None:
@@ -60,7 +56,7 @@ def gyro_bias(obs, calib, chain) -> np.ndarray | None:
         for i, x in o:
             by_kf[i][f] = x
     f_px = float(calib.camera.fu)
-    A, b = [], []
+    rows = []
     for a in range(n - 1):
         for bb in range(a + 1, min(a + 1 + PAIR_SPAN, n)):  # longer baselines: less rotation–translation ambiguity
             common = sorted(set(by_kf[a]) & set(by_kf[bb]))
@@ -72,15 +68,10 @@ def gyro_bias(obs, calib, chain) -> np.ndarray | None:
             if E is None or E.shape != (3, 3):
                 continue
             _, R_10, _, _ = cv2.recoverPose(E, x0, x1, np.eye(3), mask=inl)  # x_C1 = R_10 x_C0 + t
-            R_vis_I = calib.R_IC @ R_10.T @ calib.R_IC.T  # R_{I_a I_b} seen by the camera
-            R_ab = chain.R[a].T @ chain.R[bb]
-            # ∂Log(R_ab)/∂b_g: each interval's bias Jacobian carried to the pair's end, Exp(φ) R = R Exp(Rᵀ φ)
-            J = sum((chain.R[bb].T @ chain.R[j + 1]) @ chain.pre[j].jacobians["b_g"][0:3] for j in range(a, bb))
-            A.append(J)
-            b.append(so3.log(R_ab.T @ R_vis_I))
-    if len(A) < 2:
+            rows.append(chain.gyro_bias_row(a, bb, calib.R_IC @ R_10.T @ calib.R_IC.T))  # R_{I_a I_b} seen
+    if len(rows) < 2:
         return None
-    delta, *_ = np.linalg.lstsq(np.vstack(A), np.concatenate(b), rcond=None)
+    delta = chain.gyro_bias_step(rows)
     from ...estimator.initialization import BIAS_RANGE_GYRO
 
     if np.linalg.norm(chain.b_g + delta) > 3.0 * BIAS_RANGE_GYRO:  # no parallax: the essential matrices' rotations
